@@ -1,0 +1,133 @@
+"""FMU AUVPlant: the 3-DOF AUV of SPEC §1 (thin shell over auvftc.plant.Plant)."""
+
+import numpy as np
+
+from auvftc.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+from auvftc.errors import ConfigError
+from auvftc.fmi import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
+from auvftc.plant import INTEGRATORS, Plant, PlantConfig
+from auvftc.vehicle import DEFAULT_MODEL, VehicleParams, load_vehicle
+
+_M_ENTRIES = ((0, 0), (1, 1), (1, 2), (2, 2))
+_M_UNITS = ("kg", "kg", "kg.m", "kg.m2")
+_D_UNITS = ("kg/s", "kg/s", "kg.m/s", "kg/s", "kg/s", "kg.m/s", "kg.m/s", "kg.m/s", "kg.m2/s")
+
+
+class AUVPlant(AuvftcSlave):
+    """3-DOF AUV plant: applied tau in; true eta, nu, measured y and drift force out."""
+
+    description = ("3-DOF AUV (SPEC §1, thesis eq. 2.10): applied tau in; true eta/nu, "
+                   "measured y = x + n and the NED current drift force out")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        base = load_vehicle(self.model_path(DEFAULT_MODEL))
+        cfg = PlantConfig()
+        self.model = DEFAULT_MODEL
+        self.inline_model = False
+        self.integrator = cfg.integrator
+        self.M = np.array([base.M[i, j] for i, j in _M_ENTRIES])
+        self.D = base.D_lin.ravel().copy()
+        self.D_quad = base.D_quad.copy()
+        self.x0 = cfg.x0.copy()
+        self.meas_std = cfg.meas_std.copy()
+        self.noise = np.array([cfg.drift_sigma, cfg.drift_bound, cfg.max_step,
+                               cfg.rtol, cfg.atol])
+        self.drift0 = cfg.drift0.copy()
+        self.current = cfg.current.copy()
+        self.process_std = cfg.process_std.copy()
+        self.meas_noise = cfg.meas_noise
+        self.seed = cfg.seed
+        self.tau = np.zeros(3)
+        self.x = self.x0.copy()
+        self.y = self.x0.copy()
+        self.d_c = np.zeros(3)
+        self.plant = None
+
+        self.string("model", lambda: self.model,
+                    "vehicle model file (path) or name of a bundled model: thesis_code, "
+                    "thesis_text", lambda v: setattr(self, "model", v))
+        self.boolean("inline_model", lambda: self.inline_model, PARAM,
+                     "use the inline vehicle.* values instead of the model file",
+                     lambda v: setattr(self, "inline_model", bool(v)))
+        self.reals([f"vehicle.M[{i + 1},{j + 1}]" for i, j in _M_ENTRIES], self.M, PARAM,
+                   _M_UNITS, "inertia matrix entry M{name} incl. added mass (inline model)")
+        self.reals([f"vehicle.D[{i},{j}]" for i in range(1, 4) for j in range(1, 4)], self.D,
+                   PARAM, _D_UNITS, "linear damping matrix entry D_lin{name} (inline model)")
+        self.reals([f"vehicle.D_quad[{i}]" for i in range(1, 4)], self.D_quad, PARAM,
+                   ("kg/m", "kg/m", "kg.m2"),
+                   "quadratic damping magnitude {name} for |nu_i| nu_i (inline model)")
+        self.reals([f"x0.{n}" for n in STATE_NAMES], self.x0, PARAM, STATE_UNITS,
+                   "initial state {name}")
+        self.boolean("meas_noise", lambda: self.meas_noise, PARAM,
+                     "add measurement noise n ~ N(0, diag(meas_std)^2) to y",
+                     lambda v: setattr(self, "meas_noise", bool(v)))
+        self.reals([f"meas_std.{n}" for n in STATE_NAMES], self.meas_std, PARAM, STATE_UNITS,
+                   "measurement noise standard deviation of {name}")
+        self.integer("seed", lambda: self.seed, PARAM,
+                     "seed of every random stream (noise, drift, process force)",
+                     lambda v: setattr(self, "seed", int(v)))
+        self.reals(["drift_sigma", "drift_bound", "max_step", "rtol", "atol"], self.noise,
+                   PARAM, ("N/s0.5", "N", "s", "1", "1"),
+                   "{name}: random-walk drift intensity [N/sqrt(s)], drift magnitude bound, "
+                   "RK4 step, solve_ivp relative/absolute tolerance")
+        self.reals(["drift0.x", "drift0.y"], self.drift0, PARAM, "N",
+                   "initial NED drift force component {name}")
+        self.reals(["current.x", "current.y"], self.current, PARAM, "m/s",
+                   "constant NED current velocity component {name}")
+        self.reals([f"process_std.{n}" for n in INPUT_NAMES], self.process_std, PARAM,
+                   INPUT_UNITS, "std of the body-frame process force {name}, held per step")
+        self.string("integrator", lambda: self.integrator,
+                    "plant integrator: rk4 (fixed step max_step) or solve_ivp (DOP853)",
+                    lambda v: setattr(self, "integrator", v))
+        self.reals([f"tau.{n}" for n in INPUT_NAMES], self.tau, INPUT, INPUT_UNITS,
+                   "applied generalised force {name} (after actuator faults)")
+        self.reals([f"eta.{n}" for n in STATE_NAMES[:3]], self.x[:3], OUTPUT, STATE_UNITS[:3],
+                   "true NED pose {name}")
+        self.reals([f"nu.{n}" for n in STATE_NAMES[3:]], self.x[3:], OUTPUT, STATE_UNITS[3:],
+                   "true body velocity {name}")
+        self.reals([f"y.{n}" for n in STATE_NAMES], self.y, OUTPUT, STATE_UNITS,
+                   "measured state {name} (true state plus noise)")
+        self.reals(["d_c.x", "d_c.y"], self.d_c, OUTPUT, "N",
+                   "NED current drift force component {name} acting over the next step")
+
+    def _vehicle(self) -> VehicleParams:
+        try:
+            base = load_vehicle(self.model_path(self.model))
+        except ConfigError as exc:
+            raise ConfigError(f"parameter 'model' = {self.model!r}: {exc}") from exc
+        if not self.inline_model:
+            return base
+        M = np.zeros((3, 3))
+        for value, (i, j) in zip(self.M, _M_ENTRIES):
+            M[i, j] = M[j, i] = value
+            if i == j and not value > 0:
+                raise ConfigError(f"parameter 'vehicle.M[{i + 1},{j + 1}]' = {value}: "
+                                  "a mass or inertia must be positive")
+        try:
+            return base.replace(name="inline", M=M, D_lin=self.D.reshape(3, 3),
+                                D_quad=self.D_quad.copy())
+        except ConfigError as exc:
+            raise ConfigError(f"inline vehicle parameters 'vehicle.M[i,j]', 'vehicle.D[i,j]', "
+                              f"'vehicle.D_quad[i]': {exc}") from exc
+
+    def configure(self):
+        check_choice(self.integrator, "integrator", INTEGRATORS)
+        drift_sigma, drift_bound, max_step, rtol, atol = self.noise
+        cfg = PlantConfig(x0=self.x0.copy(), meas_std=self.meas_std.copy(),
+                          meas_noise=self.meas_noise, drift_sigma=drift_sigma,
+                          drift_bound=drift_bound, drift0=self.drift0.copy(),
+                          current=self.current.copy(), process_std=self.process_std.copy(),
+                          seed=self.seed, integrator=self.integrator, max_step=max_step,
+                          rtol=rtol, atol=atol)
+        self.plant = Plant(self._vehicle(), cfg)
+        self._publish()
+
+    def _publish(self):
+        self.x[:] = self.plant.x
+        self.y[:] = self.plant.y
+        self.d_c[:] = self.plant.d_c
+
+    def step(self, t, h):
+        self.plant.step(self.tau, h)
+        self._publish()

@@ -1,0 +1,87 @@
+"""The ``auvftc`` command line: build, validate, catalogue, run (and later bench).
+
+Exit status: 0 success, 1 a check failed (e.g. validation problems), 2 bad usage or
+invalid configuration (the message says what to change).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import AuvftcError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _cmd_build(args) -> int:
+    from .build import build_all
+    for path in build_all(Path(args.out), args.names or None):
+        print(f"built {path}")
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    from .build import main_validate
+    return main_validate(Path(args.dir))
+
+
+def _cmd_catalogue(args) -> int:
+    from . import catalogue
+    from .build import ensure_built, BUILD_DIR
+    ensure_built()
+    text = catalogue.catalogue(BUILD_DIR)
+    if args.write:
+        catalogue.write_into(ROOT / "README.md", text)
+        print("README.md catalogue updated")
+    else:
+        print(text)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from .demo import run_demo
+    from .results import fresh_output_dir
+    out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "demo")
+    run_demo(out, force=args.force)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .build import BUILD_DIR
+    parser = argparse.ArgumentParser(
+        prog="auvftc", description="Fault-tolerant MPC of an AUV as FMI 2.0 co-simulation units")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("build", help="build every FMU in fmus/ into fmus/build/")
+    p.add_argument("names", nargs="*", help="only these units (default: all)")
+    p.add_argument("--out", default=str(BUILD_DIR), help="destination folder")
+    p.set_defaults(func=_cmd_build)
+    p = sub.add_parser("validate", help="run fmpy's validation on every built FMU")
+    p.add_argument("--dir", default=str(BUILD_DIR), help="folder of the built FMUs")
+    p.set_defaults(func=_cmd_validate)
+    p = sub.add_parser("catalogue", help="print (or --write into README.md) the FMU catalogue")
+    p.add_argument("--write", action="store_true", help="update README.md in place")
+    p.set_defaults(func=_cmd_catalogue)
+    p = sub.add_parser("run", help="run the main job (default: open-loop FMU demo)")
+    p.add_argument("scenario", nargs="?", default=None, help="scenario file (TOML)")
+    p.add_argument("--out", default=None,
+                   help="results folder (default: results/<scenario>, or the first free "
+                        "results/<scenario>-N: never overwritten)")
+    p.add_argument("--force", action="store_true", help="replace an existing results folder")
+    p.set_defaults(func=_cmd_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except AuvftcError as exc:
+        print(f"auvftc {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

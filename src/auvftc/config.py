@@ -1,0 +1,97 @@
+"""Strict readers for TOML tables: every key checked, every message names the key.
+
+Used by the vehicle model files (``models/``), the observer/controller settings and the
+scenario files (``scenarios/``). Nothing read here is ever evaluated as code.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from .errors import ConfigError, ModelFileError
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file into a dict.
+
+    Raises ModelFileError if the file does not exist and ConfigError if it is not TOML.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"file not found: '{path}' (give an existing TOML file)")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"'{path}' is not valid TOML: {exc}") from exc
+
+
+def check_keys(table: Mapping[str, Any], allowed: Iterable[str], where: str,
+               required: Iterable[str] = ()) -> None:
+    """Reject unknown and missing keys with a message that lists the allowed ones."""
+    allowed = list(allowed)
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(
+                f"{where}: unknown key '{key}'; allowed keys: {', '.join(sorted(allowed))}")
+    for key in required:
+        if key not in table:
+            raise ConfigError(f"{where}: missing required key '{key}'")
+
+
+def as_float(value: Any, key: str, *, lo: float = -math.inf, hi: float = math.inf,
+             lo_open: bool = False, hi_open: bool = False, allow_inf: bool = False) -> float:
+    """A finite float inside [lo, hi] (open ends on request); ints are accepted."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"'{key}' must be a number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if math.isnan(v) or (math.isinf(v) and not allow_inf):
+        raise ConfigError(f"'{key}' must be finite, got {v}")
+    if v < lo or v > hi or (lo_open and v == lo) or (hi_open and v == hi):
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        raise ConfigError(f"'{key}' must be in {lb}{lo}, {hi}{rb}, got {v}")
+    return v
+
+
+def as_int(value: Any, key: str, *, lo: int | None = None, hi: int | None = None) -> int:
+    """An integer inside [lo, hi]."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"'{key}' must be an integer, got {type(value).__name__} {value!r}")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(f"'{key}' must be in [{lo}, {hi}], got {value}")
+    return value
+
+
+def as_choice(value: Any, key: str, choices: Iterable[str]) -> str:
+    """One of a fixed set of strings."""
+    choices = list(choices)
+    if not isinstance(value, str) or value not in choices:
+        raise ConfigError(f"'{key}' must be one of {', '.join(choices)}; got {value!r}")
+    return value
+
+
+def as_array(value: Any, key: str, shape: tuple[int, ...], *, allow_inf: bool = False) -> np.ndarray:
+    """A float array of a fixed shape (read-only), from nested lists or an array."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"'{key}' must be a numeric array of shape {shape}: {exc}") from exc
+    if arr.shape != shape:
+        raise ConfigError(f"'{key}' must have shape {shape}, got {arr.shape}")
+    if np.isnan(arr).any() or (not allow_inf and np.isinf(arr).any()):
+        raise ConfigError(f"'{key}' must be finite, got {arr.tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+def frozen(arr: np.ndarray) -> np.ndarray:
+    """A read-only float copy, for arrays held by frozen dataclasses."""
+    out = np.array(arr, dtype=float)
+    out.setflags(write=False)
+    return out

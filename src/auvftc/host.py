@@ -1,0 +1,165 @@
+"""A thin host for one FMU instance over fmpy's FMI 2.0 API (used by tests and the master).
+
+Wraps :class:`fmpy.fmi2.FMU2Slave`: variables by name, a logger that keeps every message
+the FMU sends (status, category, text), and FMI statuses returned instead of raised, so
+a caller can tell fmi2OK from fmi2Discard or fmi2Error.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from ctypes import byref
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Mapping
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+try:  # fmpy >= 0.3.x exposes calloc/free at the package level
+    from fmpy import calloc, free
+except ImportError:  # pragma: no cover
+    from fmpy.fmi1 import calloc, free
+
+OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
+STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+@dataclass(frozen=True)
+class LogRecord:
+    """One message from the FMU: FMI status, category and text."""
+
+    status: int
+    category: str
+    message: str
+
+
+class FMUInstance:
+    """One instance of an FMU: ``set``/``get`` by name, ``do_step`` returns the status."""
+
+    def __init__(self, fmu: str | Path, instance_name: str = "instance",
+                 unzip_dir: str | Path | None = None, logging_on: bool = True) -> None:
+        self.path = Path(fmu)
+        self.model_description = read_model_description(str(self.path))
+        self._own_dir = unzip_dir is None
+        self.unzip_dir = str(unzip_dir) if unzip_dir else extract(
+            str(self.path), tempfile.mkdtemp(prefix=f"auvftc_{self.path.stem}_"))
+        self.variables = {v.name: v for v in self.model_description.modelVariables}
+        self.log: list[LogRecord] = []
+        self._callbacks = self._make_callbacks()
+        md = self.model_description
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=md.coSimulation.modelIdentifier,
+                               instanceName=instance_name)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        self.time = 0.0
+
+    def _make_callbacks(self):
+        def logger(_env, _name, status, category, message):
+            self.log.append(LogRecord(int(status), (category or b"").decode(errors="replace"),
+                                      (message or b"").decode(errors="replace")))
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(callbacks))
+        except Exception:  # pragma: no cover - optional fmpy feature
+            pass
+        return callbacks
+
+    # ---- life cycle --------------------------------------------------------------
+    def initialize(self, parameters: Mapping[str, object] | None = None,
+                   start_time: float = 0.0) -> int:
+        """setupExperiment, parameters, enter/exit initialisation; returns the status."""
+        self.slave.setupExperiment(startTime=start_time)
+        self.slave.enterInitializationMode()
+        status = self.set(parameters or {})
+        self.slave.exitInitializationMode()
+        self.time = start_time
+        return status
+
+    def do_step(self, h: float, t: float | None = None) -> int:
+        """fmi2DoStep from t (default: the current time) over h; returns the status."""
+        t = self.time if t is None else t
+        try:
+            self.slave.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        except FMICallException as exc:
+            return exc.status
+        self.time = t + h
+        return OK
+
+    def reset(self) -> int:
+        try:
+            self.slave.reset()
+        except FMICallException as exc:
+            return exc.status
+        self.time = 0.0
+        return OK
+
+    def terminate(self) -> None:
+        try:
+            self.slave.terminate()
+        finally:
+            self.slave.freeInstance()
+            if self._own_dir:
+                shutil.rmtree(self.unzip_dir, ignore_errors=True)
+
+    # ---- variables ---------------------------------------------------------------
+    def vr(self, name: str) -> int:
+        try:
+            return self.variables[name].valueReference
+        except KeyError:
+            raise KeyError(f"{self.path.name} has no variable '{name}'") from None
+
+    def set(self, values: Mapping[str, object]) -> int:
+        """Set variables by name (type from the model description); returns the status."""
+        worst = OK
+        for name, value in values.items():
+            var = self.variables.get(name)
+            if var is None:
+                raise KeyError(f"{self.path.name} has no variable '{name}'")
+            try:
+                if var.type == "Real":
+                    self.slave.setReal([var.valueReference], [float(value)])
+                elif var.type == "Integer":
+                    self.slave.setInteger([var.valueReference], [int(value)])
+                elif var.type == "Boolean":
+                    self.slave.setBoolean([var.valueReference], [bool(value)])
+                else:
+                    self.slave.setString([var.valueReference], [str(value)])
+            except FMICallException as exc:
+                worst = max(worst, exc.status)
+        return worst
+
+    def get(self, names: Iterable[str]) -> list:
+        """Values of the named variables, in order."""
+        out = []
+        for name in names:
+            var = self.variables[name]
+            ref = [var.valueReference]
+            if var.type == "Real":
+                out.append(self.slave.getReal(ref)[0])
+            elif var.type == "Integer":
+                out.append(self.slave.getInteger(ref)[0])
+            elif var.type == "Boolean":
+                out.append(self.slave.getBoolean(ref)[0])
+            else:
+                out.append(self.slave.getString(ref)[0].decode())
+        return out
+
+    def get_reals(self, refs: list[int]) -> list[float]:
+        """Fast path: getReal by value references."""
+        return self.slave.getReal(refs)
+
+    def set_reals(self, refs: list[int], values: list[float]) -> None:
+        """Fast path: setReal by value references."""
+        self.slave.setReal(refs, values)
+
+    def messages(self, min_status: int = ERROR) -> list[str]:
+        """Texts of the logged messages with at least the given status."""
+        return [r.message for r in self.log if r.status >= min_status]

@@ -1,0 +1,155 @@
+"""The simulated AUV (SPEC §1): true state, disturbances, measurement.
+
+A small class with a step API. The true state is integrated with the input held over
+each communication step (zero-order hold), by fixed-step RK4 with steps of at most
+``max_step`` (default) or by scipy's adaptive ``solve_ivp`` (``integrator = "solve_ivp"``).
+The drift force and the process force are held over a step too and advanced after it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from . import disturbances as dist
+from .config import as_array, as_choice, as_float, as_int, check_keys, frozen
+from .dynamics import NX, f_current, integrate
+from .errors import ConfigError, InputError, NumericalError
+from .vehicle import VehicleParams
+
+#: SPEC §7 initial state [0, 0, pi/15, 0, 0, 0].
+X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
+INTEGRATORS = ("rk4", "solve_ivp")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Plant settings (all SI units).
+
+    x0 (6,) initial state; meas_std (6,) measurement noise std (SPEC §1 Rn);
+    meas_noise on/off; drift_sigma [N/sqrt(s)] and drift_bound [N] of the random-walk
+    drift force, drift0 (2,) its initial NED value [N]; current (2,) constant NED current
+    velocity [m/s]; process_std (3,) body-frame process force std [N, N, N·m] (held per
+    step); seed; integrator "rk4" | "solve_ivp"; max_step [s] of RK4; rtol/atol of
+    solve_ivp.
+    """
+
+    x0: np.ndarray = field(default_factory=lambda: frozen(X0_THESIS))
+    meas_std: np.ndarray = field(default_factory=lambda: frozen(dist.MEAS_STD_THESIS))
+    meas_noise: bool = True
+    drift_sigma: float = 0.0
+    drift_bound: float = 50.0
+    drift0: np.ndarray = field(default_factory=lambda: frozen((0.0, 0.0)))
+    current: np.ndarray = field(default_factory=lambda: frozen((0.0, 0.0)))
+    process_std: np.ndarray = field(default_factory=lambda: frozen((0.0, 0.0, 0.0)))
+    seed: int = 0
+    integrator: str = "rk4"
+    max_step: float = 0.01
+    rtol: float = 1e-10
+    atol: float = 1e-12
+
+    def __post_init__(self) -> None:
+        for name, shape in (("x0", (6,)), ("meas_std", (6,)), ("drift0", (2,)),
+                            ("current", (2,)), ("process_std", (3,))):
+            object.__setattr__(self, name, as_array(getattr(self, name), name, shape))
+        if (self.meas_std < 0).any() or (self.process_std < 0).any():
+            raise ConfigError("'meas_std' and 'process_std' must be non-negative")
+        as_float(self.drift_sigma, "drift_sigma", lo=0.0)
+        as_float(self.drift_bound, "drift_bound", lo=0.0)
+        if math.hypot(*self.drift0) > self.drift_bound:
+            raise ConfigError(f"'drift0' {self.drift0.tolist()} exceeds 'drift_bound' "
+                              f"{self.drift_bound}")
+        as_int(self.seed, "seed", lo=0)
+        as_choice(self.integrator, "integrator", INTEGRATORS)
+        as_float(self.max_step, "max_step", lo=0.0, lo_open=True)
+        as_float(self.rtol, "rtol", lo=0.0, lo_open=True)
+        as_float(self.atol, "atol", lo=0.0, lo_open=True)
+        if not isinstance(self.meas_noise, bool):
+            raise ConfigError(f"'meas_noise' must be true or false, got {self.meas_noise!r}")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "plant") -> "PlantConfig":
+        """From a TOML table with the field names as keys (unknown keys rejected)."""
+        check_keys(data, cls.__dataclass_fields__, where)
+        try:
+            return cls(**dict(data))
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from exc
+
+
+class Plant:
+    """The AUV: ``reset()``, then ``step(tau, h)`` per communication step.
+
+    Attributes after each call: ``t`` [s], ``x`` (6,) true state, ``y`` (6,) measurement
+    of x at t, ``d_c`` (3,) NED drift force acting over the next step, ``w`` (3,) process
+    force acting over the next step.
+    """
+
+    def __init__(self, params: VehicleParams, config: PlantConfig | None = None) -> None:
+        self.params = params
+        self.config = config or PlantConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to t = 0, x = x0, with the random streams restarted from the seed."""
+        cfg = self.config
+        self._rng = dist.streams(cfg.seed)
+        self.t = 0.0
+        self.x = np.array(cfg.x0, dtype=float)
+        self.d_c = np.array([cfg.drift0[0], cfg.drift0[1], 0.0])
+        self.w = dist.process_force(cfg.process_std, self._rng["process"])
+        self.y = self._measure()
+
+    def _measure(self) -> np.ndarray:
+        noise_std = self.config.meas_std if self.config.meas_noise else np.zeros(NX)
+        return dist.measurement(self.x, noise_std, self._rng["measurement"])
+
+    def step(self, tau: np.ndarray, h: float) -> np.ndarray:
+        """Advance by h [s] with the applied input tau (3,) [N, N, N·m] held; returns y.
+
+        Raises InputError for a non-finite tau or h <= 0, NumericalError if the state
+        became non-finite (the plant then keeps its previous state).
+        """
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (3,) or not np.isfinite(tau).all():
+            raise InputError(f"'tau' must be 3 finite values, got {tau.tolist()}")
+        if not (h > 0 and math.isfinite(h)):
+            raise InputError(f"step size must be positive and finite, got {h}")
+        x_new = self._integrate(tau, h)
+        if not np.isfinite(x_new).all():
+            raise NumericalError(
+                f"plant state became non-finite at t = {self.t + h} s (tau = {tau.tolist()})")
+        cfg = self.config
+        self.x = x_new
+        self.t += h
+        self.d_c = dist.drift_step(self.d_c, cfg.drift_sigma, cfg.drift_bound, h,
+                                   self._rng["drift"])
+        self.w = dist.process_force(cfg.process_std, self._rng["process"])
+        self.y = self._measure()
+        return self.y
+
+    def _integrate(self, tau: np.ndarray, h: float) -> np.ndarray:
+        cfg = self.config
+        current = cfg.current if cfg.current.any() else None
+        if cfg.integrator == "solve_ivp":
+            sol = solve_ivp(lambda _t, x: f_current(self.params, x, tau, None, self.d_c,
+                                                    self.w, current),
+                            (0.0, h), self.x, method="DOP853", rtol=cfg.rtol, atol=cfg.atol)
+            return sol.y[:, -1]
+        substeps = max(1, math.ceil(h / cfg.max_step - 1e-9))
+        if current is None:
+            return integrate(self.params, self.x, tau, h, d_c=self.d_c, w=self.w,
+                             substeps=substeps)
+        x = self.x.copy()
+        hs = h / substeps
+        for _ in range(substeps):
+            k1 = f_current(self.params, x, tau, None, self.d_c, self.w, current)
+            k2 = f_current(self.params, x + 0.5 * hs * k1, tau, None, self.d_c, self.w, current)
+            k3 = f_current(self.params, x + 0.5 * hs * k2, tau, None, self.d_c, self.w, current)
+            k4 = f_current(self.params, x + hs * k3, tau, None, self.d_c, self.w, current)
+            x = x + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x

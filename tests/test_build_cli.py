@@ -1,0 +1,89 @@
+"""auvftc build / validate / catalogue / run through the command line."""
+
+import csv
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from auvftc import catalogue
+from auvftc.build import ROOT, validate_all
+from auvftc.cli import main
+
+
+def test_validate_passes_on_every_fmu(fmu_dir, capsys):
+    results = validate_all(fmu_dir)
+    assert results and all(problems == [] for problems in results.values()), results
+    assert main(["validate", "--dir", str(fmu_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "AUVPlant" in out and "ActuatorFaults" in out
+
+
+def test_validate_fails_on_a_missing_or_broken_fmu(tmp_path, fmu_dir, capsys):
+    assert main(["validate", "--dir", str(tmp_path)]) == 1   # nothing built there
+    assert "not built" in capsys.readouterr().out
+    broken = tmp_path / "AUVPlant.fmu"
+    broken.write_bytes(b"not a zip")
+    assert validate_all(tmp_path)["AUVPlant"]
+
+
+def test_readme_catalogue_matches_built_model_descriptions(fmu_dir):
+    readme = (ROOT / "README.md").read_text()
+    assert catalogue.embedded(readme) == catalogue.catalogue(fmu_dir).strip("\n") + "\n", (
+        "README catalogue is stale: run 'auvftc catalogue --write'")
+
+
+def test_fmu_is_self_contained(fmu_dir, tmp_path):
+    """The FMU runs in a process where auvftc is importable only from its resources."""
+    script = textwrap.dedent(f"""
+        import sys, importlib.abc
+        class Block(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path, target=None):
+                if name == 'auvftc' and not any('{tmp_path}' in p for p in sys.path):
+                    raise ImportError('auvftc must come from the FMU resources')
+                return None
+        sys.path = [p for p in sys.path if not p.startswith('{ROOT}')]
+        sys.meta_path = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]
+        sys.meta_path.insert(0, Block())
+        import fmpy
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        fmu = '{fmu_dir / "AUVPlant.fmu"}'
+        d = extract(fmu, '{tmp_path / "x"}')
+        md = read_model_description(fmu)
+        s = FMU2Slave(guid=md.guid, unzipDirectory=d,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName='p')
+        s.instantiate(); s.setupExperiment(startTime=0)
+        s.enterInitializationMode(); s.exitInitializationMode()
+        vr = {{v.name: v.valueReference for v in md.modelVariables}}
+        s.setReal([vr['tau.X']], [100.0]); s.doStep(0.0, 0.2)
+        import auvftc
+        print(auvftc.__file__)
+        print(s.getReal([vr['nu.u']])[0])
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    origin, speed = proc.stdout.split()
+    assert str(tmp_path / "x" / "resources") in origin
+    assert float(speed) > 0
+
+
+def test_run_demo_writes_and_never_overwrites(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["run", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "demo.csv").open()))
+    assert len(rows) == 101 and float(rows[-1]["t"]) == pytest.approx(20.0)
+    stamp = (out / "demo.csv").stat().st_mtime_ns
+    assert main(["run", "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert (out / "demo.csv").stat().st_mtime_ns == stamp
+    assert main(["run", "--out", str(out), "--force"]) == 0
+
+
+def test_build_unknown_unit_is_a_usage_error(capsys):
+    assert main(["build", "NoSuchUnit", "--out", "/tmp/never"]) == 2
+    assert "NoSuchUnit" in capsys.readouterr().err
+    assert not Path("/tmp/never/NoSuchUnit.fmu").exists()
