@@ -1,0 +1,33 @@
+"""Controllers with a common step interface (SPEC §4, §6, §7).
+
+- :class:`MPCNPL` -- MPC with nonlinear prediction and linearisation, QP solved by the
+  recurrent neural network ("MPC-RNN") or OSQP (``qp_backend``);
+- :class:`NMPC` -- Levenberg–Marquardt nonlinear MPC (FT-NMPC with gamma_hat);
+- :class:`LinearMPC` -- linear MPC with a one-time linearisation (baseline with the KF).
+
+All are constructed as ``Controller(params, settings)`` and stepped with
+``step(x_hat, gamma_hat, t) -> ControllerOutput``; see :mod:`.base` and
+``docs/controllers.md``.
+"""
+
+from .base import Controller, ControllerOutput
+from .lmpc import LinearMPC
+from .mpc import MPCNPL, MPCProblem, impulse_response_G, step_response_G
+from .nmpc import NMPC, LMResult
+from .reference import (CH4_COSINE, E31_SETPOINT, Cosine, Reference, Setpoint, Waypoints,
+                        reference_from_dict)
+from .settings import PRESETS, LMPCSettings, MPCSettings, NMPCSettings
+
+#: controller kind -> (class, settings class); used by the FMUs and scenario files
+CONTROLLERS = {
+    "mpc": (MPCNPL, MPCSettings),
+    "nmpc": (NMPC, NMPCSettings),
+    "lmpc": (LinearMPC, LMPCSettings),
+}
+
+__all__ = [
+    "Controller", "ControllerOutput", "MPCNPL", "MPCProblem", "NMPC", "LMResult",
+    "LinearMPC", "MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS",
+    "Setpoint", "Cosine", "Waypoints", "Reference", "reference_from_dict",
+    "E31_SETPOINT", "CH4_COSINE", "step_response_G", "impulse_response_G", "CONTROLLERS",
+]

@@ -1,0 +1,184 @@
+"""The common controller interface (a contract: the controller FMUs wrap it).
+
+Every controller is constructed as ``Controller(params: VehicleParams, settings)`` and
+used as::
+
+    ctrl.reset(u0=None)                      # u(-1) = u0 (default settings.u0)
+    out = ctrl.step(x_hat, gamma_hat, t)     # x_hat (6,), gamma_hat (3,), t = t_k [s]
+    out.tau_cmd                              # (3,) command u(k) [N, N, N·m]
+
+The controller keeps the last applied input u(k-1) and its warm start internally.
+``t`` is the time of sample k; the reference preview is ``r(t + Ts) ... r(t + N Ts)``.
+
+Failure handling (SPEC §1, §10): a non-finite or wrongly shaped ``x_hat``/``gamma_hat``/
+``t`` raises :class:`~auvftc.errors.InputError` (state unchanged). A failed or
+unconverged optimisation, or a non-finite prediction/linearisation (e.g. overflow of a
+held-input prediction), never raises: the controller applies the last input saturated to
+the limits, sets ``fallback=True`` and says why in ``status``
+(``"fallback:<reason>"``). No output is ever NaN.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..config import frozen
+from ..errors import ConfigError, InputError, NumericalError, SolverError
+from ..vehicle import VehicleParams
+
+__all__ = ["ControllerOutput", "Controller", "check_vector"]
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerOutput:
+    """Result of one controller step.
+
+    Attributes:
+        tau_cmd: (3,) applied command u(k) [N, N, N·m], within the input limits, finite.
+        solve_time: wall time of the whole step (prediction, linearisation, optimisation)
+            [s], measured inside the component.
+        iterations: optimiser iterations (QP solver or LM; 0 for the closed-form LMPC).
+        status: "solved", "max_iter" (NMPC with accept_unconverged), or
+            "fallback:<reason>".
+        violation: max constraint violation of the applied plan (the optimal increment
+            sequence with its first move replaced by the applied one) over the
+            controller's constraints (input limits over the control horizon, increment
+            limits, output limits if enabled) [N, N·m, rad, rad/s; unscaled]. The applied
+            tau_cmd itself always satisfies the input (and increment) limits exactly.
+        fallback: True if the last input was held because the optimisation failed.
+    """
+
+    tau_cmd: np.ndarray
+    solve_time: float
+    iterations: int
+    status: str
+    violation: float
+    fallback: bool
+
+
+def check_vector(value: Any, n: int, name: str) -> np.ndarray:
+    """A finite float (n,) copy, or InputError naming the input."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"'{name}' must be a numeric vector of length {n}: {exc}") from exc
+    if arr.shape != (n,):
+        raise InputError(f"'{name}' must have shape ({n},), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InputError(f"'{name}' must be finite, got {arr.tolist()}")
+    return arr
+
+
+class Controller(ABC):
+    """Base class: input checks, u(k-1) bookkeeping, timing and the fallback path."""
+
+    #: short name used in logs and FMU names
+    kind: str = "controller"
+    settings_type: type = object
+
+    def __init__(self, params: VehicleParams, settings: Any = None) -> None:
+        if not isinstance(params, VehicleParams):
+            raise ConfigError(f"{self.kind}: 'params' must be VehicleParams, "
+                              f"got {type(params).__name__}")
+        if settings is None:
+            settings = self.settings_type()
+        if not isinstance(settings, self.settings_type):
+            raise ConfigError(f"{self.kind}: 'settings' must be {self.settings_type.__name__}, "
+                              f"got {type(settings).__name__}")
+        self.params = params
+        self.settings = settings
+        self.u_min = np.array(params.tau_min, dtype=float)
+        self.u_max = np.array(params.tau_max, dtype=float)
+        self._check_u0(settings.u0, f"{settings._name}.u0", ConfigError)
+        self.reference = settings.reference
+        self._u_prev = np.array(settings.u0, dtype=float)
+        #: diagnostics of the last step (dict; contents depend on the controller)
+        self.last_info: dict[str, Any] = {}
+
+    # -- public API ---------------------------------------------------------------
+    @property
+    def u_prev(self) -> np.ndarray:
+        """The last applied input u(k-1) (copy) [N, N, N·m]."""
+        return self._u_prev.copy()
+
+    def reset(self, u0: Any = None) -> None:
+        """Forget the warm start and history; u(k-1) = u0 (default settings.u0)."""
+        if u0 is None:
+            u0 = self.settings.u0
+        u0 = check_vector(u0, 3, "u0")
+        self._check_u0(u0, "u0", InputError)
+        self._u_prev = u0
+        self.last_info = {}
+        self._reset()
+
+    def step(self, x_hat: Any, gamma_hat: Any, t: float) -> ControllerOutput:
+        """One sample: the command u(k) from the estimate at time t = t_k [s]."""
+        x = check_vector(x_hat, 6, "x_hat")
+        g = check_vector(gamma_hat, 3, "gamma_hat")
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) \
+                or not math.isfinite(float(t)):
+            raise InputError(f"'t' must be a finite number, got {t!r}")
+        t = float(t)
+        t0 = time.perf_counter()
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                u, iters, status, viol = self._step(x, g, t)
+            if not np.isfinite(u).all():
+                raise NumericalError("non-finite command")
+            fallback = False
+        except (NumericalError, SolverError, np.linalg.LinAlgError) as exc:
+            reason = getattr(exc, "reason", None) or _reason(exc)
+            iters = int(getattr(exc, "iterations", 0))
+            u = np.clip(self._u_prev, self.u_min, self.u_max)
+            status, viol, fallback = f"fallback:{reason}", 0.0, True
+            self.last_info["error"] = str(exc)
+            self._on_fallback()
+        self._u_prev = np.array(u, dtype=float)
+        return ControllerOutput(tau_cmd=frozen(u), solve_time=time.perf_counter() - t0,
+                                iterations=int(iters), status=status,
+                                violation=float(viol), fallback=fallback)
+
+    # -- to implement --------------------------------------------------------------
+    @abstractmethod
+    def _step(self, x: np.ndarray, g: np.ndarray, t: float) -> tuple[np.ndarray, int, str, float]:
+        """Return (u(k), iterations, status, violation); raise NumericalError/SolverError
+        (optionally with attributes ``reason`` and ``iterations``) to fall back."""
+
+    def _reset(self) -> None:
+        """Controller-specific reset (warm starts, DMC memory)."""
+
+    def _on_fallback(self) -> None:
+        """Called after a fallback (e.g. to drop the warm start)."""
+        self._reset()
+
+    # -- helpers ---------------------------------------------------------------------
+    def _check_u0(self, u0: np.ndarray, key: str, exc: type) -> None:
+        if (u0 < self.u_min).any() or (u0 > self.u_max).any():
+            raise exc(f"'{key}' = {np.asarray(u0).tolist()} is outside the input limits "
+                      f"[{self.u_min.tolist()}, {self.u_max.tolist()}]")
+
+    def saturate(self, u: np.ndarray) -> np.ndarray:
+        """Clip an input to the vehicle's limits."""
+        return np.minimum(np.maximum(u, self.u_min), self.u_max)
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, np.linalg.LinAlgError):
+        return "linear_algebra"
+    if isinstance(exc, NumericalError):
+        return "numerical_error"
+    return "solver_error"
+
+
+def failure(cls: type, reason: str, message: str, iterations: int = 0) -> Exception:
+    """An exception carrying a machine-readable fallback reason."""
+    exc = cls(message)
+    exc.reason = reason  # type: ignore[attr-defined]
+    exc.iterations = iterations  # type: ignore[attr-defined]
+    return exc

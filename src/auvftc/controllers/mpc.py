@@ -1,0 +1,374 @@
+"""MPC with nonlinear prediction and linearisation (MPC-NPL; "MPC-RNN"), SPEC §4.
+
+At each sample k, from ``x_hat(k)``, ``gamma_hat(k)`` and the last applied ``u(k-1)``:
+
+1. free trajectory ``y0`` (N, 6): the discrete model F (``dynamics.simulate_held``) from
+   ``x_hat(k)`` with the input held at ``u(k-1)`` and effectiveness ``gamma_hat``
+   (plus the DMC offset ``d(k) = y(k) - y(k|k-1)`` if enabled, eq. 2.38-2.39);
+2. linearisation at ``(x_hat(k), u(k-1))``: ``A = df/dx``, ``B = df/dtau diag(gamma_hat)``,
+   ZOH -> ``(Ad, Bd)``;
+3. dynamic matrix ``G`` (6N x 3Nu) from the STEP response ``S_j = sum_{l<j} Ad^l Bd``:
+   block (i, w) = ``S_{i-w+1}`` for i >= w (C = I6). The thesis (eq. 3.21, appendix A
+   line 144) uses ``Ad^(i-w) Bd``, the impulse response, which is the response to a unit
+   *pulse* of u, not to a unit *increment*; see docs/controllers.md and the tests;
+4. ``H = 2 (G' Qbar G + Rbar)``, ``f = -2 G' Qbar (r_bar - y0)``;
+5. constraints ``u_min <= u(k-1) + Itil du <= u_max``, ``du_min <= du <= du_max``,
+   optional ``y_min <= y0 + G du <= y_max`` on psi and r (|psi| <= psi_max,
+   |r| <= r_max); rows infinite on both sides are dropped;
+6. QP (``auvftc.qp``, backend "rnn" or "osqp"), warm-started from the previous solution;
+   apply ``u(k) = sat(u(k-1) + du(k|k))``.
+
+Heading: the psi components of ``r_bar`` are unwrapped along the preview and shifted by
+one multiple of 2 pi so that the heading error at the current estimate is in
+[-pi, pi]; the same shifted reference is compared with every predicted psi, so the
+controller never turns the long way round (``wrap_heading``, default on).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import dynamics
+from ..errors import ConfigError, NumericalError, SolverError
+from ..vehicle import VehicleParams
+from .base import Controller, failure
+from .settings import MPCSettings
+
+__all__ = ["MPCNPL", "MPCProblem", "step_response_G", "zoh_small", "impulse_response_G",
+           "sqrt_psd", "align_heading"]
+
+
+def sqrt_psd(Q: np.ndarray) -> np.ndarray:
+    """Symmetric square root of a positive semidefinite matrix."""
+    w, V = np.linalg.eigh(Q)
+    return (V * np.sqrt(np.maximum(w, 0.0))) @ V.T
+
+
+def zoh_small(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """ZOH discretisation (Ad, Bd) by a scaled Taylor series of the augmented exponential.
+
+    Same result as :func:`auvftc.dynamics.zoh` (to rounding, ~1e-15 relative) but with
+    matrix products only: ``scipy.linalg.expm`` calls LAPACK, whose multi-threaded
+    OpenBLAS build took milliseconds per call on a loaded 2-core machine. The matrix
+    ``M = [[A, B], [0, 0]] Ts`` is scaled by 2^-s so that ``|M|_1 <= 1/4``, the degree-12
+    Taylor polynomial is evaluated by Horner's rule (remainder < 3e-18 relative) and
+    squared s times.
+    """
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A * Ts
+    M[:n, n:] = B * Ts
+    nrm = float(np.abs(M).sum(axis=0).max())
+    if not math.isfinite(nrm):
+        raise failure(NumericalError, "linearization_nonfinite", "linearised model is not finite")
+    sq = max(0, int(math.ceil(math.log2(nrm / 0.25)))) if nrm > 0.25 else 0
+    if sq:
+        M *= 0.5 ** sq
+    eye = np.eye(n + m)
+    E = eye + M / 12.0
+    for k in range(11, 0, -1):
+        E = eye + (M @ E) / k
+    for _ in range(sq):
+        E = E @ E
+    return E[:n, :n], E[:n, n:]
+
+
+def step_response_G(Ad: np.ndarray, Bd: np.ndarray, N: int, Nu: int,
+                    out: np.ndarray | None = None) -> np.ndarray:
+    """Dynamic matrix (n N x m Nu) of step-response blocks S_{i-w+1}, S_j = sum_{l<j} Ad^l Bd.
+
+    Powers of Ad by repeated multiplication; the block-Toeplitz structure is filled by
+    Nu column-block slice copies. ``out`` (zeros above the block diagonal) is reused.
+    """
+    n, m = Bd.shape
+    S = np.empty((N * n, m))
+    P = Bd
+    acc = Bd.copy()
+    S[:n] = acc
+    for j in range(1, N):
+        P = Ad @ P
+        acc += P
+        S[j * n:(j + 1) * n] = acc
+    G = np.zeros((N * n, Nu * m)) if out is None else out
+    for w in range(Nu):
+        G[w * n:, w * m:(w + 1) * m] = S[:(N - w) * n]
+    return G
+
+
+def impulse_response_G(Ad: np.ndarray, Bd: np.ndarray, N: int, Nu: int) -> np.ndarray:
+    """The thesis's dynamic matrix (eq. 3.21, appendix A line 144): blocks Ad^(i-w) Bd.
+
+    Kept for comparison only (it is wrong with input increments as decision variables).
+    """
+    n, m = Bd.shape
+    S = np.empty((N * n, m))
+    P = Bd
+    S[:n] = P
+    for j in range(1, N):
+        P = Ad @ P
+        S[j * n:(j + 1) * n] = P
+    G = np.zeros((N * n, Nu * m))
+    for w in range(Nu):
+        G[w * n:, w * m:(w + 1) * m] = S[:(N - w) * n]
+    return G
+
+
+def align_heading(r_bar: np.ndarray, psi_now: float) -> None:
+    """In place: unwrap r_bar[:, 2] along the preview, then shift it by a multiple of
+    2 pi so that r_bar[0, 2] - psi_now is in [-pi, pi]."""
+    col = r_bar[:, 2]
+    if col.shape[0] > 1 and float(np.max(np.abs(np.diff(col)))) > math.pi:
+        col[:] = np.unwrap(col)
+    col += 2.0 * math.pi * round((psi_now - col[0]) / (2.0 * math.pi))
+
+
+def free_trajectory(p: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float, N: int,
+                    gamma: np.ndarray, substeps: int) -> np.ndarray:
+    """y0 (N, 6) from F with u held; NumericalError if the prediction is not finite."""
+    try:
+        y0 = dynamics.simulate_held(p, x, u, Ts, N, gamma, substeps=substeps)
+    except (ValueError, OverflowError, ArithmeticError) as exc:
+        raise failure(NumericalError, "prediction_nonfinite",
+                      f"held-input prediction overflowed: {exc}") from exc
+    if not np.isfinite(y0).all():
+        raise failure(NumericalError, "prediction_nonfinite",
+                      "held-input prediction over the horizon is not finite")
+    return y0
+
+
+class MPCProblem:
+    """The QP data of one sample (all arrays; see the module docstring for the symbols).
+
+    y0 (N, 6) free response (incl. DMC offset), r_bar (N, 6) heading-aligned reference,
+    G (6N, 3Nu), Ad (6, 6), Bd (6, 3), H (3Nu, 3Nu), f (3Nu,), E (rows, 3Nu),
+    lower/upper (rows,), and the row counts of the input, increment and output blocks.
+    """
+
+    __slots__ = ("y0", "r_bar", "G", "Ad", "Bd", "H", "f", "E", "lower", "upper",
+                 "n_input", "n_du", "n_y")
+
+    def closed_form(self) -> np.ndarray:
+        """The unconstrained minimiser -H^-1 f = (G'QG+R)^-1 G'Q (r_bar - y0)."""
+        return np.linalg.solve(self.H, -self.f)
+
+    def violation(self, du: np.ndarray) -> float:
+        """max(0, lower - E du, E du - upper) over all rows."""
+        if self.E.shape[0] == 0:
+            return 0.0
+        Ex = self.E @ du
+        return float(max(0.0, np.max(self.lower - Ex), np.max(Ex - self.upper)))
+
+
+def _qp_module():
+    from .. import qp  # the QP layer (SPEC §5)
+    return qp
+
+
+def make_qp_solver(backend: str, settings: Any):
+    """A reusable solver object of the QP layer (caches factorisations / OSQP workspace).
+
+    Unknown or invalid solver settings raise ConfigError (from the QP layer).
+    """
+    return _qp_module().make_solver(backend, **dict(settings))
+
+
+class MPCNPL(Controller):
+    """MPC-NPL / MPC-RNN (SPEC §4): ``MPCNPL(params, MPCSettings(...))``.
+
+    With ``gamma_hat`` from the dual EKF this is the active fault-tolerant MPC-RNN of
+    Chapter 4 (gamma_hat enters F and B). See :class:`~.base.Controller` for the API.
+    """
+
+    kind = "mpc"
+    settings_type = MPCSettings
+
+    def __init__(self, params: VehicleParams, settings: MPCSettings | None = None) -> None:
+        super().__init__(params, settings)
+        s = self.settings
+        N, Nu = s.N, s.Nu
+        self.N, self.Nu, self.Ts = N, Nu, s.Ts
+        nd = 3 * Nu
+        self._nd = nd
+        Qh = sqrt_psd(s.Q)
+        self._q_diag = bool(np.count_nonzero(Qh - np.diag(np.diag(Qh))) == 0)
+        self._Qh = Qh
+        self._qh_tiled = np.tile(np.diag(Qh), N)            # (6N,) if Q is diagonal
+        self._Rbar2 = 2.0 * np.kron(np.eye(Nu), s.R)         # 2 Rbar
+        self._Itil = np.kron(np.tril(np.ones((Nu, Nu))), np.eye(3))
+        self._u_min_t = np.tile(self.u_min, Nu)
+        self._u_max_t = np.tile(self.u_max, Nu)
+        # increment rows with at least one finite bound
+        dmin, dmax = np.tile(s.du_min, Nu), np.tile(s.du_max, Nu)
+        keep = np.isfinite(dmin) | np.isfinite(dmax)
+        self._du_rows = np.flatnonzero(keep)
+        self._du_lo, self._du_hi = dmin[keep], dmax[keep]
+        # output rows: psi (index 2) and r (index 5) of each predicted sample
+        if s.output_constraints:
+            rows, lo, hi = [], [], []
+            for i in range(N):
+                for j, bound in ((2, params.psi_max), (5, params.r_max)):
+                    rows.append(6 * i + j)
+                    lo.append(-bound)
+                    hi.append(bound)
+            self._y_rows = np.array(rows, dtype=int)
+            self._y_lo, self._y_hi = np.array(lo), np.array(hi)
+        else:
+            self._y_rows = np.zeros(0, dtype=int)
+            self._y_lo = self._y_hi = np.zeros(0)
+        self._n_in, self._n_du, self._n_y = nd, len(self._du_rows), len(self._y_rows)
+        n_rows = self._n_in + self._n_du + self._n_y
+        E = np.zeros((n_rows, nd))
+        E[:nd] = self._Itil
+        E[nd + np.arange(self._n_du), self._du_rows] = 1.0
+        self._E_const = E                       # y rows are filled per step (copy)
+        self._lower = np.empty(n_rows)
+        self._upper = np.empty(n_rows)
+        self._lower[nd:nd + self._n_du] = self._du_lo
+        self._upper[nd:nd + self._n_du] = self._du_hi
+        self._lead = s.Ts * np.arange(1, N + 1)
+        self._G = np.zeros((6 * N, nd))
+        self._solver = make_qp_solver(s.qp_backend, s.qp_settings)
+        self._shift_warm = True
+        self._maps = self._shift_maps()
+        self._qp_mod = _qp_module()
+        self._reset()
+
+    # -- warm start ---------------------------------------------------------------------
+    def _shift_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps (new <- old) of the decision vector and of the constraint rows for
+        the one-sample shift of the plan; -1 marks entries started at zero."""
+        nd, Nu, N = self._nd, self.Nu, self.N
+        xmap = np.full(nd, -1)
+        xmap[:nd - 3] = np.arange(3, nd)
+        # input rows: block j <- block j+1, the last block keeps the old last block
+        # (du = 0 at the end of the shifted plan, so that row keeps its value)
+        in_map = np.concatenate((np.arange(3, nd), np.arange(nd - 3, nd)))
+        # increment rows: row for entry e <- row for entry e+3 (if it exists)
+        pos = {int(e): r for r, e in enumerate(self._du_rows)}
+        du_map = np.array([pos.get(int(e) + 3, -1) for e in self._du_rows], dtype=int)
+        du_map = np.where(du_map >= 0, du_map + nd, -1)
+        # output rows: sample i <- sample i+1, the last sample keeps the old last one
+        per = self._n_y // N if N else 0
+        y_map = np.zeros(0, dtype=int)
+        if per:
+            src = np.minimum(np.arange(N) + 1, N - 1)
+            y_map = (src[:, None] * per + np.arange(per)[None, :]).ravel() + nd + self._n_du
+        return xmap, np.concatenate((in_map, du_map, y_map)).astype(int)
+
+    def _shifted_warm(self, res):
+        """The previous QPResult with x and z shifted by one sample (SPEC §4 step 6)."""
+        xmap, zmap = self._maps
+        x_old, z_old = np.asarray(res.x), np.asarray(res.z)
+        if z_old.shape != zmap.shape:
+            return res
+        x = np.where(xmap >= 0, x_old[np.maximum(xmap, 0)], 0.0)
+        z = np.where(zmap >= 0, z_old[np.maximum(zmap, 0)], 0.0)
+        return self._qp_mod.QPResult(x=x, status=res.status, iterations=0,
+                                     residual=float(res.residual), solve_time=0.0, z=z,
+                                     backend=getattr(res, "backend", ""))
+
+    # -- state ------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self._warm = None            # previous QPResult (the QP layer's warm start)
+        self._plan = np.zeros(self._nd)
+        self._pred_next: np.ndarray | None = None   # y(k+1|k) for the DMC offset
+
+    # -- QP construction -----------------------------------------------------------------
+    def build_problem(self, x: np.ndarray, g: np.ndarray, t: float,
+                      u_prev: np.ndarray | None = None) -> MPCProblem:
+        """The QP of SPEC §4 steps 1-5 at (x_hat, gamma_hat, t) with u(k-1) = u_prev.
+
+        Raises NumericalError (with ``reason``) if the prediction or linearisation is not
+        finite. Does not change the controller's state.
+        """
+        s, p = self.settings, self.params
+        N = self.N
+        u_prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
+        y0 = free_trajectory(p, x, u_prev, s.Ts, N, g, s.model_substeps)
+        if s.dmc_offset and self._pred_next is not None:
+            d = x - self._pred_next
+            d[2] = dynamics.wrap_angle(d[2])
+            y0 += d
+        A, B, _ = dynamics.jacobians(p, x, u_prev, g)
+        Ad, Bd = zoh_small(A, B, s.Ts)
+        if not (np.isfinite(Ad).all() and np.isfinite(Bd).all()):
+            raise failure(NumericalError, "linearization_nonfinite",
+                          "linearised model is not finite")
+        G = step_response_G(Ad, Bd, N, self.Nu, out=self._G)
+        if not np.isfinite(G).all():
+            raise failure(NumericalError, "linearization_nonfinite",
+                          "dynamic matrix is not finite")
+        r_bar = self.reference.preview(t + self._lead)
+        if s.wrap_heading:
+            align_heading(r_bar, float(x[2]))
+        e = (r_bar - y0).ravel()
+        if self._q_diag:
+            Gs = G * self._qh_tiled[:, None]
+            es = e * self._qh_tiled
+        else:
+            Gs = np.matmul(self._Qh, G.reshape(N, 6, -1)).reshape(6 * N, -1)
+            es = (e.reshape(N, 6) @ self._Qh).ravel()
+        H = 2.0 * (Gs.T @ Gs) + self._Rbar2
+        f = -2.0 * (Gs.T @ es)
+        if not (np.isfinite(H).all() and np.isfinite(f).all()):
+            raise failure(NumericalError, "qp_nonfinite", "QP data is not finite")
+        nd, n_du = self._nd, self._n_du
+        lower, upper = self._lower.copy(), self._upper.copy()
+        ut = np.tile(u_prev, self.Nu)
+        lower[:nd] = self._u_min_t - ut
+        upper[:nd] = self._u_max_t - ut
+        if self._n_y:
+            E = self._E_const.copy()
+            E[nd + n_du:] = G[self._y_rows]
+            y0f = y0.ravel()[self._y_rows]
+            lower[nd + n_du:] = self._y_lo - y0f
+            upper[nd + n_du:] = self._y_hi - y0f
+        else:
+            E = self._E_const
+        prob = MPCProblem()
+        prob.y0, prob.r_bar, prob.G, prob.Ad, prob.Bd = y0, r_bar, G, Ad, Bd
+        prob.H, prob.f, prob.E, prob.lower, prob.upper = H, f, E, lower, upper
+        prob.n_input, prob.n_du, prob.n_y = nd, n_du, self._n_y
+        return prob
+
+    # -- one sample ------------------------------------------------------------------------
+    def _step(self, x: np.ndarray, g: np.ndarray, t: float):
+        s = self.settings
+        u_prev = self._u_prev
+        prob = self.build_problem(x, g, t)
+        try:
+            qp = self._qp_mod.QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
+        except ConfigError as exc:  # e.g. H not numerically positive definite
+            raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
+        t0 = time.perf_counter()
+        try:
+            res = self._solver.solve(qp, warm_start=self._warm)
+        except (SolverError, ConfigError) as exc:
+            raise failure(SolverError, "qp_solver_error", f"QP solver failed: {exc}") from exc
+        qp_time = time.perf_counter() - t0
+        status = str(res.status)
+        iters = int(res.iterations)
+        du = np.asarray(res.x, dtype=float)
+        self.last_info = {"qp_status": status, "qp_iterations": iters, "qp_time": qp_time,
+                          "qp_residual": float(getattr(res, "residual", math.nan)),
+                          "problem": prob}
+        if du.shape != (self._nd,) or not np.isfinite(du).all():
+            raise failure(SolverError, "qp_nonfinite", "QP solution is not finite", iters)
+        if status != "solved" and not (status == "max_iter" and s.accept_unconverged):
+            raise failure(SolverError, f"qp_{status}", f"QP not solved: {status}", iters)
+        du0 = np.minimum(np.maximum(du[:3], s.du_min), s.du_max)
+        u = self.saturate(u_prev + du0)
+        applied = du.copy()
+        applied[:3] = u - u_prev
+        viol = prob.violation(applied)
+        self.last_info["du"] = du
+        self._plan = du
+        self._warm = self._shifted_warm(res) if self._shift_warm else res
+        if s.dmc_offset:
+            self._pred_next = dynamics.F(self.params, x, u, s.Ts, g,
+                                         substeps=s.model_substeps)
+        return u, iters, ("solved" if status == "solved" else status), viol

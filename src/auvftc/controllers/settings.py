@@ -1,0 +1,278 @@
+"""Validated, frozen settings of the controllers (SPEC §4, §6, §7).
+
+One dataclass per controller; every field is checked on construction (also by
+``dataclasses.replace``), and ``from_dict`` reads a TOML table with strict keys: an
+unknown key raises ConfigError naming it and listing the allowed ones. A table may start
+from a named preset (``preset = "E3.1"``) and override single fields.
+
+Defaults are the Chapter 4 (E4.x) tuning: ``Ts = 0.2 s, N = 20, Nu = 5, Q = 5e4 I6,
+R = I3, u(0) = [4, 4, 0]`` and the Chapter 4 cosine reference. Presets:
+
+- ``"E3.1"``: ``N = 9, Nu = 1, Q = 1e4 I6``, setpoint ``[2.4, 2, pi/4]``;
+- ``"E4"``:   ``N = 20, Nu = 5, Q = 5e4 I6``, cosine ``[0.5 cos(t/(3 pi)) + 1.5, 2.5, pi/3]``.
+
+Weights ``Q`` (6x6, output order ``x, y, psi, u, v, r``) and ``R`` (3x3, input order
+``X, Y, N``) may be given as a scalar (times the identity), a diagonal (list) or a full
+symmetric matrix; ``Q`` must be positive semidefinite, ``R`` positive definite. Input
+limits come from the vehicle (:class:`~auvftc.vehicle.VehicleParams`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+
+from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
+from ..errors import ConfigError
+from .reference import CH4_COSINE, E31_SETPOINT, Reference, reference_from_dict
+
+__all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",
+           "NMPC_JACOBIANS"]
+
+QP_BACKENDS = ("rnn", "osqp")
+NMPC_JACOBIANS = ("sensitivity", "fd")
+_X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
+
+#: Named presets (SPEC §7); every settings class accepts them.
+PRESETS: dict[str, dict[str, Any]] = {
+    "E3.1": {"N": 9, "Nu": 1, "Q": 1e4, "reference": E31_SETPOINT},
+    "E4": {"N": 20, "Nu": 5, "Q": 5e4, "reference": CH4_COSINE},
+}
+
+
+def _weight(value: Any, n: int, key: str, definite: bool) -> np.ndarray:
+    """Scalar / diagonal (n,) / full (n, n) -> symmetric (n, n) read-only weight."""
+    if isinstance(value, bool):
+        raise ConfigError(f"'{key}' must be a number, a list of {n} or a {n}x{n} matrix")
+    if isinstance(value, (int, float)):
+        mat = as_float(value, key) * np.eye(n)
+    else:
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"'{key}' must be numeric: {exc}") from exc
+        if arr.shape == (n,):
+            mat = np.diag(as_array(arr, key, (n,)))
+        elif arr.shape == (n, n):
+            mat = np.array(as_array(arr, key, (n, n)))
+        else:
+            raise ConfigError(f"'{key}' must be a scalar, a list of {n} (diagonal) or a "
+                              f"{n}x{n} matrix, got shape {arr.shape}")
+    if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, float(abs(mat).max()))):
+        raise ConfigError(f"'{key}' must be symmetric")
+    mat = 0.5 * (mat + mat.T)
+    ev = np.linalg.eigvalsh(mat)
+    if definite and ev.min() <= 0:
+        raise ConfigError(f"'{key}' must be positive definite (eigenvalues {ev.tolist()})")
+    if ev.min() < -1e-12 * max(1.0, float(abs(ev).max())):
+        raise ConfigError(f"'{key}' must be positive semidefinite (eigenvalues {ev.tolist()})")
+    return frozen(mat)
+
+
+def _bool(value: Any, key: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError(f"'{key}' must be true or false, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
+def _scalar_table(value: Any, key: str) -> types.MappingProxyType:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"'{key}' must be a table of solver settings, got {value!r}")
+    out = {}
+    for k, v in value.items():
+        if not isinstance(k, str):
+            raise ConfigError(f"'{key}': setting names must be strings, got {k!r}")
+        if not isinstance(v, (bool, int, float, str)):
+            raise ConfigError(f"'{key}.{k}' must be a number, boolean or string, got {v!r}")
+        out[k] = v
+    return types.MappingProxyType(out)
+
+
+@dataclass(frozen=True, eq=False)
+class _Common:
+    """Fields shared by all controllers."""
+
+    Ts: float = 0.2
+    N: int = 20
+    Nu: int = 5
+    Q: Any = 5e4
+    R: Any = 1.0
+    u0: Any = (4.0, 4.0, 0.0)
+    reference: Any = CH4_COSINE
+    wrap_heading: bool = True
+    model_substeps: int = 1
+
+    _name: ClassVar[str] = "settings"
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        w = self._name
+        s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
+        s(self, "N", as_int(self.N, f"{w}.N", lo=1, hi=10_000))
+        s(self, "Nu", as_int(self.Nu, f"{w}.Nu", lo=1, hi=self.N))
+        s(self, "Q", _weight(self.Q, 6, f"{w}.Q", definite=False))
+        s(self, "R", _weight(self.R, 3, f"{w}.R", definite=True))
+        s(self, "u0", as_array(self.u0, f"{w}.u0", (3,)))
+        s(self, "reference", reference_from_dict(self.reference, f"{w}.reference"))
+        s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
+        s(self, "model_substeps", as_int(self.model_substeps, f"{w}.model_substeps",
+                                         lo=1, hi=1000))
+
+    # -- construction helpers -------------------------------------------------------
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any):
+        """Settings of a named preset (``"E3.1"``, ``"E4"``), with fields overridden."""
+        as_choice(name, f"{cls._name}.preset", PRESETS)
+        values = dict(PRESETS[name])
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str | None = None):
+        """From a TOML-like table; strict keys, optional ``preset`` key as the base."""
+        where = where or cls._name
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: settings must be a table, got {data!r}")
+        allowed = ("preset",) + cls.field_names()
+        check_keys(data, allowed, where)
+        values: dict[str, Any] = {}
+        if "preset" in data:
+            values.update(PRESETS[as_choice(data["preset"], f"{where}.preset", PRESETS)])
+        values.update({k: v for k, v in data.items() if k != "preset"})
+        return cls(**values)
+
+    def replace(self, **changes: Any):
+        """A validated copy with some fields changed."""
+        check_keys(changes, self.field_names(), self._name)
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain (TOML-compatible) values; ``from_dict(to_dict())`` round-trips."""
+        out: dict[str, Any] = {}
+        for name in self.field_names():
+            v = getattr(self, name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, types.MappingProxyType):
+                v = dict(v)
+            elif hasattr(v, "to_dict"):
+                v = v.to_dict()
+            out[name] = v
+        return out
+
+    def __eq__(self, other: object) -> bool:
+        return type(self) is type(other) and self.to_dict() == other.to_dict()  # type: ignore
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True, eq=False)
+class MPCSettings(_Common):
+    """MPC-NPL (MPC-RNN) settings (SPEC §4).
+
+    Attributes (besides the common Ts [s], N, Nu, Q, R, u0 [N, N, N·m], reference,
+    wrap_heading, model_substeps):
+        du_min, du_max: (3,) per-sample input-increment limits [N, N, N·m] (±inf = none;
+            du_min <= 0 <= du_max so that holding the input is always admissible).
+        output_constraints: impose |r| <= r_max and |psi| <= psi_max of the vehicle on the
+            predicted outputs (default off: the thesis code had y bounds ±inf).
+        dmc_offset: add the DMC disturbance estimate d(k) = y(k) - y(k|k-1) (eq. 2.38-2.39)
+            to the free response.
+        qp_backend: "rnn" (the one-layer recurrent network of SPEC §5) or "osqp".
+        qp_settings: solver settings passed through to the QP layer.
+        accept_unconverged: apply an unconverged (max_iter) QP solution (saturated)
+            instead of falling back to the last input. Default False.
+    """
+
+    du_min: Any = (-math.inf, -math.inf, -math.inf)
+    du_max: Any = (math.inf, math.inf, math.inf)
+    output_constraints: bool = False
+    dmc_offset: bool = False
+    qp_backend: str = "rnn"
+    qp_settings: Any = field(default_factory=dict)
+    accept_unconverged: bool = False
+
+    _name: ClassVar[str] = "mpc"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        s = object.__setattr__
+        w = self._name
+        du_min = as_array(self.du_min, f"{w}.du_min", (3,), allow_inf=True)
+        du_max = as_array(self.du_max, f"{w}.du_max", (3,), allow_inf=True)
+        if (du_min > 0).any() or np.isposinf(du_min).any():
+            raise ConfigError(f"'{w}.du_min' must be <= 0 (or -inf), got {du_min.tolist()}")
+        if (du_max < 0).any() or np.isneginf(du_max).any():
+            raise ConfigError(f"'{w}.du_max' must be >= 0 (or inf), got {du_max.tolist()}")
+        s(self, "du_min", du_min)
+        s(self, "du_max", du_max)
+        s(self, "output_constraints", _bool(self.output_constraints, f"{w}.output_constraints"))
+        s(self, "dmc_offset", _bool(self.dmc_offset, f"{w}.dmc_offset"))
+        s(self, "qp_backend", as_choice(self.qp_backend, f"{w}.qp_backend", QP_BACKENDS))
+        s(self, "qp_settings", _scalar_table(self.qp_settings, f"{w}.qp_settings"))
+        s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
+
+
+@dataclass(frozen=True, eq=False)
+class NMPCSettings(_Common):
+    """NMPC / FT-NMPC settings (SPEC §6): Levenberg–Marquardt on eq. 3.2.
+
+    Attributes (besides the common fields):
+        max_iter: LM iteration cap per sample.
+        gtol: scaled projected-gradient tolerance (max_j |J_j' r| / (|J_j| |r|)).
+        xtol: relative step tolerance |s| <= xtol (|U| + xtol).
+        ftol: relative cost-reduction tolerance (actual and predicted).
+        mu0: initial damping mu = mu0 * max diag(J'J) (Marquardt's tau).
+        jacobian: "sensitivity" (exact derivative of the RK4 model by forward tangent
+            propagation) or "fd" (forward differences, for checking).
+        accept_unconverged: apply the best LM iterate when max_iter is hit (it is feasible
+            and has a lower cost than the warm start). Default True; False falls back.
+    """
+
+    max_iter: int = 50
+    gtol: float = 1e-6
+    xtol: float = 1e-9
+    ftol: float = 1e-10
+    mu0: float = 1e-3
+    jacobian: str = "sensitivity"
+    accept_unconverged: bool = True
+
+    _name: ClassVar[str] = "nmpc"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        s = object.__setattr__
+        w = self._name
+        s(self, "max_iter", as_int(self.max_iter, f"{w}.max_iter", lo=1, hi=100_000))
+        for key in ("gtol", "xtol", "ftol"):
+            s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0, hi=1.0))
+        s(self, "mu0", as_float(self.mu0, f"{w}.mu0", lo=0.0, lo_open=True))
+        s(self, "jacobian", as_choice(self.jacobian, f"{w}.jacobian", NMPC_JACOBIANS))
+        s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
+
+
+@dataclass(frozen=True, eq=False)
+class LMPCSettings(_Common):
+    """Linear MPC settings (SPEC §6, appendix A lines 62-86, 134-139).
+
+    Attributes (besides the common fields):
+        x0: (6,) state of the one-time linearisation (with u0); default the thesis x(0)
+            ``[0, 0, pi/15, 0, 0, 0]``.
+    """
+
+    x0: Any = _X0_THESIS
+
+    _name: ClassVar[str] = "lmpc"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "x0", as_array(self.x0, f"{self._name}.x0", (6,)))

@@ -1,0 +1,265 @@
+"""The co-simulation master over fmpy's FMI 2.0 API (SPEC §10).
+
+Units are FMUs (loaded through :class:`auvftc.host.FMUInstance`), connections map one
+unit's output onto another's input. Two algorithms with a fixed communication step h:
+
+* ``gauss-seidel`` (default): at each t_k the units are stepped one after another in the
+  order derived from the connections, each reading the outputs its predecessors have
+  just produced. The loop is broken at ``loop_break`` (the plant): its outputs at t_k are
+  those of its previous step, and it is stepped last. For the AUV loop this is plant y(t_k)
+  -> observer -> controller -> fault block -> plant step to t_{k+1}: no artificial delay,
+  the same data flow as an in-process loop.
+* ``jacobi``: every unit reads the outputs of the previous communication point, then all
+  step. Each connection then adds one step of delay (as in many FMI tools).
+
+Every output of every unit is recorded at every t_k: for the loop-break unit the value
+at t_k (before its step), for the others the value their step at t_k produced (Jacobi:
+every unit's value before the step).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+
+from .errors import ConfigError, SolverError
+from .host import OK, STATUS_NAMES, FMUInstance
+
+ALGORITHMS = ("gauss-seidel", "jacobi")
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``src_unit.src_var`` (an output) feeds ``dst_unit.dst_var`` (an input)."""
+
+    src_unit: str
+    src_var: str
+    dst_unit: str
+    dst_var: str
+
+    def __str__(self) -> str:
+        return f"{self.src_unit}.{self.src_var} -> {self.dst_unit}.{self.dst_var}"
+
+
+@dataclass
+class UnitSpec:
+    """One unit of a system: its FMU and the parameters to apply before initialisation."""
+
+    name: str
+    fmu: Path
+    parameters: Mapping[str, object] = field(default_factory=dict)
+
+
+def expand_connection(src: str, dst: str, outputs: Mapping[str, Sequence[str]],
+                      inputs: Mapping[str, Sequence[str]]) -> list[Connection]:
+    """Connections from ``"unit.var"`` strings; a prefix (``"plant.y"``) connects every
+    variable ``prefix.<suffix>`` / ``prefix[<i>]`` of the source to the same suffix of the
+    destination. Raises ConfigError naming what does not exist."""
+    def split(ref: str, kind: str) -> tuple[str, str]:
+        if not isinstance(ref, str) or "." not in ref:
+            raise ConfigError(f"connection {kind} '{ref}' must be 'unit.variable'")
+        unit, var = ref.split(".", 1)
+        return unit, var
+
+    su, sv = split(src, "source")
+    du, dv = split(dst, "destination")
+    for unit, table, kind in ((su, outputs, "source"), (du, inputs, "destination")):
+        if unit not in table:
+            raise ConfigError(f"connection {src} -> {dst}: unknown {kind} unit '{unit}'; "
+                              f"units: {', '.join(sorted(table))}")
+    if sv in outputs[su]:
+        if dv not in inputs[du]:
+            raise ConfigError(f"connection {src} -> {dst}: '{dv}' is not an input of '{du}'"
+                              f"; inputs: {', '.join(inputs[du])}")
+        return [Connection(su, sv, du, dv)]
+
+    def members(names: Sequence[str], prefix: str) -> dict[str, str]:
+        out = {}
+        for n in names:
+            if n.startswith(prefix + ".") or n.startswith(prefix + "["):
+                out[n[len(prefix):]] = n
+        return out
+
+    srcs, dsts = members(outputs[su], sv), members(inputs[du], dv)
+    if not srcs:
+        raise ConfigError(f"connection {src} -> {dst}: '{sv}' is not an output (or output "
+                          f"group) of '{su}'; outputs: {', '.join(outputs[su])}")
+    if set(srcs) != set(dsts):
+        raise ConfigError(f"connection {src} -> {dst}: the groups do not match "
+                          f"({sorted(srcs)} vs {sorted(dsts)})")
+    return [Connection(su, srcs[s], du, dsts[s]) for s in sorted(srcs)]
+
+
+def step_order(units: Sequence[str], connections: Sequence[Connection],
+               loop_break: str) -> list[str]:
+    """Gauss–Seidel order: topological order of the connection graph with the edges out
+    of ``loop_break`` removed (its outputs at t_k are already known); ``loop_break`` last.
+    Raises ConfigError if another loop remains."""
+    if loop_break not in units:
+        raise ConfigError(f"'loop_break' unit '{loop_break}' is not one of {', '.join(units)}")
+    deps: dict[str, set[str]] = {u: set() for u in units}
+    for c in connections:
+        if c.src_unit != loop_break and c.src_unit != c.dst_unit:
+            deps[c.dst_unit].add(c.src_unit)
+    order: list[str] = []
+    remaining = [u for u in units if u != loop_break]
+    while remaining:
+        ready = [u for u in remaining if deps[u] <= set(order) | {loop_break}]
+        if not ready:
+            raise ConfigError("the connections form a loop not broken at "
+                              f"'{loop_break}': {', '.join(remaining)}")
+        order.extend(ready)
+        remaining = [u for u in remaining if u not in ready]
+    return order + [loop_break]
+
+
+class Master:
+    """Load, connect and step a system of FMUs with a fixed communication step."""
+
+    def __init__(self, units: Sequence[UnitSpec], connections: Sequence[Connection],
+                 step_size: float, algorithm: str = "gauss-seidel",
+                 loop_break: str = "plant") -> None:
+        if algorithm not in ALGORITHMS:
+            raise ConfigError(f"'algorithm' must be one of {', '.join(ALGORITHMS)}; "
+                              f"got {algorithm!r}")
+        if not step_size > 0:
+            raise ConfigError(f"'step_size' must be positive, got {step_size}")
+        names = [u.name for u in units]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"unit names must be unique, got {names}")
+        self.h = float(step_size)
+        self.algorithm = algorithm
+        self.loop_break = loop_break
+        self.connections = list(connections)
+        self.order = step_order(names, self.connections, loop_break)
+        self.units: dict[str, FMUInstance] = {}
+        try:
+            for spec in units:
+                if not Path(spec.fmu).is_file():
+                    raise ConfigError(f"unit '{spec.name}': FMU file '{spec.fmu}' not found")
+                self.units[spec.name] = FMUInstance(spec.fmu, spec.name)
+            for spec in units:
+                inst = self.units[spec.name]
+                unknown = [p for p in spec.parameters if p not in inst.variables]
+                if unknown:
+                    raise ConfigError(f"unit '{spec.name}': unknown parameter(s) "
+                                      f"{', '.join(unknown)} of {Path(spec.fmu).name}")
+            self._check_connections()
+            for spec in units:
+                inst = self.units[spec.name]
+                inst.initialize(spec.parameters)
+                errors = inst.messages()
+                if errors:
+                    raise ConfigError(f"unit '{spec.name}' rejected its parameters: "
+                                      + "; ".join(errors))
+        except BaseException:
+            self.close()
+            raise
+        self.outputs = {n: [v.name for v in u.model_description.modelVariables
+                            if v.causality == "output"] for n, u in self.units.items()}
+        self._out_refs = {n: [self.units[n].vr(v) for v in vs] for n, vs in self.outputs.items()}
+        self._in_by_unit: dict[str, list[tuple[Connection, int, int]]] = defaultdict(list)
+        for c in self.connections:
+            self._in_by_unit[c.dst_unit].append(
+                (c, self.units[c.src_unit].vr(c.src_var), self.units[c.dst_unit].vr(c.dst_var)))
+        self.t = 0.0
+        self.k = 0
+
+    def _check_connections(self) -> None:
+        seen: dict[tuple[str, str], Connection] = {}
+        for c in self.connections:
+            for unit, var, causality in ((c.src_unit, c.src_var, "output"),
+                                         (c.dst_unit, c.dst_var, "input")):
+                inst = self.units.get(unit)
+                if inst is None:
+                    raise ConfigError(f"connection {c}: unknown unit '{unit}'")
+                v = inst.variables.get(var)
+                if v is None or v.causality != causality:
+                    raise ConfigError(f"connection {c}: '{unit}.{var}' is not an {causality}")
+                if v.type != "Real":
+                    raise ConfigError(f"connection {c}: only Real variables can be connected")
+            key = (c.dst_unit, c.dst_var)
+            if key in seen:
+                raise ConfigError(f"input {c.dst_unit}.{c.dst_var} is connected twice "
+                                  f"({seen[key]} and {c})")
+            seen[key] = c
+
+    def _read(self, unit: str) -> list[float]:
+        return self.units[unit].get_reals(self._out_refs[unit])
+
+    def _feed(self, unit: str, cache: Mapping[str, dict[int, float]]) -> None:
+        """Set the unit's connected inputs from the cached source outputs."""
+        links = self._in_by_unit.get(unit)
+        if links:
+            self.units[unit].set_reals([dst for _, _, dst in links],
+                                       [cache[c.src_unit][src] for c, src, _ in links])
+
+    def _do_step(self, unit: str, t: float) -> None:
+        inst = self.units[unit]
+        status = inst.do_step(self.h, t)
+        if status != OK:
+            raise SolverError(f"unit '{unit}' answered {STATUS_NAMES[status]} to doStep at "
+                              f"t = {t:g} s: " + "; ".join(inst.messages()[-3:]))
+
+    def step(self) -> dict[str, list[float]]:
+        """One communication step from t_k; returns the outputs recorded at t_k."""
+        t = self.k * self.h
+        rec: dict[str, list[float]] = {}
+        if self.algorithm == "jacobi":
+            snapshot = {}
+            for name in self.order:
+                rec[name] = self._read(name)
+                snapshot[name] = dict(zip(self._out_refs[name], rec[name]))
+            for name in self.order:
+                self._feed(name, snapshot)
+            for name in self.order:
+                self._do_step(name, t)
+        else:
+            # outputs are read once after each step and fed on from this cache
+            latest = {self.loop_break: self._read(self.loop_break)}
+            cache = {self.loop_break: dict(zip(self._out_refs[self.loop_break],
+                                               latest[self.loop_break]))}
+            rec[self.loop_break] = latest[self.loop_break]
+            for name in self.order:
+                self._feed(name, cache)
+                self._do_step(name, t)
+                if name != self.loop_break:
+                    rec[name] = self._read(name)
+                    cache[name] = dict(zip(self._out_refs[name], rec[name]))
+        self.k += 1
+        self.t = self.k * self.h
+        return rec
+
+    def run(self, steps: int, progress: Callable[[int], None] | None = None
+            ) -> dict[str, dict[str, np.ndarray]]:
+        """``steps`` communication steps; returns unit -> output -> (steps,) array and
+        ``"time"`` -> ``"t"``."""
+        records: list[dict[str, list[float]]] = []
+        for i in range(steps):
+            records.append(self.step())
+            if progress is not None:
+                progress(i + 1)
+        out: dict[str, dict[str, np.ndarray]] = {
+            "time": {"t": np.arange(steps) * self.h}}
+        for name, outs in self.outputs.items():
+            data = np.array([r[name] for r in records]) if records else np.empty((0, len(outs)))
+            out[name] = {v: data[:, j] for j, v in enumerate(outs)}
+        return out
+
+    def close(self) -> None:
+        for inst in getattr(self, "units", {}).values():
+            try:
+                inst.terminate()
+            except Exception:  # pragma: no cover - best effort on teardown
+                pass
+        self.units = {}
+
+    def __enter__(self) -> "Master":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,76 @@
+"""Extended Kalman filter (SPEC §3, thesis Algorithm 1; appendix A.1 lines 93–114).
+
+Per sample k >= 1, from the estimate (x_{k-1}, P_{k-1}) and the input u(k-1):
+
+    A_k  = df/dx (x_{k-1}, u(k-1))                       (dynamics.jacobians)
+    phi  = expm(Ts A_k)
+    Q_d  = (phi Q_c phi^T + Q_c) Ts / 2
+    x-   = F(x_{k-1}, u(k-1))                            (dynamics.F, RK4 over Ts)
+    P-   = phi P_{k-1} phi^T + Q_d
+    eps  = y_k - C x-          (heading component wrapped to (-pi, pi])
+    S    = C P- C^T + R,  K = P- C^T S^-1
+    x_k  = x- + K eps,  P_k = (I - K C) P- (I - K C)^T + K R K^T   (Joseph form)
+
+with C = I6 (all states measured, SPEC §1). Sample 0 is the update of the prior
+(x0, P0) only. Algorithm 1 as printed uses Euler for the prediction and
+``phi = I + Ts A``; the appendix code (which produced the tables) uses ``expm`` as here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from ..dynamics import F, jacobians
+from .base import Observer, gain, joseph_update, symmetrize
+from .settings import EKFSettings
+
+__all__ = ["EKF"]
+
+_ONES3 = np.ones(3)
+_ZERO3 = np.zeros(3)
+
+
+class EKF(Observer):
+    """Extended Kalman filter (Algorithm 1). ``gamma_hat`` is constant ones."""
+
+    settings_type = EKFSettings
+    kind = "ekf"
+
+    def _setup(self) -> None:
+        st = self.settings
+        self.C = np.eye(6)
+        self.R = np.array(st.R)
+        self.Qc = np.array(st.Q)
+
+    def _reset_state(self) -> None:
+        self.x = np.array(self.settings.x0, dtype=float)
+        self.P = np.array(self.settings.P0, dtype=float)
+
+    def _predict(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        st, Ts = self.settings, self.Ts
+        A = jacobians(self.params, self.x, u)[0]
+        phi = scipy.linalg.expm(Ts * A)
+        Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
+        x_pred = F(self.params, self.x, u, Ts, substeps=st.substeps, method=st.method)
+        P_pred = symmetrize(phi @ self.P @ phi.T + Qd)
+        return x_pred, P_pred
+
+    def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
+        if first:
+            x_pred, P_pred = self.x, self.P
+        else:
+            x_pred, P_pred = self._predict(u)
+        eps = self._innovation(y, self.C @ x_pred)
+        K, _S, cho = gain(P_pred, self.C, self.R)
+        return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, self.R),
+                "innovation_norm": self._mahalanobis(eps, cho)}
+
+    def _output_fields(self) -> dict:
+        x = self.x.copy()
+        x.setflags(write=False)
+        Pd = np.diag(self.P).copy()
+        Pd.setflags(write=False)
+        g = _ONES3.copy()
+        g.setflags(write=False)
+        return {"x_hat": x, "gamma_hat": g, "P_diag": Pd}

@@ -1,0 +1,338 @@
+"""Validated, frozen settings of the observers (SPEC §3, §7; docs/observers.md).
+
+One dataclass per observer; every field is checked on construction (also by
+``dataclasses.replace``) and normalised (matrices become read-only float arrays).
+``from_dict`` reads a TOML-like table with strict keys: an unknown key raises ConfigError
+naming it and listing the allowed ones. A table may start from a named preset
+(``preset = "thesis"``) and override single fields; ``from_toml`` reads a file (a path,
+or the name of a file in ``models/observers/``).
+
+Covariances (``P0``, ``R``, ``Q``, ``Pw0``, ``Re``) may be given as a scalar (times the
+identity), a list (the diagonal) or a full symmetric matrix. Units follow the state
+``[x, y, psi, u, v, r]`` = [m, m, rad, m/s, m/s, rad/s]: ``R``/``Re`` in unit², ``Q`` is a
+continuous-time intensity in unit²/s (discretised as in Algorithm 1,
+``Q_d = (phi Q phi^T + Q) Ts/2``).
+
+Defaults:
+
+- KF / EKF: the Chapter 3 settings of SPEC §3 (``P0 = I6``, ``R = Rn``,
+  ``Q = diag([5e-5]*3 + [1e-5]*3)^2``), ``Ts = 0.2 s``, ``x0 = [0, 0, pi/15, 0, 0, 0]``;
+  the KF linearises at ``(x0, u0)``, ``u0 = [4, 4, 0]``.
+- Dual EKF: settings that meet the accuracy targets of docs/observers.md (Chapter 4
+  state-filter tuning, ``lambda_w = 0.97`` with directional forgetting and a covariance
+  cap). The preset ``"thesis"`` is the literal Chapter 4 / appendix A.2 tuning
+  (``Px0 = I6, Pw0 = I3, Re = Rn, Q = diag([5e-2]*3 + [1e-2]*3)^2,
+  lambda_w = lambda_x = 0.999``, uniform forgetting, no cap); ``"drift_aware"`` is the
+  default with the drift-force augmentation switched on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Mapping
+
+import numpy as np
+
+from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen, load_toml
+from ..disturbances import MEAS_STD_THESIS
+from ..errors import ConfigError
+from ..vehicle import MODELS_DIR
+from .fdi import FDISettings
+
+__all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings", "PRESETS",
+           "X0_THESIS", "U0_THESIS", "RN_THESIS", "Q_CH3", "Q_CH4", "OBSERVER_SETTINGS_DIR",
+           "DERIVATIVES", "FORGETTING", "WEIGHT_NOISE"]
+
+#: SPEC §7 initial state and input.
+X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
+U0_THESIS = (4.0, 4.0, 0.0)
+#: SPEC §1 measurement noise covariance Rn = diag([5e-2]*3 + [1e-2]*3)^2.
+RN_THESIS = tuple(s * s for s in MEAS_STD_THESIS)
+#: Chapter 3 process-noise intensity (appendix A.1 line 17).
+Q_CH3 = tuple(s * s for s in (5e-5, 5e-5, 5e-5, 1e-5, 1e-5, 1e-5))
+#: Chapter 4 process-noise intensity (appendix A.2 line 17).
+Q_CH4 = tuple(s * s for s in (5e-2, 5e-2, 5e-2, 1e-2, 1e-2, 1e-2))
+#: Folder of observer settings files (``models/observers/*.toml``).
+OBSERVER_SETTINGS_DIR = MODELS_DIR / "observers"
+
+DERIVATIVES = ("recurrent", "static")
+FORGETTING = ("uniform", "directional")
+WEIGHT_NOISE = ("Re", "full")
+Q_MODES = ("continuous", "discrete")
+METHODS = ("rk4", "euler")
+
+
+def _cov(value: Any, n: int, key: str, definite: bool) -> np.ndarray:
+    """Scalar / diagonal (n,) / full (n, n) -> symmetric (n, n) read-only covariance."""
+    if isinstance(value, bool):
+        raise ConfigError(f"'{key}' must be a number, a list of {n} or a {n}x{n} matrix")
+    if isinstance(value, (int, float, np.floating, np.integer)):
+        mat = as_float(float(value), key) * np.eye(n)
+    else:
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"'{key}' must be numeric: {exc}") from exc
+        if arr.shape == (n,):
+            mat = np.diag(as_array(arr, key, (n,)))
+        elif arr.shape == (n, n):
+            mat = np.array(as_array(arr, key, (n, n)))
+        else:
+            raise ConfigError(f"'{key}' must be a scalar, a list of {n} (diagonal) or a "
+                              f"{n}x{n} matrix, got shape {arr.shape}")
+    if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, float(abs(mat).max()))):
+        raise ConfigError(f"'{key}' must be symmetric")
+    mat = 0.5 * (mat + mat.T)
+    ev = np.linalg.eigvalsh(mat)
+    if definite and ev.min() <= 0:
+        raise ConfigError(f"'{key}' must be positive definite (eigenvalues {ev.tolist()})")
+    if ev.min() < -1e-12 * max(1.0, float(abs(ev).max())):
+        raise ConfigError(f"'{key}' must be positive semidefinite (eigenvalues {ev.tolist()})")
+    return frozen(mat)
+
+
+def _bool(value: Any, key: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError(f"'{key}' must be true or false, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
+class _SettingsMixin:
+    """from_dict / from_toml / preset / to_dict shared by the settings dataclasses."""
+
+    _name: ClassVar[str] = "observer"
+    _presets: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+
+    @classmethod
+    def presets(cls) -> tuple[str, ...]:
+        return tuple(cls._presets)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any):
+        """Settings of a named preset (see the class docstring), fields overridden."""
+        as_choice(name, f"{cls._name}.preset", cls._presets)
+        values = dict(cls._presets[name])
+        values.update(overrides)
+        return cls(**values)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str | None = None):
+        """From a TOML-like table; strict keys; optional ``preset`` key as the base."""
+        where = where or cls._name
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where}: settings must be a table, got {data!r}")
+        check_keys(data, ("preset",) + cls.field_names(), where)
+        values: dict[str, Any] = {}
+        if "preset" in data:
+            values.update(cls._presets[as_choice(data["preset"], f"{where}.preset",
+                                                 cls._presets)])
+        values.update({k: v for k, v in data.items() if k != "preset"})
+        try:
+            return cls(**values)
+        except ConfigError as exc:
+            msg = str(exc)
+            raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from exc
+
+    @classmethod
+    def from_toml(cls, path: str | Path, table: str | None = None):
+        """From a TOML file (a path, or a name in ``models/observers/``); ``table``
+        selects a sub-table (default: the whole file)."""
+        p = Path(path)
+        if p.suffix != ".toml" and not p.exists():
+            p = OBSERVER_SETTINGS_DIR / f"{path}.toml"
+        data = load_toml(p)
+        if table is not None:
+            if table not in data:
+                raise ConfigError(f"'{p}': no table [{table}]")
+            data = data[table]
+        return cls.from_dict(data, where=str(p) if table is None else f"{p} [{table}]")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain (TOML-writable) values: arrays as nested lists."""
+        out: dict[str, Any] = {}
+        for name in self.field_names():
+            v = getattr(self, name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, FDISettings):
+                v = v.to_dict()
+            out[name] = v
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class EKFSettings(_SettingsMixin):
+    """EKF settings (SPEC §3 Algorithm 1; defaults = Chapter 3).
+
+    Ts [s] sample time; x0 (6,) initial estimate (the prior at t_0); P0 its covariance;
+    R measurement-noise covariance (R_c); Q continuous process-noise intensity (Q_c);
+    substeps, method: the discrete model F (dynamics.F: RK4 steps per sample, or
+    "euler"); wrap_heading: wrap the heading innovation to (-pi, pi].
+    """
+
+    Ts: float = 0.2
+    x0: Any = X0_THESIS
+    P0: Any = 1.0
+    R: Any = RN_THESIS
+    Q: Any = Q_CH3
+    substeps: int = 1
+    method: str = "rk4"
+    wrap_heading: bool = True
+
+    _name: ClassVar[str] = "ekf"
+
+    def __post_init__(self) -> None:
+        self._check_common()
+
+    def _check_common(self) -> None:
+        s, w = object.__setattr__, self._name
+        s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
+        s(self, "x0", as_array(self.x0, f"{w}.x0", (6,)))
+        s(self, "P0", _cov(self.P0, 6, f"{w}.P0", definite=True))
+        s(self, "R", _cov(self.R, 6, f"{w}.R", definite=True))
+        s(self, "Q", _cov(self.Q, 6, f"{w}.Q", definite=False))
+        s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
+        s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
+        s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
+
+
+@dataclass(frozen=True, eq=False)
+class KFSettings(EKFSettings):
+    """Linear KF settings (SPEC §3, appendix A lines 62–86, 115–121).
+
+    As EKFSettings, plus u0 (3,) the input of the one linearisation point (x0, u0) and
+    q_mode: "continuous" (Q is an intensity, Q_d = (Ad Q Ad^T + Q) Ts/2 as in the EKF)
+    or "discrete" (Q is used as the discrete covariance, as the appendix code's
+    ``P = Ad P Ad' + Qkf``).
+    """
+
+    u0: Any = U0_THESIS
+    q_mode: str = "continuous"
+
+    _name: ClassVar[str] = "kf"
+
+    def __post_init__(self) -> None:
+        self._check_common()
+        s, w = object.__setattr__, self._name
+        s(self, "u0", as_array(self.u0, f"{w}.u0", (3,)))
+        s(self, "q_mode", as_choice(self.q_mode, f"{w}.q_mode", Q_MODES))
+
+
+_DUAL_THESIS: dict[str, Any] = {
+    "P0": 1.0, "Pw0": 1.0, "R": RN_THESIS, "Re": RN_THESIS, "Q": Q_CH4,
+    "lambda_w": 0.999, "lambda_x": 0.999, "forgetting": "uniform", "pw_max": 1e6,
+    "weight_noise": "Re", "derivative": "recurrent", "drift_aware": False,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class DualEKFSettings(_SettingsMixin):
+    """Dual EKF settings (SPEC §3 Algorithm 2, eq. 4.5–4.7, 4.11).
+
+    State filter: Ts, x0, P0 (Px0), R (R^n), Q (intensity, as the EKF), lambda_x
+    (forgetting of the state covariance, P- /= lambda_x), substeps, method,
+    wrap_heading.
+
+    Weight (effectiveness) filter: gamma0 (3,) initial gamma, Pw0 its covariance, Re
+    the weight filter's innovation noise covariance, weight_noise "Re" (innovation
+    covariance Cw Pw Cw^T + Re, the thesis) or "full" (+ C P- C^T, the state part);
+    lambda_w the forgetting factor; forgetting "uniform" (Pw- = Pw / lambda_w, the
+    thesis) or "directional" (forget only in the directions the current step excites,
+    see docs/observers.md); excitation_ref: the per-step information ratio at which a
+    direction counts as half excited (directional forgetting only); pw_max, pw_min:
+    eigenvalue cap and floor of Pw (the no-excitation remedy); gamma_min, gamma_max:
+    range gamma_hat is kept in; derivative "recurrent" (eq. 4.6–4.7, 4.11) or "static"
+    (dK/dw dropped).
+
+    Drift-aware variant: drift_aware (augment the state with the NED drift force
+    [d_cx, d_cy], random walk), drift_q its intensity [N^2/s], drift0 (2,) initial
+    value [N], drift_P0 its initial variance [N^2].
+
+    fdi: fault detection settings (FDISettings or a table).
+    """
+
+    Ts: float = 0.2
+    x0: Any = X0_THESIS
+    P0: Any = 1.0
+    R: Any = RN_THESIS
+    Q: Any = Q_CH4
+    lambda_x: float = 1.0
+    substeps: int = 1
+    method: str = "rk4"
+    wrap_heading: bool = True
+    gamma0: Any = (1.0, 1.0, 1.0)
+    Pw0: Any = 1.0
+    Re: Any = RN_THESIS
+    weight_noise: str = "full"
+    lambda_w: float = 0.97
+    forgetting: str = "directional"
+    excitation_ref: float = 1e-3
+    pw_max: float = 1.0
+    pw_min: float = 1e-12
+    gamma_min: float = 0.01
+    gamma_max: float = 1.2
+    derivative: str = "recurrent"
+    drift_aware: bool = False
+    drift_q: float = 1.0
+    drift0: Any = (0.0, 0.0)
+    drift_P0: float = 100.0
+    fdi: Any = field(default_factory=FDISettings)
+
+    _name: ClassVar[str] = "dual_ekf"
+    _presets: ClassVar[dict[str, dict[str, Any]]] = {
+        "default": {},
+        "thesis": _DUAL_THESIS,
+        "drift_aware": {"drift_aware": True},
+        "static": {"derivative": "static"},
+    }
+
+    def __post_init__(self) -> None:
+        s, w = object.__setattr__, self._name
+        s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
+        s(self, "x0", as_array(self.x0, f"{w}.x0", (6,)))
+        s(self, "P0", _cov(self.P0, 6, f"{w}.P0", definite=True))
+        s(self, "R", _cov(self.R, 6, f"{w}.R", definite=True))
+        s(self, "Q", _cov(self.Q, 6, f"{w}.Q", definite=False))
+        s(self, "lambda_x", as_float(self.lambda_x, f"{w}.lambda_x", lo=0.0, hi=1.0,
+                                     lo_open=True))
+        s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
+        s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
+        s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
+        s(self, "Pw0", _cov(self.Pw0, 3, f"{w}.Pw0", definite=True))
+        s(self, "Re", _cov(self.Re, 6, f"{w}.Re", definite=True))
+        s(self, "weight_noise", as_choice(self.weight_noise, f"{w}.weight_noise",
+                                          WEIGHT_NOISE))
+        s(self, "lambda_w", as_float(self.lambda_w, f"{w}.lambda_w", lo=0.0, hi=1.0,
+                                     lo_open=True))
+        s(self, "forgetting", as_choice(self.forgetting, f"{w}.forgetting", FORGETTING))
+        s(self, "excitation_ref", as_float(self.excitation_ref, f"{w}.excitation_ref",
+                                           lo=0.0, lo_open=True))
+        s(self, "pw_min", as_float(self.pw_min, f"{w}.pw_min", lo=0.0, lo_open=True))
+        s(self, "pw_max", as_float(self.pw_max, f"{w}.pw_max", lo=self.pw_min))
+        s(self, "gamma_min", as_float(self.gamma_min, f"{w}.gamma_min"))
+        s(self, "gamma_max", as_float(self.gamma_max, f"{w}.gamma_max",
+                                      lo=self.gamma_min, lo_open=True))
+        s(self, "gamma0", as_array(self.gamma0, f"{w}.gamma0", (3,)))
+        if ((self.gamma0 < self.gamma_min) | (self.gamma0 > self.gamma_max)).any():
+            raise ConfigError(f"'{w}.gamma0' {self.gamma0.tolist()} outside "
+                              f"['gamma_min', 'gamma_max'] = [{self.gamma_min}, "
+                              f"{self.gamma_max}]")
+        s(self, "derivative", as_choice(self.derivative, f"{w}.derivative", DERIVATIVES))
+        s(self, "drift_aware", _bool(self.drift_aware, f"{w}.drift_aware"))
+        s(self, "drift_q", as_float(self.drift_q, f"{w}.drift_q", lo=0.0))
+        s(self, "drift0", as_array(self.drift0, f"{w}.drift0", (2,)))
+        s(self, "drift_P0", as_float(self.drift_P0, f"{w}.drift_P0", lo=0.0, lo_open=True))
+        fdi = self.fdi
+        if isinstance(fdi, Mapping):
+            fdi = FDISettings.from_dict(fdi, where=f"{w}.fdi")
+        elif not isinstance(fdi, FDISettings):
+            raise ConfigError(f"'{w}.fdi' must be a table of fault-detection settings "
+                              f"(keys: {', '.join(FDISettings.field_names())}), got {fdi!r}")
+        s(self, "fdi", fdi)
