@@ -147,12 +147,14 @@ def test_thesis_text_vehicle_with_e4_tuning_never_nan(cls, scls, backend):
         np.testing.assert_array_equal(fb.tau_cmd, outs[i - 1].tau_cmd)
 
 
-def test_prediction_overflow_is_reported_not_raised():
+@pytest.mark.parametrize("cls, scls", KINDS[:2])
+@pytest.mark.parametrize("x_hat", [[0.0, 0.0, 0.0, 5.0, 20.0, 5.0],
+                                   [0.0, 0.0, 0.0, 500.0, -2000.0, 50.0]])
+def test_prediction_overflow_is_reported_not_raised(cls, scls, x_hat):
     p = load_vehicle("thesis_text")
-    ctrl = MPCNPL(p, MPCSettings.preset("E4"))
+    ctrl = cls(p, scls.preset("E4"))
     ctrl.reset(u0=p.tau_max)
-    x = np.array([0.0, 0.0, 0.0, 5.0, 20.0, 5.0])
     with np.errstate(all="raise"):        # no floating-point warning escapes either
-        out = ctrl.step(x, np.ones(3), 0.0)
-    assert out.status == "fallback:prediction_nonfinite"
+        out = ctrl.step(np.array(x_hat), np.ones(3), 0.0)
+    assert out.status == "fallback:prediction_nonfinite" and out.fallback
     np.testing.assert_array_equal(out.tau_cmd, p.tau_max)

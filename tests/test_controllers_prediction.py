@@ -16,6 +16,7 @@ import pytest
 
 from auvftc import dynamics
 from auvftc.controllers import MPCNPL, MPCSettings, impulse_response_G, step_response_G
+from auvftc.controllers.mpc import zoh_small
 from auvftc.vehicle import load_vehicle
 
 N, NU, TS = 20, 5, 0.2
@@ -108,3 +109,17 @@ def test_first_order_error_small_at_generic_state(ctrl, x, u_prev, gamma, rel):
     assert (err / resp < rel).all(), err / resp
     assert (err_i / resp > 0.5).all()
     assert (err < 0.2 * err_i).all()
+
+
+@pytest.mark.parametrize("model", ["thesis_code", "thesis_text"])
+def test_zoh_small_equals_matrix_exponential(model):
+    p = load_vehicle(model)
+    rng = np.random.default_rng(7)
+    for i in range(50):
+        x = rng.normal(0, 1, 6) * np.array([10, 10, 3, 3, 3, 2]) * (1 + i % 5)
+        A, B, _ = dynamics.jacobians(p, x, rng.normal(0, 100, 3), rng.uniform(0.1, 1, 3))
+        for Ts in (0.05, 0.2, 1.0):
+            Ad, Bd = dynamics.zoh(A, B, Ts)
+            Ad2, Bd2 = zoh_small(A, B, Ts)
+            np.testing.assert_allclose(Ad2, Ad, rtol=0, atol=1e-11 * np.abs(Ad).max())
+            np.testing.assert_allclose(Bd2, Bd, rtol=0, atol=1e-11 * np.abs(Bd).max())

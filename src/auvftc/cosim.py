@@ -34,15 +34,22 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 
 @dataclass(frozen=True)
 class Connection:
-    """``src_unit.src_var`` (an output) feeds ``dst_unit.dst_var`` (an input)."""
+    """``src_unit.src_var`` (an output) feeds ``dst_unit.dst_var`` (an input).
+
+    ``delayed``: the destination takes the source's value from the previous
+    communication point even in Gauss–Seidel (e.g. the observer's input u(k-1) from the
+    controller that steps after it); such edges do not constrain the call order.
+    """
 
     src_unit: str
     src_var: str
     dst_unit: str
     dst_var: str
+    delayed: bool = False
 
     def __str__(self) -> str:
-        return f"{self.src_unit}.{self.src_var} -> {self.dst_unit}.{self.dst_var}"
+        arrow = "-(previous step)->" if self.delayed else "->"
+        return f"{self.src_unit}.{self.src_var} {arrow} {self.dst_unit}.{self.dst_var}"
 
 
 @dataclass
@@ -55,7 +62,8 @@ class UnitSpec:
 
 
 def expand_connection(src: str, dst: str, outputs: Mapping[str, Sequence[str]],
-                      inputs: Mapping[str, Sequence[str]]) -> list[Connection]:
+                      inputs: Mapping[str, Sequence[str]],
+                      delayed: bool = False) -> list[Connection]:
     """Connections from ``"unit.var"`` strings; a prefix (``"plant.y"``) connects every
     variable ``prefix.<suffix>`` / ``prefix[<i>]`` of the source to the same suffix of the
     destination. Raises ConfigError naming what does not exist."""
@@ -75,7 +83,7 @@ def expand_connection(src: str, dst: str, outputs: Mapping[str, Sequence[str]],
         if dv not in inputs[du]:
             raise ConfigError(f"connection {src} -> {dst}: '{dv}' is not an input of '{du}'"
                               f"; inputs: {', '.join(inputs[du])}")
-        return [Connection(su, sv, du, dv)]
+        return [Connection(su, sv, du, dv, delayed)]
 
     def members(names: Sequence[str], prefix: str) -> dict[str, str]:
         out = {}
@@ -91,19 +99,19 @@ def expand_connection(src: str, dst: str, outputs: Mapping[str, Sequence[str]],
     if set(srcs) != set(dsts):
         raise ConfigError(f"connection {src} -> {dst}: the groups do not match "
                           f"({sorted(srcs)} vs {sorted(dsts)})")
-    return [Connection(su, srcs[s], du, dsts[s]) for s in sorted(srcs)]
+    return [Connection(su, srcs[s], du, dsts[s], delayed) for s in sorted(srcs)]
 
 
 def step_order(units: Sequence[str], connections: Sequence[Connection],
                loop_break: str) -> list[str]:
-    """Gauss–Seidel order: topological order of the connection graph with the edges out
-    of ``loop_break`` removed (its outputs at t_k are already known); ``loop_break`` last.
-    Raises ConfigError if another loop remains."""
+    """Gauss–Seidel order: topological order of the connection graph without the edges
+    out of ``loop_break`` (its outputs at t_k are already known) and without delayed
+    edges; ``loop_break`` last. Raises ConfigError if another loop remains."""
     if loop_break not in units:
         raise ConfigError(f"'loop_break' unit '{loop_break}' is not one of {', '.join(units)}")
     deps: dict[str, set[str]] = {u: set() for u in units}
     for c in connections:
-        if c.src_unit != loop_break and c.src_unit != c.dst_unit:
+        if c.src_unit != loop_break and c.src_unit != c.dst_unit and not c.delayed:
             deps[c.dst_unit].add(c.src_unit)
     order: list[str] = []
     remaining = [u for u in units if u != loop_break]
@@ -111,7 +119,8 @@ def step_order(units: Sequence[str], connections: Sequence[Connection],
         ready = [u for u in remaining if deps[u] <= set(order) | {loop_break}]
         if not ready:
             raise ConfigError("the connections form a loop not broken at "
-                              f"'{loop_break}': {', '.join(remaining)}")
+                              f"'{loop_break}' among {', '.join(remaining)}: mark the "
+                              "feedback connection as delayed (previous step)")
         order.extend(ready)
         remaining = [u for u in remaining if u not in ready]
     return order + [loop_break]
@@ -159,13 +168,25 @@ class Master:
         except BaseException:
             self.close()
             raise
-        self.outputs = {n: [v.name for v in u.model_description.modelVariables
-                            if v.causality == "output"] for n, u in self.units.items()}
-        self._out_refs = {n: [self.units[n].vr(v) for v in vs] for n, vs in self.outputs.items()}
+        # Real outputs first (connected and fed), then Integer/Boolean telemetry
+        self.outputs: dict[str, list[str]] = {}
+        self._out_refs: dict[str, list[int]] = {}
+        self._other_outs: dict[str, list[tuple[str, int]]] = {}
+        for n, u in self.units.items():
+            outs = [v for v in u.model_description.modelVariables if v.causality == "output"]
+            reals = [v for v in outs if v.type == "Real"]
+            others = [v for v in outs if v.type in ("Integer", "Boolean")]
+            self.outputs[n] = [v.name for v in reals + others]
+            self._out_refs[n] = [v.valueReference for v in reals]
+            self._other_outs[n] = [(v.type, v.valueReference) for v in others]
         self._in_by_unit: dict[str, list[tuple[Connection, int, int]]] = defaultdict(list)
         for c in self.connections:
             self._in_by_unit[c.dst_unit].append(
                 (c, self.units[c.src_unit].vr(c.src_var), self.units[c.dst_unit].vr(c.dst_var)))
+        self._latest: dict[str, dict[int, float]] = {}
+        self._latest_all: dict[str, list[float]] = {}
+        for name in self.units:
+            self._read(name)
         self.t = 0.0
         self.k = 0
 
@@ -189,7 +210,16 @@ class Master:
             seen[key] = c
 
     def _read(self, unit: str) -> list[float]:
-        return self.units[unit].get_reals(self._out_refs[unit])
+        """Read every output of the unit (Reals into the feed cache); returns them in
+        the order of ``self.outputs[unit]``."""
+        inst = self.units[unit]
+        values = inst.get_reals(self._out_refs[unit])
+        self._latest[unit] = dict(zip(self._out_refs[unit], values))
+        for kind, ref in self._other_outs[unit]:
+            values.append(float(inst.slave.getInteger([ref])[0] if kind == "Integer"
+                                else inst.slave.getBoolean([ref])[0]))
+        self._latest_all[unit] = values
+        return values
 
     def _feed(self, unit: str, cache: Mapping[str, dict[int, float]]) -> None:
         """Set the unit's connected inputs from the cached source outputs."""
@@ -206,30 +236,32 @@ class Master:
                               f"t = {t:g} s: " + "; ".join(inst.messages()[-3:]))
 
     def step(self) -> dict[str, list[float]]:
-        """One communication step from t_k; returns the outputs recorded at t_k."""
+        """One communication step from t_k; returns the outputs recorded at t_k.
+
+        ``_latest`` holds every unit's outputs as last read (after initialisation, then
+        after each of its steps): Gauss–Seidel feeds each unit from it as the units step
+        in order, so a unit sees the new outputs of the units before it and the previous
+        outputs of the others; Jacobi feeds every unit from the values before the step.
+        """
         t = self.k * self.h
         rec: dict[str, list[float]] = {}
         if self.algorithm == "jacobi":
-            snapshot = {}
+            snapshot = {name: dict(values) for name, values in self._latest.items()}
             for name in self.order:
-                rec[name] = self._read(name)
-                snapshot[name] = dict(zip(self._out_refs[name], rec[name]))
-            for name in self.order:
+                rec[name] = list(self._latest_all[name])
                 self._feed(name, snapshot)
             for name in self.order:
                 self._do_step(name, t)
-        else:
-            # outputs are read once after each step and fed on from this cache
-            latest = {self.loop_break: self._read(self.loop_break)}
-            cache = {self.loop_break: dict(zip(self._out_refs[self.loop_break],
-                                               latest[self.loop_break]))}
-            rec[self.loop_break] = latest[self.loop_break]
             for name in self.order:
-                self._feed(name, cache)
+                self._read(name)
+        else:
+            rec[self.loop_break] = list(self._latest_all[self.loop_break])
+            for name in self.order:
+                self._feed(name, self._latest)
                 self._do_step(name, t)
+                values = self._read(name)
                 if name != self.loop_break:
-                    rec[name] = self._read(name)
-                    cache[name] = dict(zip(self._out_refs[name], rec[name]))
+                    rec[name] = values
         self.k += 1
         self.t = self.k * self.h
         return rec

@@ -121,7 +121,17 @@ class NMPC(Controller):
 
         Forward tangent propagation through the RK4 stages (RK4 on the variational
         equation), with A = df/dx at every stage state and the constant B = df/dtau.
+        Raises NumericalError if the prediction overflows.
         """
+        try:
+            return self._sensitivity(x, g, U)
+        except (ValueError, OverflowError, ArithmeticError) as exc:
+            if isinstance(exc, NumericalError):
+                raise
+            raise failure(NumericalError, "prediction_nonfinite",
+                          f"nonlinear prediction overflowed: {exc}") from exc
+
+    def _sensitivity(self, x: np.ndarray, g: np.ndarray, U: np.ndarray):
         p, s = self.params, self.settings
         nd, N = self._nd, self.N
         h = self.Ts / s.model_substeps
