@@ -44,7 +44,7 @@ def test_fmu_is_self_contained(fmu_dir, tmp_path):
                 if name == 'auvftc' and not any('{tmp_path}' in p for p in sys.path):
                     raise ImportError('auvftc must come from the FMU resources')
                 return None
-        sys.path = [p for p in sys.path if not p.startswith('{ROOT}')]
+        sys.path = [p for p in sys.path if p.rstrip('/') not in ('{ROOT}', '{ROOT / "src"}')]
         sys.meta_path = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]
         sys.meta_path.insert(0, Block())
         import fmpy

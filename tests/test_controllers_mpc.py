@@ -120,13 +120,18 @@ def test_heading_is_wrapped(vehicle):
     assert abs(r[0, 2] - (3.0 - 4 * math.pi)) <= math.pi
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_active_constraints_respected(backend):
+@pytest.mark.parametrize("backend, qp_settings, plan_tol", [
+    ("osqp", {}, 1e-8),
+    ("rnn", {"tol": 1e-11}, 1e-8),
+    # at the network's default tol = 1e-9 its plan is accurate to ~2e-8 N on later moves
+    ("rnn", {}, 1e-7),
+])
+def test_active_constraints_respected(backend, qp_settings, plan_tol):
     p = load_vehicle("thesis_code").replace(tau_min=np.array([-30.0, -30.0, -5.0]),
                                             tau_max=np.array([30.0, 30.0, 5.0]))
     dmax = np.array([8.0, 8.0, 2.0])
     s = MPCSettings.preset("E4", qp_backend=backend, du_min=-dmax, du_max=dmax,
-                           output_constraints=True)
+                           output_constraints=True, qp_settings=qp_settings)
     ctrl = MPCNPL(p, s)
     x = X0.copy()
     u_prev = ctrl.u_prev
@@ -142,9 +147,8 @@ def test_active_constraints_respected(backend):
         prob = ctrl.last_info["problem"]
         y1 = prob.y0[0] + prob.G[:6, :3] @ (u - u_prev)
         assert abs(y1[5]) <= p.r_max + 1e-8 and abs(y1[2]) <= p.psi_max + 1e-8
-        # the applied plan: osqp to 1e-8; the network's plan is accurate to its
-        # relative tolerance (about 2e-8 N on later moves, see docs/controllers.md)
-        assert out.violation <= (1e-8 if backend == "osqp" else 1e-7)
+        # the applied plan (first move as applied, later moves as planned)
+        assert out.violation <= plan_tol
         hits_u += int(np.any(np.abs(u) >= p.tau_max - 1e-9))
         hits_du += int(np.any(np.abs(u - u_prev) >= dmax - 1e-9))
         u_prev = u
