@@ -48,7 +48,8 @@ def main() -> None:
     }
     only = [c for c in args.only.split(",") if c] or list(cases)
     print(f"preset {args.preset}, {args.steps} steps, BLAS threads "
-          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'default')}, python {sys.version.split()[0]}")
+          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'default')}, python {sys.version.split()[0]}, "
+          f"load average {os.getloadavg()[0]:.2f}")
     print(f"{'controller':10s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s} "
           f"{'iter med':>9s} {'iter p95':>9s} {'iter max':>9s}  statuses")
     for name in only:

@@ -122,9 +122,11 @@ def test_heading_is_wrapped(vehicle):
 
 @pytest.mark.parametrize("backend, qp_settings, plan_tol", [
     ("osqp", {}, 1e-8),
-    ("rnn", {"tol": 1e-11}, 1e-8),
+    # (a generous iteration budget: this test is about feasibility, not speed; with
+    # increment limits the network needed up to ~18000 steps, near its default cap)
+    ("rnn", {"tol": 1e-11, "max_iter": 200_000}, 1e-8),
     # at the network's default tol = 1e-9 its plan is accurate to ~2e-8 N on later moves
-    ("rnn", {}, 1e-7),
+    ("rnn", {"max_iter": 200_000}, 1e-7),
 ])
 def test_active_constraints_respected(backend, qp_settings, plan_tol):
     p = load_vehicle("thesis_code").replace(tau_min=np.array([-30.0, -30.0, -5.0]),
@@ -136,10 +138,12 @@ def test_active_constraints_respected(backend, qp_settings, plan_tol):
     x = X0.copy()
     u_prev = ctrl.u_prev
     hits_u = hits_du = 0
+    iters = []
     for k in range(40):
         out = ctrl.step(x, np.ones(3), 0.2 * k)
-        assert out.status == "solved" and not out.fallback
+        assert out.status == "solved" and not out.fallback, out.status
         u = out.tau_cmd
+        iters.append(out.iterations)
         # the applied input: input limits and increment limits
         assert (u <= p.tau_max + 1e-8).all() and (u >= p.tau_min - 1e-8).all()
         assert (np.abs(u - u_prev) <= dmax + 1e-8).all()
@@ -154,6 +158,8 @@ def test_active_constraints_respected(backend, qp_settings, plan_tol):
         u_prev = u
         x = dynamics.integrate(p, x, u, 0.2, substeps=4)
     assert hits_u > 10 and hits_du > 3     # the constraints really were active
+    print(f"{backend} {dict(qp_settings)}: iterations median {np.median(iters):.0f}, "
+          f"max {max(iters)}")
 
 
 @pytest.mark.parametrize("case", ["E3.1", "E4.2-G4", "E4.2-G5"])

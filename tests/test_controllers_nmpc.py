@@ -35,7 +35,8 @@ def test_sensitivity_jacobian_matches_finite_differences(vehicle):
         Up, Um = U.copy(), U.copy()
         Up[j] += h
         Um[j] -= h
-        fd[:, j] = (ctrl.sensitivity(x, G5, Up)[0] - ctrl.sensitivity(x, G5, Um)[0]).ravel() / (2 * h)
+        yp, ym = ctrl.sensitivity(x, G5, Up)[0], ctrl.sensitivity(x, G5, Um)[0]
+        fd[:, j] = (yp - ym).ravel() / (2 * h)
     np.testing.assert_allclose(dY, fd, rtol=1e-6, atol=1e-9 * np.abs(dY).max())
     # causality: input block j has no effect before prediction step j
     for j in range(5):

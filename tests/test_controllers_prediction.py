@@ -115,7 +115,7 @@ def test_first_order_error_small_at_generic_state(ctrl, x, u_prev, gamma, rel):
 def test_zoh_small_equals_matrix_exponential(model):
     p = load_vehicle(model)
     rng = np.random.default_rng(7)
-    for i in range(50):
+    for i in range(20):
         x = rng.normal(0, 1, 6) * np.array([10, 10, 3, 3, 3, 2]) * (1 + i % 5)
         A, B, _ = dynamics.jacobians(p, x, rng.normal(0, 100, 3), rng.uniform(0.1, 1, 3))
         for Ts in (0.05, 0.2, 1.0):

@@ -180,3 +180,17 @@ def test_reference_from_dict_and_errors():
             reference_from_dict(table)
     with pytest.raises(InputError):
         E31_SETPOINT(math.nan)
+
+
+def test_make_controller():
+    from auvftc.controllers import MPCNPL, NMPC, LinearMPC, make_controller
+    from auvftc.vehicle import load_vehicle
+    p = load_vehicle("thesis_code")
+    c = make_controller("mpc", p, {"preset": "E3.1", "qp_backend": "osqp"})
+    assert isinstance(c, MPCNPL) and c.settings.qp_backend == "osqp" and c.N == 9
+    assert isinstance(make_controller("nmpc", p), NMPC)
+    assert isinstance(make_controller("lmpc", p, LMPCSettings.preset("E4")), LinearMPC)
+    with pytest.raises(ConfigError, match="kind"):
+        make_controller("pid", p)
+    with pytest.raises(ConfigError, match="horizon"):
+        make_controller("mpc", p, {"horizon": 3})

@@ -40,11 +40,35 @@ def _cmd_catalogue(args) -> int:
     return 0
 
 
-def _cmd_run(args) -> int:
+def _cmd_demo(args) -> int:
     from .demo import run_demo
     from .results import fresh_output_dir
     out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "demo")
     run_demo(out, force=args.force)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from .results import check_output_dir, fresh_output_dir
+    from .runner import run_scenario, sweep_table, table
+    from .scenario import load_scenario
+    scn = load_scenario(args.scenario)
+    if args.runs is not None:
+        scn = scn.with_runs(args.runs)
+    out = Path(args.out) if args.out else fresh_output_dir(
+        Path("results") / scn.path.stem)
+    check_output_dir(out, args.force)
+    doc = run_scenario(scn, out, jobs=args.jobs, force=args.force, mode=args.mode)
+    print()
+    print(f"{scn.name}: {scn.description}")
+    print(f"{scn.runs} run(s) per variant, {scn.steps} steps, mode {args.mode}; "
+          "thesis values in brackets")
+    print(table(doc))
+    sweep = sweep_table(doc)
+    if sweep:
+        print()
+        print(sweep)
+    print(f"\nwrote {out / 'metrics.json'}, {out / 'report.md'}, figures and per-run CSVs")
     return 0
 
 
@@ -63,13 +87,23 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("catalogue", help="print (or --write into README.md) the FMU catalogue")
     p.add_argument("--write", action="store_true", help="update README.md in place")
     p.set_defaults(func=_cmd_catalogue)
-    p = sub.add_parser("run", help="run the main job (default: open-loop FMU demo)")
-    p.add_argument("scenario", nargs="?", default=None, help="scenario file (TOML)")
+    p = sub.add_parser("run", help="run a scenario (default: scenarios/default.toml)")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario file or name in scenarios/ (default: default)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="Monte Carlo runs per variant (default: the scenario's)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--mode", choices=("fmu", "in-process"), default="fmu",
+                   help="FMUs through the fmpy master (default) or the library objects")
     p.add_argument("--out", default=None,
                    help="results folder (default: results/<scenario>, or the first free "
                         "results/<scenario>-N: never overwritten)")
     p.add_argument("--force", action="store_true", help="replace an existing results folder")
     p.set_defaults(func=_cmd_run)
+    p = sub.add_parser("demo", help="open-loop demo of the plant and fault FMUs")
+    p.add_argument("--out", default=None, help="results folder (default: results/demo)")
+    p.add_argument("--force", action="store_true", help="replace an existing results folder")
+    p.set_defaults(func=_cmd_demo)
     return parser
 
 

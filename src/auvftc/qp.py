@@ -518,7 +518,9 @@ class RNNSolver:
       method whose stability polynomial is the Chebyshev polynomial on ``[a, b]``).
       A check where the residual grew (x1.5 after Euler, x10 after Chebyshev) rejects
       the steps since the last check (the state is restored) and falls back to the
-      base step. Without ``adaptive_step`` it is plain constant-step Euler;
+      base step; so does too little progress over 3 checks (a tuned step can be stable
+      on each piece yet cycle between two). Without ``adaptive_step`` it is plain
+      constant-step Euler;
     * stop when the estimated error ``residual / sqrt(a)`` (``a`` of the current
       piece, or from the measured contraction) is below ``tol * (1 + ||W z + q||_inf)``,
       all in scaled units; or at the rounding floor;
@@ -549,7 +551,7 @@ class RNNSolver:
     # Pieces whose Jacobian spread b/a exceeds this use Chebyshev super-steps.
     _CHEB_KAPPA = 16.0
     # Stages per Chebyshev super-step: 2 sqrt(b/a), capped here (first cycles are shorter).
-    _CHEB_MAX_STAGES = 64
+    _CHEB_MAX_STAGES = 256
 
     def __init__(self, **settings: Any) -> None:
         s = _check_settings(self.backend, settings, self.DEFAULTS)
@@ -614,7 +616,8 @@ class RNNSolver:
         z0 = _warm_vector(warm_start, m, "z")
         z_init = z0[keep] / d if z0 is not None else np.zeros(k)
 
-        z, status, iters, res, ntime, run_info = self._integrate(data, q, lo, hi, z_init)
+        with np.errstate(over="ignore", invalid="ignore"):  # blow-ups are rejected, not warned
+            z, status, iters, res, ntime, run_info = self._integrate(data, q, lo, hi, z_init)
         info.update(run_info)
         x = data.R @ z + a
         if status == "numerical_error" or not _all_finite(x):
@@ -705,8 +708,11 @@ class RNNSolver:
         hold = 0
         backoff_len = 2
         backoffs = 0
+        stalls = 0
         cheb_stages = 0
         res_prev = math.inf
+        res_ref = math.inf  # progress reference for the stall test
+        stall = 0
         prev_check_alpha = -1.0
         ntime = 0.0
         ntime_save = 0.0
@@ -797,7 +803,7 @@ class RNNSolver:
                 alo, ahi = build_euler(alpha)
                 region = None
                 hold = backoff_len
-                backoff_len *= 2
+                backoff_len = min(2 * backoff_len, 64)
                 backoffs += 1
                 nsteps_next = check
                 prev_check_alpha = -1.0
@@ -833,7 +839,28 @@ class RNNSolver:
             new_mode, new_alpha = mode, alpha
             if adaptive:
                 same = prev_mask is not None and np.array_equal(mask, prev_mask)
-                if mode == "chebyshev" and not in_region:
+                tuned = mode != "euler" or alpha != alpha0
+                # progress = the residual halved since the reference, or this interval
+                # achieved at least half the log-reduction the tuned piece predicts
+                if mode == "chebyshev":
+                    pred = 1.0 / math.cosh(nsteps * cheb["t"])
+                else:
+                    pred = region_rho**nsteps if region is not None else 1.0
+                if res < 0.5 * res_ref:
+                    res_ref, stall = res, 0
+                elif tuned and res > res_prev * math.sqrt(pred):
+                    stall += 1
+                if tuned and stall >= 3:
+                    # too little progress with a tuned step (e.g. it is stable on each
+                    # piece but the state cycles between two): base step
+                    if alpha0 < 0.0:
+                        alpha0 = base_step()
+                    new_mode, new_alpha = "euler", alpha0
+                    region = None
+                    hold = 2
+                    stalls += 1
+                    res_ref, stall = res, 0
+                elif mode == "chebyshev" and not in_region:
                     if alpha0 < 0.0:
                         alpha0 = base_step()
                     new_mode, new_alpha = "euler", alpha0  # left the piece: restart
@@ -867,6 +894,8 @@ class RNNSolver:
             ntime_save = ntime
             res_prev = res
             prev_check_alpha = alpha if mode == "euler" else -1.0
+            if new_mode != mode or new_alpha != alpha:
+                res_ref, stall = res, 0
             if new_mode == "euler" and (mode != "euler" or new_alpha != alpha):
                 alpha = new_alpha
                 alo, ahi = build_euler(alpha)
@@ -877,9 +906,12 @@ class RNNSolver:
             # towards the number of steps its contraction rate predicts are needed.
             if mode == "chebyshev":
                 nsteps_next = cheb_len
-            elif in_region and new_alpha == alpha and 0.0 < region_rho < 1.0 and region_a > 0.0 and res > 0.0:
-                need = math.log(tol * scale * math.sqrt(region_a) / res) / math.log(region_rho)
-                nsteps_next = int(min(max(check, math.ceil(need) + 1), 2 * max(nsteps, check), 64 * check))
+            elif in_region and new_alpha == alpha and region_rho < 1.0 and region_a > 0.0 and res > 0.0:
+                if region_rho <= 0.0:
+                    nsteps_next = 1  # the step is exact on this piece
+                else:
+                    need = math.log(tol * scale * math.sqrt(region_a) / res) / math.log(region_rho)
+                    nsteps_next = int(min(max(1, math.ceil(need) + 1), 2 * max(nsteps, check), 64 * check))
             else:
                 nsteps_next = check
 
@@ -891,6 +923,7 @@ class RNNSolver:
             "dt": alpha / lam,
             "adaptations": adaptations,
             "backoffs": backoffs,
+            "stalls": stalls,
             "chebyshev_stages": cheb_stages,
             "final_mode": mode,
         }
@@ -934,7 +967,7 @@ class RNNSolver:
             t = math.acosh(sigma)
             jj = np.arange(1, s + 1)
             h = 2.0 * jj * np.tanh(jj * t) / ((b - a) * math.sinh(t))  # -P_j'(0)
-            out.update(s=s, c1=c1, c2=c2, h=h)
+            out.update(s=s, c1=c1, c2=c2, h=h, t=t)
         return out
 
     def _infeasible(self, W: np.ndarray, dz: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
@@ -1004,7 +1037,8 @@ class OSQPSolver:
     ``verbose = False``; any other OSQP setting may be given (``polish`` and
     ``warm_start`` are accepted as aliases of ``polishing`` / ``warm_starting``).
     With OSQP's default 3 polish refinement steps polishing failed on ~12 % of
-    cond(H) ~ 1e3-1e4 test problems and left errors up to 1e-6; 20 steps fixed that.
+    cond(H) ~ 1e3-1e4 problems and left errors up to 1.4e-6; with 20 the failures are
+    rare and harmless on the test distribution (docs/qp.md).
 
     A "solved" answer is checked: if its relative KKT residual
     (:meth:`QP.kkt_residual_rel`) exceeds ``kkt_check`` (1e-6; ``None`` disables), a

@@ -25,9 +25,27 @@ CONTROLLERS = {
     "lmpc": (LinearMPC, LMPCSettings),
 }
 
+
+
+def make_controller(kind: str, params, settings=None) -> Controller:
+    """A controller by kind ("mpc" | "nmpc" | "lmpc"); settings may be None (defaults),
+    a settings object or a TOML-like table (strict keys, optional ``preset``)."""
+    from collections.abc import Mapping
+
+    from ..config import as_choice
+
+    cls, scls = CONTROLLERS[as_choice(kind, "controller.kind", CONTROLLERS)]
+    if settings is None:
+        settings = scls()
+    elif isinstance(settings, Mapping):
+        settings = scls.from_dict(settings, where=f"controller ({kind})")
+    return cls(params, settings)
+
+
 __all__ = [
     "Controller", "ControllerOutput", "MPCNPL", "MPCProblem", "NMPC", "LMResult",
     "LinearMPC", "MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS",
     "Setpoint", "Cosine", "Waypoints", "Reference", "reference_from_dict",
     "E31_SETPOINT", "CH4_COSINE", "step_response_G", "impulse_response_G", "CONTROLLERS",
+    "make_controller",
 ]

@@ -93,6 +93,8 @@ class Controller(ABC):
                               f"got {type(settings).__name__}")
         self.params = params
         self.settings = settings
+        #: sample time [s] and horizons, for wrappers
+        self.Ts, self.N, self.Nu = settings.Ts, settings.N, settings.Nu
         self.u_min = np.array(params.tau_min, dtype=float)
         self.u_max = np.array(params.tau_max, dtype=float)
         self._check_u0(settings.u0, f"{settings._name}.u0", ConfigError)
@@ -126,6 +128,7 @@ class Controller(ABC):
             raise InputError(f"'t' must be a finite number, got {t!r}")
         t = float(t)
         t0 = time.perf_counter()
+        self.last_info = {}
         try:
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 u, iters, status, viol = self._step(x, g, t)

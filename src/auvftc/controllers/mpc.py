@@ -81,18 +81,17 @@ def step_response_G(Ad: np.ndarray, Bd: np.ndarray, N: int, Nu: int,
                     out: np.ndarray | None = None) -> np.ndarray:
     """Dynamic matrix (n N x m Nu) of step-response blocks S_{i-w+1}, S_j = sum_{l<j} Ad^l Bd.
 
-    Powers of Ad by repeated multiplication; the block-Toeplitz structure is filled by
-    Nu column-block slice copies. ``out`` (zeros above the block diagonal) is reused.
+    Impulse-response terms Ad^l Bd by repeated multiplication into one buffer, their
+    running sum (cumsum) gives S_1..S_N, and the block-Toeplitz structure is filled by Nu
+    column-block copies. ``out`` (zeros above the block diagonal) is reused if given.
     """
     n, m = Bd.shape
-    S = np.empty((N * n, m))
-    P = Bd
-    acc = Bd.copy()
-    S[:n] = acc
+    P = np.empty((N, n, m))
+    P[0] = Bd
+    matmul = np.matmul
     for j in range(1, N):
-        P = Ad @ P
-        acc += P
-        S[j * n:(j + 1) * n] = acc
+        matmul(Ad, P[j - 1], out=P[j])
+    S = np.cumsum(P, axis=0).reshape(N * n, m)
     G = np.zeros((N * n, Nu * m)) if out is None else out
     for w in range(Nu):
         G[w * n:, w * m:(w + 1) * m] = S[:(N - w) * n]
@@ -230,7 +229,6 @@ class MPCNPL(Controller):
         self._lower[nd:nd + self._n_du] = self._du_lo
         self._upper[nd:nd + self._n_du] = self._du_hi
         self._lead = s.Ts * np.arange(1, N + 1)
-        self._G = np.zeros((6 * N, nd))
         self._solver = make_qp_solver(s.qp_backend, s.qp_settings)
         self._shift_warm = True
         self._maps = self._shift_maps()
@@ -298,10 +296,8 @@ class MPCNPL(Controller):
         if not (np.isfinite(Ad).all() and np.isfinite(Bd).all()):
             raise failure(NumericalError, "linearization_nonfinite",
                           "linearised model is not finite")
-        G = step_response_G(Ad, Bd, N, self.Nu, out=self._G)
-        if not np.isfinite(G).all():
-            raise failure(NumericalError, "linearization_nonfinite",
-                          "dynamic matrix is not finite")
+        # (G, H, f are then finite unless they overflow: checked on H and f below)
+        G = step_response_G(Ad, Bd, N, self.Nu)
         r_bar = self.reference.preview(t + self._lead)
         if s.wrap_heading:
             align_heading(r_bar, float(x[2]))

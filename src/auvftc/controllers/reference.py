@@ -99,9 +99,11 @@ class Cosine(_Base):
     def __post_init__(self) -> None:
         for name in ("amplitude", "omega", "phase", "offset"):
             object.__setattr__(self, name, _tuple3(getattr(self, name), f"reference.{name}"))
+        object.__setattr__(self, "_arrays", tuple(
+            np.array(v) for v in (self.amplitude, self.omega, self.phase, self.offset)))
 
     def _pos(self, t: np.ndarray) -> np.ndarray:
-        a, w, ph, o = (np.array(v) for v in (self.amplitude, self.omega, self.phase, self.offset))
+        a, w, ph, o = self._arrays  # type: ignore[attr-defined]
         return o + a * np.cos(np.outer(t, w) + ph)
 
     def to_dict(self) -> dict[str, Any]:

@@ -27,7 +27,10 @@ Sensitivities (eq. 4.5, the real-time-recurrent-learning derivative):
     dx-_k/dw = phi dx_{k-1}/dw + G_w
 
   with ``G_w = zoh(A, df/dgamma, Ts)[1]`` (dF/dw of the ZOH-discretised model, consistent
-  with F to first order; the thesis code used ``Ts df/dgamma``).
+  with F to first order; the thesis code used ``Ts df/dgamma``) — ``sensitivity = "zoh"``.
+  With ``sensitivity = "exact"`` phi and G_w in this recursion are replaced by the exact
+  Jacobians dF/dx, dF/dw of the RK4 step (forward-mode through its stages); the
+  recurrent derivative then equals the finite-difference derivative of the filter.
 
 Measurement updates (both on eps):
 
@@ -64,7 +67,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from ..dynamics import F, hessian_x, jacobians
+from ..dynamics import F, f, hessian_x, jacobians
 from .base import Observer, gain, joseph_update, symmetrize
 from .fdi import FaultDetector
 from .settings import DualEKFSettings
@@ -103,8 +106,10 @@ class DualEKF(Observer):
         self.Re = np.array(st.Re)
         self.Minv = np.array(p.M_inv)
         self.recurrent = st.derivative == "recurrent"
+        self.exact = st.sensitivity == "exact"
         self.detector = FaultDetector(st.fdi, self.Ts)
         self._Z = np.zeros((n + 3, n + 3))  # augmented matrix for the ZOH of (A, Bg)
+        self._Zb = np.zeros((4 * n, 4 * n))  # block matrix for the expm derivatives
 
     def _reset_state(self) -> None:
         st, n = self.settings, self.n
@@ -142,6 +147,42 @@ class DualEKF(Observer):
         Bg = np.zeros((n, 3))
         Bg[:6] = Bg6
         return A, Bg
+
+    def _f(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        out = np.zeros(self.n)
+        out[:6] = f(self.params, x[:6], u, w, self._d_c(x))
+        return out
+
+    def _flow_jacobians(self, x: np.ndarray, u: np.ndarray, w: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Exact (dF/dx (n, n), dF/dw (n, 3)) of the discrete model F (RK4 or Euler with
+        ``substeps``), by forward-mode differentiation through its stages."""
+        st, n = self.settings, self.n
+        h = self.Ts / st.substeps
+        X = np.array(x, dtype=float)
+        Sx, Sw = np.eye(n), np.zeros((n, 3))
+        for _ in range(st.substeps):
+            if st.method == "euler":
+                A, Bg = self._jacobian(X, u, w)
+                k1 = self._f(X, u, w)
+                Sx, Sw = Sx + h * (A @ Sx), Sw + h * (A @ Sw + Bg)
+                X = X + h * k1
+                continue
+            ks, dxs, dws = [], [], []
+            Xi, Sxi, Swi = X, Sx, Sw
+            for c in (0.5, 0.5, 1.0, None):
+                A, Bg = self._jacobian(Xi, u, w)
+                ki = self._f(Xi, u, w)
+                dxi, dwi = A @ Sxi, A @ Swi + Bg
+                ks.append(ki)
+                dxs.append(dxi)
+                dws.append(dwi)
+                if c is not None:
+                    Xi, Sxi, Swi = X + c * h * ki, Sx + c * h * dxi, Sw + c * h * dwi
+            X = X + h / 6.0 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+            Sx = Sx + h / 6.0 * (dxs[0] + 2 * dxs[1] + 2 * dxs[2] + dxs[3])
+            Sw = Sw + h / 6.0 * (dws[0] + 2 * dws[1] + 2 * dws[2] + dws[3])
+        return Sx, Sw
 
     def _hessian(self, x: np.ndarray) -> np.ndarray:
         """T[i, j, l] = d2 f_i / dx_j dx_l (n, n, n) of the (augmented) model (eq. 4.11)."""
@@ -198,15 +239,26 @@ class DualEKF(Observer):
                 x_pred[6:] = x[6:]
             inv_lx = 1.0 / st.lambda_x
             P_pred = symmetrize(phi @ self.P @ phi.T + Qd) * inv_lx
-            S_pred = phi @ self.dxdw + Gw                               # eq. 4.5
+            if self.exact:
+                Jx, Jw = self._flow_jacobians(x, u, w_pred)
+                S_pred = Jx @ self.dxdw + Jw                            # eq. 4.5
+            else:
+                S_pred = phi @ self.dxdw + Gw                           # eq. 4.5
             if self.recurrent:
                 T = self._hessian(x)
                 dA = np.tensordot(T, self.dxdw, axes=([2], [0]))        # (n, n, 3), eq. 4.11
                 dP_pred = np.empty((3, n, n))
-                At = A * Ts
+                # Frechet derivatives L(Ts A, Ts dA_i) of expm, all three from one block
+                # exponential: expm([[X, E1, E2, E3], [0, X, 0, 0], ...]) has them in
+                # its first block row.
+                Zb = self._Zb
+                for j in range(4):
+                    Zb[j * n:(j + 1) * n, j * n:(j + 1) * n] = A * Ts
                 for i in range(3):
-                    dphi = scipy.linalg.expm_frechet(At, dA[:, :, i] * Ts,
-                                                     compute_expm=False, check_finite=False)
+                    Zb[:n, (i + 1) * n:(i + 2) * n] = dA[:, :, i] * Ts
+                Eb = scipy.linalg.expm(Zb)
+                for i in range(3):
+                    dphi = Eb[:n, (i + 1) * n:(i + 2) * n]
                     a = dphi @ self.P @ phi.T
                     q = dphi @ self.Qc @ phi.T
                     dP_pred[i] = (a + a.T + phi @ self.dPdw[i] @ phi.T

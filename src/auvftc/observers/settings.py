@@ -44,7 +44,7 @@ from .fdi import FDISettings
 
 __all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings", "PRESETS",
            "X0_THESIS", "U0_THESIS", "RN_THESIS", "Q_CH3", "Q_CH4", "OBSERVER_SETTINGS_DIR",
-           "DERIVATIVES", "FORGETTING", "WEIGHT_NOISE"]
+           "DERIVATIVES", "SENSITIVITIES", "FORGETTING", "WEIGHT_NOISE"]
 
 #: SPEC §7 initial state and input.
 X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
@@ -59,6 +59,7 @@ Q_CH4 = tuple(s * s for s in (5e-2, 5e-2, 5e-2, 1e-2, 1e-2, 1e-2))
 OBSERVER_SETTINGS_DIR = MODELS_DIR / "observers"
 
 DERIVATIVES = ("recurrent", "static")
+SENSITIVITIES = ("zoh", "exact")
 FORGETTING = ("uniform", "directional")
 WEIGHT_NOISE = ("Re", "full")
 Q_MODES = ("continuous", "discrete")
@@ -138,7 +139,8 @@ class _SettingsMixin:
             return cls(**values)
         except ConfigError as exc:
             msg = str(exc)
-            raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from exc
+            named = msg.startswith(where) or f"'{where}." in msg
+            raise ConfigError(msg if named else f"{where}: {msg}") from exc
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str | None = None):
@@ -249,7 +251,8 @@ class DualEKFSettings(_SettingsMixin):
     direction counts as half excited (directional forgetting only); pw_max, pw_min:
     eigenvalue cap and floor of Pw (the no-excitation remedy); gamma_min, gamma_max:
     range gamma_hat is kept in; derivative "recurrent" (eq. 4.6–4.7, 4.11) or "static"
-    (dK/dw dropped).
+    (dK/dw dropped); sensitivity "zoh" (dx-/dw recursion with phi = expm(Ts A) and
+    dF/dw = zoh(A, df/dgamma, Ts)[1]) or "exact" (the exact Jacobians of the RK4 step F).
 
     Drift-aware variant: drift_aware (augment the state with the NED drift force
     [d_cx, d_cy], random walk), drift_q its intensity [N^2/s], drift0 (2,) initial
@@ -279,10 +282,11 @@ class DualEKFSettings(_SettingsMixin):
     gamma_min: float = 0.01
     gamma_max: float = 1.2
     derivative: str = "recurrent"
+    sensitivity: str = "zoh"
     drift_aware: bool = False
     drift_q: float = 1.0
     drift0: Any = (0.0, 0.0)
-    drift_P0: float = 100.0
+    drift_P0: float = 10.0
     fdi: Any = field(default_factory=FDISettings)
 
     _name: ClassVar[str] = "dual_ekf"
@@ -325,6 +329,7 @@ class DualEKFSettings(_SettingsMixin):
                               f"['gamma_min', 'gamma_max'] = [{self.gamma_min}, "
                               f"{self.gamma_max}]")
         s(self, "derivative", as_choice(self.derivative, f"{w}.derivative", DERIVATIVES))
+        s(self, "sensitivity", as_choice(self.sensitivity, f"{w}.sensitivity", SENSITIVITIES))
         s(self, "drift_aware", _bool(self.drift_aware, f"{w}.drift_aware"))
         s(self, "drift_q", as_float(self.drift_q, f"{w}.drift_q", lo=0.0))
         s(self, "drift0", as_array(self.drift0, f"{w}.drift0", (2,)))

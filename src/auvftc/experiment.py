@@ -1,0 +1,244 @@
+"""Running a scenario: every (fault case, drift level, variant, seed) as one closed loop.
+
+Each run wires the four FMUs (plant, fault block, observer, controller) with the
+scenario's connections and steps them with the fmpy master (``mode = "fmu"``), or runs
+the same loop on the library objects (``mode = "in-process"``, the cross-check). Both
+return the same tidy columns (see :mod:`auvftc.metrics`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+from .config import toml_dumps
+from .controllers import CONTROLLERS, reference_from_dict
+from .cosim import Master, UnitSpec, expand_connection
+from .dynamics import INPUT_NAMES, STATE_NAMES
+from .faults import apply_faults, effectiveness, loe_faults
+from .observers import make_observer
+from .plant import Plant, PlantConfig
+from .scenario import CONTROLLER_FMUS, FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU, Scenario, Variant
+from .vehicle import load_vehicle
+
+MODES = ("fmu", "in-process")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One closed-loop run of a scenario."""
+
+    case: str
+    gamma: tuple
+    drift: float
+    variant: Variant
+    seed: int
+
+    @property
+    def group(self) -> str:
+        """The metrics.json variant NAME: fault case | method [| drift level]."""
+        name = f"{self.case} | {self.variant.name}"
+        return name if self.drift == 0 else f"{name} | drift {self.drift:g}"
+
+
+def run_specs(scn: Scenario) -> list[RunSpec]:
+    """Every run of the scenario, grouped by (case, drift, variant), seeds innermost."""
+    return [RunSpec(case, gamma, drift, variant, scn.seed + i)
+            for case, gamma in scn.cases.items() for drift in scn.drift
+            for variant in scn.variants for i in range(scn.runs)]
+
+
+def observer_settings(scn: Scenario, variant: Variant) -> dict:
+    """The observer's settings table: scenario Ts and x0 unless the variant sets them."""
+    table = {"Ts": scn.Ts, "x0": list(scn.x0)}
+    table.update(variant.observer_settings)
+    return table
+
+
+def controller_settings(scn: Scenario, variant: Variant) -> dict:
+    """The controller's settings table: scenario Ts, reference (and x0 for the LMPC)."""
+    table: dict = {"Ts": scn.Ts}
+    if scn.reference:
+        table["reference"] = dict(scn.reference)
+    if CONTROLLER_FMUS[variant.controller] == "lmpc":
+        table["x0"] = list(scn.x0)
+    table.update(variant.controller_settings)
+    return table
+
+
+def _fault_parameters(scn: Scenario, gamma: tuple) -> dict:
+    params = {}
+    for i, g in enumerate(gamma, start=1):
+        if g < 1.0:
+            params.update({f"fault[{i}].type": "loe", f"fault[{i}].gamma": g,
+                           f"fault[{i}].onset": scn.onset, f"fault[{i}].ramp": scn.ramp})
+    return params
+
+
+def _plant_parameters(scn: Scenario, spec: RunSpec) -> dict:
+    params = {"model": scn.plant_model, "seed": spec.seed, "drift_sigma": spec.drift,
+              "drift_bound": scn.drift_bound}
+    params.update({f"x0.{n}": v for n, v in zip(STATE_NAMES, scn.x0)})
+    params.update(scn.plant)
+    return params
+
+
+def unit_specs(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path]) -> list[UnitSpec]:
+    """The four units of a run with their parameters."""
+    v = spec.variant
+    return [
+        UnitSpec("plant", fmus[PLANT_FMU], _plant_parameters(scn, spec)),
+        UnitSpec("faults", fmus[FAULTS_FMU], _fault_parameters(scn, spec.gamma)),
+        UnitSpec("observer", fmus[v.observer],
+                 {"model": scn.model, "settings": toml_dumps(observer_settings(scn, v))}),
+        UnitSpec("controller", fmus[v.controller],
+                 {"model": scn.model, "settings": toml_dumps(controller_settings(scn, v))}),
+    ]
+
+
+def fmu_names(scn: Scenario) -> list[str]:
+    """Every FMU the scenario needs."""
+    names = {PLANT_FMU, FAULTS_FMU}
+    for v in scn.variants:
+        names.update((v.observer, v.controller))
+    return sorted(names)
+
+
+def _connections(scn: Scenario, master_io: tuple[dict, dict]) -> list:
+    outs, ins = master_io
+    conns = []
+    for src, dst, delayed in scn.connections:
+        conns += expand_connection(src, dst, outs, ins, delayed)
+    return conns
+
+
+def model_io(fmus: Mapping[str, Path], spec: RunSpec) -> tuple[dict, dict]:
+    """unit -> output names, unit -> input names, from the model descriptions."""
+    from fmpy import read_model_description
+    outs, ins = {}, {}
+    files = {"plant": fmus[PLANT_FMU], "faults": fmus[FAULTS_FMU],
+             "observer": fmus[spec.variant.observer], "controller": fmus[spec.variant.controller]}
+    for unit, path in files.items():
+        if not Path(path).is_file():
+            from .errors import ConfigError
+            raise ConfigError(f"unit '{unit}': FMU file '{path}' not found "
+                              "(run 'auvftc build')")
+        md = read_model_description(str(path))
+        outs[unit] = [v.name for v in md.modelVariables if v.causality == "output"]
+        ins[unit] = [v.name for v in md.modelVariables if v.causality == "input"]
+    return outs, ins
+
+
+def _reference_columns(scn: Scenario, spec: RunSpec, t: np.ndarray) -> dict:
+    settings_cls = CONTROLLERS[CONTROLLER_FMUS[spec.variant.controller]][1]
+    settings = settings_cls.from_dict(controller_settings(scn, spec.variant))
+    ref = np.array([settings.reference(tk) for tk in t])
+    return {"ref.x": ref[:, 0], "ref.y": ref[:, 1], "ref.psi": ref[:, 2]}
+
+
+def run_fmu(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path],
+            progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+    """One run through the fmpy master; columns ``unit.variable`` plus ``t``, ``ref.*``."""
+    conns = _connections(scn, model_io(fmus, spec))
+    with Master(unit_specs(scn, spec, fmus), conns, scn.Ts, algorithm=scn.algorithm,
+                loop_break="plant") as master:
+        rec = master.run(scn.steps, progress)
+    cols = {"t": rec["time"]["t"]}
+    for unit, outputs in rec.items():
+        if unit != "time":
+            cols.update({f"{unit}.{name}": values for name, values in outputs.items()})
+    cols.update(_reference_columns(scn, spec, cols["t"]))
+    return cols
+
+
+def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
+    """The same loop on the library objects in the Gauss–Seidel data flow of the master
+    (plant y(t_k) -> observer with u(k-1) -> controller -> faults -> plant)."""
+    if scn.algorithm != "gauss-seidel" or scn.connections != _DEFAULT:
+        from .errors import ConfigError
+        raise ConfigError("the in-process cross-check runs the standard Gauss-Seidel loop "
+                          "only (no custom connections or Jacobi)")
+    v = spec.variant
+    plant_p, model_p = load_vehicle(scn.plant_model), load_vehicle(scn.model)
+    cfg = {"x0": list(scn.x0), "seed": spec.seed, "drift_sigma": spec.drift,
+           "drift_bound": scn.drift_bound}
+    extra = {k: v_ for k, v_ in scn.plant.items()}
+    plant = Plant(plant_p, PlantConfig.from_dict({**cfg, **_plant_config_extra(extra)}))
+    faults = loe_faults(spec.gamma, onset=scn.onset, ramp=scn.ramp)
+    obs = make_observer(OBSERVER_FMUS[v.observer], model_p, observer_settings(scn, v))
+    ctrl_cls, ctrl_settings = CONTROLLERS[CONTROLLER_FMUS[v.controller]]
+    ctrl = ctrl_cls(model_p, ctrl_settings.from_dict(controller_settings(scn, v)))
+    u = np.array(ctrl.settings.u0, dtype=float)
+    rows: dict[str, list] = {}
+
+    def put(name, value):
+        rows.setdefault(name, []).append(float(value))
+
+    for k in range(scn.steps):
+        t = k * scn.Ts
+        put("t", t)
+        for n, val in zip(("eta.x", "eta.y", "eta.psi", "nu.u", "nu.v", "nu.r"), plant.x):
+            put(f"plant.{n}", val)
+        for n, val in zip(STATE_NAMES, plant.y):
+            put(f"plant.y.{n}", val)
+        est = obs.step(plant.y, u)
+        out = ctrl.step(est.x_hat, est.gamma_hat, t)
+        u = np.array(out.tau_cmd)
+        applied = apply_faults(u, t, faults, plant_p.tau_min, plant_p.tau_max)
+        for n, val in zip(STATE_NAMES, est.x_hat):
+            put(f"observer.x_hat.{n}", val)
+        for i, val in enumerate(est.gamma_hat, start=1):
+            put(f"observer.gamma_hat[{i}]", val)
+        put("observer.step_time", est.step_time)
+        for n, val in zip(INPUT_NAMES, u):
+            put(f"controller.tau_cmd.{n}", val)
+        put("controller.solve_time", out.solve_time)
+        put("controller.fallback", out.fallback)
+        for n, val in zip(INPUT_NAMES, applied):
+            put(f"faults.tau.{n}", val)
+        for i, val in enumerate(effectiveness(t, faults), start=1):
+            put(f"faults.gamma_true[{i}]", val)
+        plant.step(applied, scn.Ts)
+    cols = {k: np.array(v_) for k, v_ in rows.items()}
+    cols.update(_reference_columns(scn, spec, cols["t"]))
+    return cols
+
+
+def _plant_config_extra(extra: Mapping[str, object]) -> dict:
+    """Scenario [plant] FMU parameters that the in-process PlantConfig understands."""
+    out: dict = {}
+    for key, value in extra.items():
+        base, _, sub = key.partition(".")
+        if sub:
+            out.setdefault(base, {})[sub] = value
+        else:
+            out[key] = value
+    order = {"meas_std": STATE_NAMES, "process_std": INPUT_NAMES, "drift0": ("x", "y"),
+             "current": ("x", "y")}
+    for key, names in order.items():
+        if isinstance(out.get(key), dict):
+            defaults = getattr(PlantConfig(), key)
+            out[key] = [out[key].get(n, d) for n, d in zip(names, defaults)]
+    return out
+
+
+from .scenario import DEFAULT_CONNECTIONS as _DEFAULT  # noqa: E402
+
+
+def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode: str
+            ) -> tuple[dict[str, np.ndarray], float]:
+    """One run in the given mode; returns (columns, wall time [s])."""
+    t0 = time.perf_counter()
+    cols = run_fmu(scn, spec, fmus) if mode == "fmu" else run_in_process(scn, spec)
+    wall = time.perf_counter() - t0
+    for name, values in cols.items():
+        if not np.all(np.isfinite(values)):
+            from .errors import NumericalError
+            raise NumericalError(f"run {spec.group} seed {spec.seed}: column '{name}' "
+                                 "has non-finite values")
+    return cols, wall

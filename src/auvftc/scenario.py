@@ -1,0 +1,277 @@
+"""Scenario files (``scenarios/*.toml``): schema, validation, expansion into runs.
+
+A scenario lists the experiment (sample time, duration, vehicle models, reference,
+fault cases, drift levels, Monte Carlo runs and seeds) and the variants to compare
+(observer FMU + controller FMU with their settings). Every key is checked on load and
+every message names the key and what is allowed; nothing in the file is evaluated.
+
+Schema (all keys; `[]` marks optional ones, defaults in parentheses)::
+
+    name = "E3.1"                       # short name
+    [description] = "..."
+    Ts = 0.2                            # communication step and sample time [s]
+    T = 20.0                            # duration [s]; K = T / Ts steps
+    [runs] = 20                         # Monte Carlo runs per table entry
+    [seed] = 1                          # run i uses seed + i
+    [algorithm] = "gauss-seidel"        # or "jacobi"
+    [plant_model] = "thesis_code"       # vehicle of the plant (truth)
+    [model] = "thesis_code"             # vehicle the observer and controller use
+    [x0] = [0, 0, pi/15, 0, 0, 0]       # initial state of plant and estimators
+    [drift] = [0.0]                     # drift intensities [N/sqrt(s)], each one run set
+    [drift_bound] = 50.0                # [N]
+    [plant] = {}                        # further AUVPlant parameters (FMU names)
+    [reference] = {kind = ..., ...}     # setpoint | cosine | waypoints (SPEC §7)
+    [faults] onset = 0.0, ramp = 0.0, cases = {NAME = [g1, g2, g3], ...}
+    [sweep] N = [...], Nu = [...]       # optional grid over the controller horizons
+    [[variants]] name, observer, controller, [observer_settings], [controller_settings],
+                 [thesis] = {metric = value or {x=, y=, psi=}}
+    [[connections]] from = "unit.var", to = "unit.var", [delayed] = false
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from .config import as_array, as_choice, as_float, as_int, check_keys, load_toml
+from .cosim import ALGORITHMS
+from .errors import ConfigError
+from .plant import X0_THESIS
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIOS_DIR = ROOT / "scenarios"
+DEFAULT_SCENARIO = "default"
+
+#: observer FMU -> library kind (for the in-process cross-check)
+OBSERVER_FMUS = {"KalmanFilter": "kf", "ExtendedKalmanFilter": "ekf", "DualEKF": "dual_ekf"}
+#: controller FMU -> library kind
+CONTROLLER_FMUS = {"MPCRNN": "mpc", "NMPC": "nmpc", "LinearMPC": "lmpc"}
+PLANT_FMU = "AUVPlant"
+FAULTS_FMU = "ActuatorFaults"
+
+#: the closed loop of SPEC §10: (from, to, delayed)
+DEFAULT_CONNECTIONS = (
+    ("plant.y", "observer.y", False),
+    ("controller.tau_cmd", "observer.u", True),
+    ("observer.x_hat", "controller.x_hat", False),
+    ("observer.gamma_hat", "controller.gamma_hat", False),
+    ("controller.tau_cmd", "faults.tau_cmd", False),
+    ("faults.tau", "plant.tau", False),
+)
+UNITS = ("plant", "faults", "observer", "controller")
+THESIS_KEYS = ("mse", "mse_est", "sse", "control_cost_total", "controller_ms", "gamma_error")
+
+_TOP = ("name", "description", "Ts", "T", "runs", "seed", "algorithm", "plant_model",
+        "model", "x0", "drift", "drift_bound", "plant", "reference", "faults", "sweep",
+        "variants", "connections")
+_VARIANT = ("name", "observer", "controller", "observer_settings", "controller_settings",
+            "thesis")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One method: an observer FMU and a controller FMU with their settings tables."""
+
+    name: str
+    observer: str
+    controller: str
+    observer_settings: Mapping[str, Any] = field(default_factory=dict)
+    controller_settings: Mapping[str, Any] = field(default_factory=dict)
+    thesis: Mapping[str, Any] = field(default_factory=dict)
+
+    def thesis_for(self, case: str) -> dict:
+        """The thesis's values for this method: common ones, then the case's own."""
+        common = {k: v for k, v in self.thesis.items() if k in THESIS_KEYS}
+        common.update(self.thesis.get(case, {}))
+        return common
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario file."""
+
+    name: str
+    description: str
+    path: Path
+    Ts: float
+    T: float
+    runs: int
+    seed: int
+    algorithm: str
+    plant_model: str
+    model: str
+    x0: tuple
+    drift: tuple
+    drift_bound: float
+    plant: Mapping[str, Any]
+    reference: Mapping[str, Any]
+    onset: float
+    ramp: float
+    cases: Mapping[str, tuple]
+    variants: tuple
+    connections: tuple
+
+    @property
+    def steps(self) -> int:
+        return round(self.T / self.Ts)
+
+    def with_runs(self, runs: int) -> "Scenario":
+        from dataclasses import replace
+        as_int(runs, "--runs", lo=1)
+        return replace(self, runs=runs)
+
+
+def resolve_scenario_path(scenario: str | Path | None) -> Path:
+    """A scenario file: a path, or the name of a file in ``scenarios/``."""
+    if scenario is None:
+        scenario = DEFAULT_SCENARIO
+    path = Path(scenario)
+    if not path.is_file() and path.suffix != ".toml":
+        path = SCENARIOS_DIR / f"{scenario}.toml"
+    return path
+
+
+def _table(value: Any, key: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"'{key}' must be a table, got {type(value).__name__}")
+    return value
+
+
+def _string(value: Any, key: str) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(f"'{key}' must be a non-empty string, got {value!r}")
+    return value
+
+
+def _variants(data: Mapping[str, Any], sweep: Mapping[str, Any] | None,
+              cases: Mapping[str, tuple]) -> tuple:
+    raw = data.get("variants")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("'variants' must be a non-empty array of tables [[variants]]")
+    out = []
+    for i, item in enumerate(raw):
+        where = f"variants[{i}]"
+        item = _table(item, where)
+        check_keys(item, _VARIANT, where, required=("name", "observer", "controller"))
+        name = _string(item["name"], f"{where}.name")
+        obs = as_choice(item["observer"], f"{where}.observer", OBSERVER_FMUS)
+        ctrl = as_choice(item["controller"], f"{where}.controller", CONTROLLER_FMUS)
+        obs_set = dict(_table(item.get("observer_settings", {}), f"{where}.observer_settings"))
+        ctrl_set = dict(_table(item.get("controller_settings", {}),
+                               f"{where}.controller_settings"))
+        thesis = dict(_table(item.get("thesis", {}), f"{where}.thesis"))
+        for key, value in thesis.items():
+            if key in THESIS_KEYS:
+                continue
+            if key not in cases:
+                raise ConfigError(f"{where}.thesis: unknown key '{key}'; allowed: "
+                                  f"{', '.join(THESIS_KEYS)} or a fault case name "
+                                  f"({', '.join(cases)})")
+            check_keys(_table(value, f"{where}.thesis.{key}"), THESIS_KEYS,
+                       f"{where}.thesis.{key}")
+        if sweep:
+            for N in sweep["N"]:
+                for Nu in sweep["Nu"]:
+                    if Nu > N:
+                        continue
+                    out.append(Variant(f"N={N} Nu={Nu} {name}", obs, ctrl, obs_set,
+                                       {**ctrl_set, "N": N, "Nu": Nu}, thesis))
+        else:
+            out.append(Variant(name, obs, ctrl, obs_set, ctrl_set, thesis))
+    names = [v.name for v in out]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ConfigError(f"'variants': names must be unique, repeated: {', '.join(dupes)}")
+    return tuple(out)
+
+
+def _connections(data: Mapping[str, Any]) -> tuple:
+    raw = data.get("connections")
+    if raw is None:
+        return DEFAULT_CONNECTIONS
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError("'connections' must be a non-empty array of tables [[connections]]")
+    out = []
+    for i, item in enumerate(raw):
+        where = f"connections[{i}]"
+        item = _table(item, where)
+        check_keys(item, ("from", "to", "delayed"), where, required=("from", "to"))
+        for key in ("from", "to"):
+            ref = _string(item[key], f"{where}.{key}")
+            unit = ref.split(".", 1)[0]
+            if "." not in ref or unit not in UNITS:
+                raise ConfigError(f"'{where}.{key}' = {ref!r} must be 'unit.variable' with "
+                                  f"unit one of {', '.join(UNITS)}")
+        delayed = item.get("delayed", False)
+        if not isinstance(delayed, bool):
+            raise ConfigError(f"'{where}.delayed' must be true or false, got {delayed!r}")
+        out.append((item["from"], item["to"], delayed))
+    return tuple(out)
+
+
+def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
+    """Validate a parsed scenario file (see the module docstring for the schema)."""
+    where = str(path)
+    try:
+        check_keys(data, _TOP, "scenario", required=("name", "Ts", "T", "variants"))
+        Ts = as_float(data["Ts"], "Ts", lo=0.0, lo_open=True, hi=10.0)
+        T = as_float(data["T"], "T", lo=0.0, lo_open=True)
+        if abs(T / Ts - round(T / Ts)) > 1e-9:
+            raise ConfigError(f"'T' = {T} must be a whole number of steps 'Ts' = {Ts}")
+        runs = as_int(data.get("runs", 20), "runs", lo=1, hi=10_000)
+        seed = as_int(data.get("seed", 1), "seed", lo=0)
+        algorithm = as_choice(data.get("algorithm", "gauss-seidel"), "algorithm", ALGORITHMS)
+        drift = data.get("drift", [0.0])
+        if not isinstance(drift, list) or not drift:
+            raise ConfigError(f"'drift' must be a non-empty list of intensities, got {drift!r}")
+        drift = tuple(as_float(d, f"drift[{i}]", lo=0.0) for i, d in enumerate(drift))
+        faults = dict(_table(data.get("faults", {}), "faults"))
+        check_keys(faults, ("onset", "ramp", "cases"), "faults")
+        cases_raw = _table(faults.get("cases", {"healthy": [1.0, 1.0, 1.0]}), "faults.cases")
+        if not cases_raw:
+            raise ConfigError("'faults.cases' must name at least one case")
+        cases = {}
+        for name, gamma in cases_raw.items():
+            arr = as_array(gamma, f"faults.cases.{name}", (3,))
+            if ((arr <= 0) | (arr > 1)).any():
+                raise ConfigError(f"'faults.cases.{name}' entries must be in (0, 1], got "
+                                  f"{arr.tolist()}")
+            cases[name] = tuple(float(g) for g in arr)
+        sweep = data.get("sweep")
+        if sweep is not None:
+            sweep = _table(sweep, "sweep")
+            check_keys(sweep, ("N", "Nu"), "sweep", required=("N", "Nu"))
+            for key in ("N", "Nu"):
+                if not isinstance(sweep[key], list) or not sweep[key]:
+                    raise ConfigError(f"'sweep.{key}' must be a non-empty list of integers")
+                for j, v in enumerate(sweep[key]):
+                    as_int(v, f"sweep.{key}[{j}]", lo=1, hi=200)
+        reference = dict(_table(data.get("reference", {}), "reference"))
+        if reference:
+            from .controllers import reference_from_dict
+            reference_from_dict(reference, where="reference")
+        x0 = as_array(data.get("x0", list(X0_THESIS)), "x0", (6,))
+        plant_extra = dict(_table(data.get("plant", {}), "plant"))
+        return Scenario(
+            name=_string(data["name"], "name"),
+            description=str(data.get("description", "")),
+            path=path, Ts=Ts, T=T, runs=runs, seed=seed, algorithm=algorithm,
+            plant_model=_string(data.get("plant_model", "thesis_code"), "plant_model"),
+            model=_string(data.get("model", "thesis_code"), "model"),
+            x0=tuple(float(v) for v in x0), drift=drift,
+            drift_bound=as_float(data.get("drift_bound", 50.0), "drift_bound", lo=0.0),
+            plant=plant_extra, reference=reference,
+            onset=as_float(faults.get("onset", 0.0), "faults.onset", lo=0.0),
+            ramp=as_float(faults.get("ramp", 0.0), "faults.ramp", lo=0.0),
+            cases=cases, variants=_variants(data, sweep, cases),
+            connections=_connections(data))
+    except ConfigError as exc:
+        raise ConfigError(f"scenario '{where}': {exc}") from exc
+
+
+def load_scenario(scenario: str | Path | None = None) -> Scenario:
+    """Load and validate a scenario by path or name (default: ``scenarios/default.toml``)."""
+    path = resolve_scenario_path(scenario)
+    return scenario_from_dict(load_toml(path), path)
