@@ -4,7 +4,6 @@ scenario end to end (shortened), metrics.json, never overwriting."""
 import dataclasses
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,7 +100,6 @@ def test_same_seed_same_results_and_jobs_do_not_matter(tmp_path, monkeypatch, fm
 def _write(tmp_path, mutate):
     data = load_toml(SCENARIOS_DIR / "default.toml")
     mutate(data)
-    import tomllib  # noqa: F401  (data is plain)
     from auvftc.config import toml_dumps
     lines = []
     for key, value in data.items():

@@ -131,3 +131,43 @@ def toml_dumps(table: Mapping[str, Any]) -> str:
     tomllib, never evaluated.
     """
     return "\n".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()) + "\n"
+
+
+def as_bool(value: Any, key: str) -> bool:
+    """A TOML boolean (numbers are not accepted as booleans)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError(f"'{key}' must be true or false, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
+def as_symmetric_matrix(value: Any, n: int, key: str, definite: bool) -> np.ndarray:
+    """Scalar (times I) / diagonal (n,) / full (n, n) -> symmetric (n, n) read-only matrix.
+
+    Used for covariances and weights. ``definite``: positive definite required, else
+    positive semidefinite.
+    """
+    if isinstance(value, bool):
+        raise ConfigError(f"'{key}' must be a number, a list of {n} or a {n}x{n} matrix")
+    if isinstance(value, (int, float, np.floating, np.integer)):
+        mat = as_float(float(value), key) * np.eye(n)
+    else:
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"'{key}' must be numeric: {exc}") from exc
+        if arr.shape == (n,):
+            mat = np.diag(as_array(arr, key, (n,)))
+        elif arr.shape == (n, n):
+            mat = np.array(as_array(arr, key, (n, n)))
+        else:
+            raise ConfigError(f"'{key}' must be a scalar, a list of {n} (diagonal) or a "
+                              f"{n}x{n} matrix, got shape {arr.shape}")
+    if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, float(abs(mat).max()))):
+        raise ConfigError(f"'{key}' must be symmetric")
+    mat = 0.5 * (mat + mat.T)
+    ev = np.linalg.eigvalsh(mat)
+    if definite and ev.min() <= 0:
+        raise ConfigError(f"'{key}' must be positive definite (eigenvalues {ev.tolist()})")
+    if ev.min() < -1e-12 * max(1.0, float(abs(ev).max())):
+        raise ConfigError(f"'{key}' must be positive semidefinite (eigenvalues {ev.tolist()})")
+    return frozen(mat)

@@ -8,7 +8,6 @@ return the same tidy columns (see :mod:`auvftc.metrics`).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,13 +16,15 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .config import toml_dumps
-from .controllers import CONTROLLERS, reference_from_dict
+from .controllers import CONTROLLERS
 from .cosim import Master, UnitSpec, expand_connection
 from .dynamics import INPUT_NAMES, STATE_NAMES
 from .faults import apply_faults, effectiveness, loe_faults
 from .observers import make_observer
 from .plant import Plant, PlantConfig
-from .scenario import CONTROLLER_FMUS, FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU, Scenario, Variant
+from .errors import ConfigError, NumericalError
+from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, FAULTS_FMU, OBSERVER_FMUS,
+                       PLANT_FMU, Scenario, Variant)
 from .vehicle import load_vehicle
 
 MODES = ("fmu", "in-process")
@@ -125,7 +126,6 @@ def model_io(fmus: Mapping[str, Path], spec: RunSpec) -> tuple[dict, dict]:
              "observer": fmus[spec.variant.observer], "controller": fmus[spec.variant.controller]}
     for unit, path in files.items():
         if not Path(path).is_file():
-            from .errors import ConfigError
             raise ConfigError(f"unit '{unit}': FMU file '{path}' not found "
                               "(run 'auvftc build')")
         md = read_model_description(str(path))
@@ -159,8 +159,7 @@ def run_fmu(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path],
 def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
     """The same loop on the library objects in the Gauss–Seidel data flow of the master
     (plant y(t_k) -> observer with u(k-1) -> controller -> faults -> plant)."""
-    if scn.algorithm != "gauss-seidel" or scn.connections != _DEFAULT:
-        from .errors import ConfigError
+    if scn.algorithm != "gauss-seidel" or scn.connections != DEFAULT_CONNECTIONS:
         raise ConfigError("the in-process cross-check runs the standard Gauss-Seidel loop "
                           "only (no custom connections or Jacobi)")
     v = spec.variant
@@ -227,8 +226,6 @@ def _plant_config_extra(extra: Mapping[str, object]) -> dict:
     return out
 
 
-from .scenario import DEFAULT_CONNECTIONS as _DEFAULT  # noqa: E402
-
 
 def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode: str
             ) -> tuple[dict[str, np.ndarray], float]:
@@ -238,7 +235,6 @@ def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode:
     wall = time.perf_counter() - t0
     for name, values in cols.items():
         if not np.all(np.isfinite(values)):
-            from .errors import NumericalError
             raise NumericalError(f"run {spec.group} seed {spec.seed}: column '{name}' "
                                  "has non-finite values")
     return cols, wall

@@ -13,7 +13,6 @@ communication step must equal ``Ts``.
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar
 
 import numpy as np

@@ -157,3 +157,49 @@ def write_report(scn: Scenario, doc: dict, out: Path) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _g(v, digits=3) -> str:
+    if v is None:
+        return "–"
+    return f"{v:.{digits}g}"
+
+
+def _th(thesis: dict | None, key: str, sub: str | None = None):
+    if not thesis or key not in thesis:
+        return None
+    v = thesis[key]
+    if sub is None:
+        return v if not isinstance(v, dict) else None
+    return v.get(sub) if isinstance(v, dict) else None
+
+
+def results_markdown(doc: dict) -> str:
+    """Markdown tables of a metrics.json document, the thesis's value beside ours
+    ("ours / thesis"), for docs/results.md."""
+    rows = ["| variant | MSE_est x / y / psi | MSE x / y / psi (tracking) | SSE x / y / psi "
+            "| final-10% mean abs e x / y / psi | control cost (total) | abs gamma error 1 / 2 / 3 "
+            "| controller ms median / p95 | fallbacks |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for name, e in doc["variants"].items():
+        th = e.get("thesis") or {}
+
+        def triple(key, thesis_key=None):
+            ours = " / ".join(_g(e[key][a]) for a in ("x", "y", "psi"))
+            tk = thesis_key or key
+            if isinstance(th.get(tk), dict):
+                ours += " (thesis " + " / ".join(_g(th[tk].get(a)) for a in ("x", "y", "psi")) + ")"
+            return ours
+        ge = e["gamma_error"]
+        gtxt = "–" if ge is None else " / ".join(_g(ge[k]) for k in ("1", "2", "3"))
+        if isinstance(th.get("gamma_error"), dict):
+            gtxt += " (thesis " + " / ".join(_g(th["gamma_error"].get(k)) for k in ("1", "2", "3")) + ")"
+        cc = _g(e["control_cost"]["total"], 4)
+        if th.get("control_cost_total") is not None:
+            cc += f" (thesis {_g(th['control_cost_total'], 4)})"
+        ms = f"{_g(e['controller_ms']['median'])} / {_g(e['controller_ms']['p95'])}"
+        if th.get("controller_ms") is not None:
+            ms += f" (thesis {_g(th['controller_ms'])})"
+        rows.append(f"| {name} | {triple('mse_est', 'mse')} | {triple('mse')} | {triple('sse')} "
+                    f"| {triple('sse_final10')} | {cc} | {gtxt} | {ms} | {e['fallbacks']} |")
+    return "\n".join(rows) + "\n"

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import multiprocessing
 import platform
 import re
@@ -76,23 +75,32 @@ def _job(scn: Scenario, spec: RunSpec, fmus, mode: str, out_dir: str) -> dict:
 
 
 class Progress:
-    """A one-line progress bar on stderr (quiet when not a terminal, except the end)."""
+    """A progress bar on stderr: redrawn in place on a terminal; in a log (not a
+    terminal), one line per tenth of the runs."""
 
     def __init__(self, total: int, label: str) -> None:
         self.total, self.label, self.done = total, label, 0
         self.t0 = time.perf_counter()
         self.tty = sys.stderr.isatty()
+        self._last_tenth = -1
         self._draw()
 
     def _draw(self) -> None:
         width = 30
         filled = int(width * self.done / max(1, self.total))
         elapsed = time.perf_counter() - self.t0
-        line = (f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] "
-                f"{self.done}/{self.total} runs, {elapsed:.0f} s")
-        if self.tty or self.done == self.total:
-            sys.stderr.write(line + ("\n" if self.done == self.total else ""))
-            sys.stderr.flush()
+        bar = (f"{self.label} [{'#' * filled}{'.' * (width - filled)}] "
+               f"{self.done}/{self.total} runs, {elapsed:.0f} s")
+        end = self.done == self.total
+        if self.tty:
+            sys.stderr.write("\r" + bar + ("\n" if end else ""))
+        else:
+            tenth = 10 * self.done // max(1, self.total)
+            if tenth == self._last_tenth:
+                return
+            self._last_tenth = tenth
+            sys.stderr.write(bar + "\n")
+        sys.stderr.flush()
 
     def advance(self) -> None:
         self.done += 1

@@ -30,7 +30,6 @@ Schema (all keys; `[]` marks optional ones, defaults in parentheses)::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping

@@ -27,9 +27,10 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
+from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix,
+                      check_keys)
 from ..errors import ConfigError
-from .reference import CH4_COSINE, E31_SETPOINT, Reference, reference_from_dict
+from .reference import CH4_COSINE, E31_SETPOINT, reference_from_dict
 
 __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",
            "NMPC_JACOBIANS"]
@@ -45,39 +46,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def _weight(value: Any, n: int, key: str, definite: bool) -> np.ndarray:
-    """Scalar / diagonal (n,) / full (n, n) -> symmetric (n, n) read-only weight."""
-    if isinstance(value, bool):
-        raise ConfigError(f"'{key}' must be a number, a list of {n} or a {n}x{n} matrix")
-    if isinstance(value, (int, float)):
-        mat = as_float(value, key) * np.eye(n)
-    else:
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"'{key}' must be numeric: {exc}") from exc
-        if arr.shape == (n,):
-            mat = np.diag(as_array(arr, key, (n,)))
-        elif arr.shape == (n, n):
-            mat = np.array(as_array(arr, key, (n, n)))
-        else:
-            raise ConfigError(f"'{key}' must be a scalar, a list of {n} (diagonal) or a "
-                              f"{n}x{n} matrix, got shape {arr.shape}")
-    if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, float(abs(mat).max()))):
-        raise ConfigError(f"'{key}' must be symmetric")
-    mat = 0.5 * (mat + mat.T)
-    ev = np.linalg.eigvalsh(mat)
-    if definite and ev.min() <= 0:
-        raise ConfigError(f"'{key}' must be positive definite (eigenvalues {ev.tolist()})")
-    if ev.min() < -1e-12 * max(1.0, float(abs(ev).max())):
-        raise ConfigError(f"'{key}' must be positive semidefinite (eigenvalues {ev.tolist()})")
-    return frozen(mat)
-
-
-def _bool(value: Any, key: str) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ConfigError(f"'{key}' must be true or false, got {type(value).__name__} {value!r}")
-    return bool(value)
+_weight = as_symmetric_matrix
+_bool = as_bool
 
 
 def _scalar_table(value: Any, key: str) -> types.MappingProxyType:
