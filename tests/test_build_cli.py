@@ -73,14 +73,14 @@ def test_fmu_is_self_contained(fmu_dir, tmp_path):
 
 def test_run_demo_writes_and_never_overwrites(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["run", "--out", str(out)]) == 0
+    assert main(["demo", "--out", str(out)]) == 0
     rows = list(csv.DictReader((out / "demo.csv").open()))
     assert len(rows) == 101 and float(rows[-1]["t"]) == pytest.approx(20.0)
     stamp = (out / "demo.csv").stat().st_mtime_ns
-    assert main(["run", "--out", str(out)]) == 2
+    assert main(["demo", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
     assert (out / "demo.csv").stat().st_mtime_ns == stamp
-    assert main(["run", "--out", str(out), "--force"]) == 0
+    assert main(["demo", "--out", str(out), "--force"]) == 0
 
 
 def test_build_unknown_unit_is_a_usage_error(capsys):

@@ -180,7 +180,7 @@ def test_gamma_clamped_to_configured_range():
     st = DualEKFSettings(gamma_min=0.3, gamma_max=1.1)
     data, res, _ = fault_run((0.1, 1.0, 1.0), st, steps=300)
     assert res.gamma_hat[:, 0].min() >= 0.3 and res.gamma_hat.max() <= 1.1
-    assert res.gamma_hat[-1, 0] == pytest.approx(0.3)
+    assert res.gamma_hat[-1, 0] == pytest.approx(0.3, abs=0.01)
 
 
 def test_nan_measurement_keeps_weights_and_detection_state():

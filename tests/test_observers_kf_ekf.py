@@ -247,3 +247,26 @@ def test_100k_steps_ekf_covariance_stays_symmetric_pd():
     assert out.ok
     _check_cov(ekf.P)
     assert np.abs(out.x_hat - x[-1]).max() < 0.05
+
+
+def test_expm_small_matches_scipy():
+    from auvftc.observers.base import expm_small
+    rng = np.random.default_rng(2)
+    for n in (6, 9, 27, 35):
+        for scale in (1e-3, 0.1, 1.0, 5.0, 100.0):
+            Z = rng.standard_normal((n, n)) * scale / math.sqrt(n)
+            ref = scipy.linalg.expm(Z)
+            assert np.abs(expm_small(Z) - ref).max() <= 1e-12 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("kind", ["ekf", "dual_ekf", "dual_ekf_drift"])
+def test_coupled_mass_vehicle(kind):
+    """The thesis_text vehicle (coupled M, m23 != 0): small input, estimates stay good."""
+    pt = load_vehicle("thesis_text")
+    data = simulate(pt, 300, gamma=(1, 1, 1), config=PlantConfig(seed=2),
+                    u_fun=lambda t: pe_input(t, scale=(0.01, 0.01, 0.01)))
+    res = run(make_observer(kind, pt), data)
+    assert all(s == "ok" for s in res.status)
+    e = res.x_hat - data.x
+    rms = np.sqrt(np.mean(e[1:] ** 2, axis=0))
+    assert rms[0] < 0.05 and rms[1] < 0.05, rms

@@ -3,6 +3,9 @@
 Each FMU is self-contained: the ``auvftc`` package and the ``models/`` folder travel in
 its ``resources/``, so a host needs only the Python packages auvftc depends on
 (numpy, scipy, osqp, pythonfmu's runtime is bundled by pythonfmu itself).
+
+Every FMU declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``: the state is the
+slave's whole internal state (:class:`auvftc.fmi.FMUState`).
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[2]
 FMU_SOURCES = ROOT / "fmus"
 BUILD_DIR = FMU_SOURCES / "build"
 PACKAGE_DIR = Path(__file__).resolve().parent
+#: pythonfmu model options (CoSimulation attributes) every FMU is built with
+BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 
 
 def fmu_scripts(source_dir: Path = FMU_SOURCES) -> list[Path]:
@@ -34,7 +39,8 @@ def build_fmu(script: Path, dest: Path = BUILD_DIR) -> Path:
     dest.mkdir(parents=True, exist_ok=True)
     project_files = [PACKAGE_DIR, ROOT / "models"]
     with contextlib.redirect_stdout(io.StringIO()):
-        return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files))
+        return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
+                                         **BUILD_OPTIONS))
 
 
 def build_all(dest: Path = BUILD_DIR, names: list[str] | None = None) -> list[Path]:

@@ -1,4 +1,4 @@
-"""The ``auvftc`` command line: build, validate, catalogue, run (and later bench).
+"""The ``auvftc`` command line: build, validate, catalogue, run, demo, bench.
 
 Exit status: 0 success, 1 a check failed (e.g. validation problems), 2 bad usage or
 invalid configuration (the message says what to change).
@@ -72,6 +72,35 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from .export import export
+    system = export(args.scenario, args.format, Path(args.dir), variant=args.variant,
+                    case=args.case, drift=args.drift, seed=args.seed, force=args.force)
+    spec = system.spec
+    print(f"wrote {system.path} ({args.format}): scenario '{system.scenario.name}', variant "
+          f"'{spec.variant.name}', case '{spec.case}', drift {spec.drift:g}, seed {spec.seed}; "
+          f"{len(system.units)} FMUs, {len(system.connections)} connections, "
+          f"{system.steps} steps of {system.scenario.Ts:g} s")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    import os
+    # Timing hygiene: one BLAS/OpenMP thread, set before numpy is first imported (the
+    # bench also limits an already loaded OpenBLAS at run time and reports both).
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    from .bench import format_tables, run_bench
+    from .results import check_output_dir, fresh_output_dir
+    out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "bench")
+    check_output_dir(out, args.force)
+    doc = run_bench(out, quick=args.quick, force=args.force)
+    print(format_tables(doc))
+    print(f"\nwrote {out / 'bench.json'}, {out / 'table.txt'}, growth.png, qp_times.png "
+          f"({doc['total_s']:.0f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .build import BUILD_DIR
     parser = argparse.ArgumentParser(
@@ -104,6 +133,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="results folder (default: results/demo)")
     p.add_argument("--force", action="store_true", help="replace an existing results folder")
     p.set_defaults(func=_cmd_demo)
+    p = sub.add_parser("bench", help="runtime and scaling benchmarks (bench.json, PNGs, "
+                       "tables beside the thesis's)")
+    p.add_argument("--out", default=None,
+                   help="results folder (default: results/bench, or the first free "
+                        "results/bench-N: never overwritten)")
+    p.add_argument("--quick", action="store_true",
+                   help="a subset of the grid and shorter loops (under two minutes)")
+    p.add_argument("--force", action="store_true", help="replace an existing results folder")
+    p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser("export", help="write one run of a scenario as an OSP system structure "
+                                      "or an SSP archive with its FMUs (docs/interop.md)")
+    p.add_argument("scenario", help="scenario file or name in scenarios/")
+    p.add_argument("dir", help="output folder (must be empty or new; --force replaces it)")
+    p.add_argument("--format", choices=("osp", "ssp"), required=True,
+                   help="osp: OspSystemStructure.xml + FMUs; ssp: an SSP 1.0 .ssp archive")
+    p.add_argument("--variant", default=None, help="variant name (default: the first)")
+    p.add_argument("--case", default=None, help="fault case (default: the first)")
+    p.add_argument("--drift", type=float, default=None, help="drift level (default: the first)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    p.set_defaults(func=_cmd_export)
     return parser
 
 

@@ -272,15 +272,16 @@ def F(p: VehicleParams, x: np.ndarray, tau: np.ndarray, Ts: float,
 
 def simulate_held(p: VehicleParams, x0: np.ndarray, tau: np.ndarray, Ts: float, steps: int,
                   gamma: np.ndarray | None = None, substeps: int = 1,
-                  method: str = "rk4") -> np.ndarray:
-    """Trajectory of F with the input held: (steps, 6) rows x(1) ... x(steps).
+                  method: str = "rk4", d_c: np.ndarray | None = None) -> np.ndarray:
+    """Trajectory of F with the input (and drift force d_c, NED) held: (steps, 6) rows
+    x(1) ... x(steps).
 
     The MPC free response y0 of SPEC §4 step 1; float hot path, no per-step arrays.
     """
     step = _STEPPERS[method]
     k = _consts(p)
     xt = tuple(_seq(x0, None))
-    args = (_seq(tau, None), _seq(gamma, _ONES3), _ZEROS3, _ZEROS3)
+    args = (_seq(tau, None), _seq(gamma, _ONES3), _seq(d_c, _ZEROS3), _ZEROS3)
     hs = Ts / substeps
     out = np.empty((steps, NX))
     for i in range(steps):

@@ -186,7 +186,7 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
         for n, val in zip(STATE_NAMES, plant.y):
             put(f"plant.y.{n}", val)
         est = obs.step(plant.y, u)
-        out = ctrl.step(est.x_hat, est.gamma_hat, t)
+        out = ctrl.step(est.x_hat, est.gamma_hat, t, d_hat=(est.d_hat[0], est.d_hat[1], 0.0))
         u = np.array(out.tau_cmd)
         applied = apply_faults(u, t, faults, plant_p.tau_min, plant_p.tau_max)
         for n, val in zip(STATE_NAMES, est.x_hat):

@@ -112,6 +112,9 @@ class ObserverSlave(AuvftcSlave):
                    "rejected); wall time of the observer step")
         self.integer("status", lambda: self.status, OUTPUT,
                      "0 ok, 1 sample rejected or numerical failure (estimate held; logged)")
+        self.d_hat = np.zeros(2)
+        self.reals(["d_hat.x", "d_hat.y"], self.d_hat, OUTPUT, "N",
+                   "estimated NED drift force {name} (0 unless the dual EKF is drift_aware)")
         self._extra_outputs()
 
     def _extra_outputs(self) -> None:
@@ -134,6 +137,7 @@ class ObserverSlave(AuvftcSlave):
         self.P_diag[:] = out.P_diag
         self.scalars[:] = (out.innovation_norm, out.step_time)
         self.status = 0 if out.ok else 1
+        self.d_hat[:] = out.d_hat[:2]
         if not out.ok:
             self.log(f"t = {t:g} s: {out.status}", Fmi2Status.warning)
         self._publish_extra(out)
@@ -150,14 +154,11 @@ class DualObserverSlave(ObserverSlave):
     def _extra_outputs(self):
         self.Pw_diag = np.diag(self.binder.default.Pw0).astype(float).copy()
         self.detection_time = np.full(3, -1.0)
-        self.d_hat = np.zeros(2)
         self.detected = [False, False, False]
         self.reals([f"Pw_diag[{i}]" for i in (1, 2, 3)], self.Pw_diag, OUTPUT, "1",
                    "diagonal entry {i} of the covariance of gamma_hat")
         self.reals([f"detection_time[{i}]" for i in (1, 2, 3)], self.detection_time, OUTPUT,
                    "s", "time t_d at which a fault of actuator {i} was detected (-1: none)")
-        self.reals(["d_hat.x", "d_hat.y"], self.d_hat, OUTPUT, "N",
-                   "estimated NED drift force {name} (0 unless drift_aware)")
         for i in range(3):
             self.boolean(f"fault_detected[{i + 1}]", lambda j=i: self.detected[j], OUTPUT,
                          f"a fault of actuator {i + 1} has been detected (FDI test)")
@@ -165,7 +166,6 @@ class DualObserverSlave(ObserverSlave):
     def _publish_extra(self, out):
         self.Pw_diag[:] = out.Pw_diag
         self.detection_time[:] = out.detection_time
-        self.d_hat[:] = out.d_hat[:2]
         self.detected[:] = [bool(b) for b in out.fault_detected]
 
 
@@ -210,6 +210,7 @@ class ControllerSlave(AuvftcSlave):
                     "never evaluated)", lambda v: setattr(self, "ref_waypoints", v))
         self.x_hat = np.zeros(6)
         self.gamma_hat = np.ones(3)
+        self.d_hat = np.zeros(2)
         self.tau_cmd = np.array(self.binder.default.u0, dtype=float)
         self.telemetry = np.zeros(2)                    # solve_time, violation
         self.iterations = 0
@@ -220,6 +221,8 @@ class ControllerSlave(AuvftcSlave):
                    "state estimate {name} at t_k")
         self.reals([f"gamma_hat[{i}]" for i in (1, 2, 3)], self.gamma_hat, INPUT, "1",
                    "estimated effectiveness of actuator {i} (1: healthy, no FTC)")
+        self.reals(["d_hat.x", "d_hat.y"], self.d_hat, INPUT, "N",
+                   "estimated NED drift force {name} (used if drift_feedforward)")
         self.reals([f"tau_cmd.{n}" for n in INPUT_NAMES], self.tau_cmd, OUTPUT, INPUT_UNITS,
                    "commanded generalised force {name}, u(k)")
         self.reals(["solve_time", "violation"], self.telemetry, OUTPUT, ("s", "1"),
@@ -277,7 +280,8 @@ class ControllerSlave(AuvftcSlave):
 
     def step(self, t, h):
         _check_ts(h, self.settings.Ts)
-        out = self.ctrl.step(self.x_hat, self.gamma_hat, t)
+        out = self.ctrl.step(self.x_hat, self.gamma_hat, t,
+                             d_hat=(self.d_hat[0], self.d_hat[1], 0.0))
         self.tau_cmd[:] = out.tau_cmd
         self.telemetry[:] = (out.solve_time, out.violation)
         self.iterations = out.iterations

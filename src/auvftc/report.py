@@ -200,6 +200,7 @@ def results_markdown(doc: dict) -> str:
         ms = f"{_g(e['controller_ms']['median'])} / {_g(e['controller_ms']['p95'])}"
         if th.get("controller_ms") is not None:
             ms += f" (thesis {_g(th['controller_ms'])})"
-        rows.append(f"| {name} | {triple('mse_est', 'mse')} | {triple('mse')} | {triple('sse')} "
+        label = name.replace("|", "\\|")
+        rows.append(f"| {label} | {triple('mse_est', 'mse')} | {triple('mse')} | {triple('sse')} "
                     f"| {triple('sse_final10')} | {cc} | {gtxt} | {ms} | {e['fallbacks']} |")
     return "\n".join(rows) + "\n"

@@ -56,6 +56,7 @@ DEFAULT_CONNECTIONS = (
     ("controller.tau_cmd", "observer.u", True),
     ("observer.x_hat", "controller.x_hat", False),
     ("observer.gamma_hat", "controller.gamma_hat", False),
+    ("observer.d_hat", "controller.d_hat", False),
     ("controller.tau_cmd", "faults.tau_cmd", False),
     ("faults.tau", "plant.tau", False),
 )

@@ -100,6 +100,8 @@ class Controller(ABC):
         self._check_u0(settings.u0, f"{settings._name}.u0", ConfigError)
         self.reference = settings.reference
         self._u_prev = np.array(settings.u0, dtype=float)
+        #: NED drift-force estimate of the current sample (see step)
+        self.d_hat = np.zeros(3)
         #: diagnostics of the last step (dict; contents depend on the controller)
         self.last_info: dict[str, Any] = {}
 
@@ -119,10 +121,16 @@ class Controller(ABC):
         self.last_info = {}
         self._reset()
 
-    def step(self, x_hat: Any, gamma_hat: Any, t: float) -> ControllerOutput:
-        """One sample: the command u(k) from the estimate at time t = t_k [s]."""
+    def step(self, x_hat: Any, gamma_hat: Any, t: float,
+             d_hat: Any = None) -> ControllerOutput:
+        """One sample: the command u(k) from the estimate at time t = t_k [s].
+
+        ``d_hat`` (3,): the observer's NED drift-force estimate [N, N, N·m] (zeros if
+        None); only controllers with ``drift_feedforward`` use it in their prediction.
+        """
         x = check_vector(x_hat, 6, "x_hat")
         g = check_vector(gamma_hat, 3, "gamma_hat")
+        self.d_hat = np.zeros(3) if d_hat is None else check_vector(d_hat, 3, "d_hat")
         if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) \
                 or not math.isfinite(float(t)):
             raise InputError(f"'t' must be a finite number, got {t!r}")

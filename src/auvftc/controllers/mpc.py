@@ -126,10 +126,12 @@ def align_heading(r_bar: np.ndarray, psi_now: float) -> None:
 
 
 def free_trajectory(p: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float, N: int,
-                    gamma: np.ndarray, substeps: int) -> np.ndarray:
-    """y0 (N, 6) from F with u held; NumericalError if the prediction is not finite."""
+                    gamma: np.ndarray, substeps: int,
+                    d_c: np.ndarray | None = None) -> np.ndarray:
+    """y0 (N, 6) from F with u (and the NED drift force d_c) held; NumericalError if the
+    prediction is not finite."""
     try:
-        y0 = dynamics.simulate_held(p, x, u, Ts, N, gamma, substeps=substeps)
+        y0 = dynamics.simulate_held(p, x, u, Ts, N, gamma, substeps=substeps, d_c=d_c)
     except (ValueError, OverflowError, ArithmeticError) as exc:
         raise failure(NumericalError, "prediction_nonfinite",
                       f"held-input prediction overflowed: {exc}") from exc
@@ -269,6 +271,13 @@ class MPCNPL(Controller):
                                      residual=float(res.residual), solve_time=0.0, z=z,
                                      backend=getattr(res, "backend", ""))
 
+    def shifted_warm_start(self, res):
+        """The warm start this controller derives from a QP result for the next sample
+        (``res`` shifted by one sample). Public so that recorded QPs
+        (``last_info["problem"]``) can be replayed with the controller's own warm-start
+        chain (``auvftc.bench``); it does not change the controller's state."""
+        return self._shifted_warm(res)
+
     # -- state ------------------------------------------------------------------------
     def _reset(self) -> None:
         self._warm = None            # previous QPResult (the QP layer's warm start)
@@ -286,12 +295,15 @@ class MPCNPL(Controller):
         s, p = self.settings, self.params
         N = self.N
         u_prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
-        y0 = free_trajectory(p, x, u_prev, s.Ts, N, g, s.model_substeps)
+        # drift feedforward (beyond the thesis): the observer's drift estimate enters the
+        # prediction as the force J^T d_c of SPEC §1, held over the horizon
+        d_c = self.d_hat if s.drift_feedforward else None
+        y0 = free_trajectory(p, x, u_prev, s.Ts, N, g, s.model_substeps, d_c)
         if s.dmc_offset and self._pred_next is not None:
             d = x - self._pred_next
             d[2] = dynamics.wrap_angle(d[2])
             y0 += d
-        A, B, _ = dynamics.jacobians(p, x, u_prev, g)
+        A, B, _ = dynamics.jacobians(p, x, u_prev, g, d_c)
         Ad, Bd = zoh_small(A, B, s.Ts)
         if not (np.isfinite(Ad).all() and np.isfinite(Bd).all()):
             raise failure(NumericalError, "linearization_nonfinite",
@@ -366,5 +378,6 @@ class MPCNPL(Controller):
         self._warm = self._shifted_warm(res) if self._shift_warm else res
         if s.dmc_offset:
             self._pred_next = dynamics.F(self.params, x, u, s.Ts, g,
+                                         d_c=self.d_hat if s.drift_feedforward else None,
                                          substeps=s.model_substeps)
         return u, iters, ("solved" if status == "solved" else status), viol

@@ -157,6 +157,8 @@ class MPCSettings(_Common):
             predicted outputs (default off: the thesis code had y bounds ±inf).
         dmc_offset: add the DMC disturbance estimate d(k) = y(k) - y(k|k-1) (eq. 2.38-2.39)
             to the free response.
+        drift_feedforward: predict with the observer's NED drift-force estimate d_hat held
+            over the horizon (beyond the thesis; with the drift-aware dual EKF).
         qp_backend: "rnn" (the one-layer recurrent network of SPEC §5) or "osqp".
         qp_settings: solver settings passed through to the QP layer.
         accept_unconverged: apply an unconverged (max_iter) QP solution (saturated)
@@ -167,6 +169,7 @@ class MPCSettings(_Common):
     du_max: Any = (math.inf, math.inf, math.inf)
     output_constraints: bool = False
     dmc_offset: bool = False
+    drift_feedforward: bool = False
     qp_backend: str = "rnn"
     qp_settings: Any = field(default_factory=dict)
     accept_unconverged: bool = False
@@ -187,6 +190,7 @@ class MPCSettings(_Common):
         s(self, "du_max", du_max)
         s(self, "output_constraints", _bool(self.output_constraints, f"{w}.output_constraints"))
         s(self, "dmc_offset", _bool(self.dmc_offset, f"{w}.dmc_offset"))
+        s(self, "drift_feedforward", _bool(self.drift_feedforward, f"{w}.drift_feedforward"))
         s(self, "qp_backend", as_choice(self.qp_backend, f"{w}.qp_backend", QP_BACKENDS))
         s(self, "qp_settings", _scalar_table(self.qp_settings, f"{w}.qp_settings"))
         s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))

@@ -27,14 +27,14 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-import scipy.linalg
 
 from ..dynamics import wrap_angle
 from ..errors import ConfigError, InputError, NumericalError
 from ..vehicle import VehicleParams
 from .fdi import NOT_DETECTED
 
-__all__ = ["ObserverOutput", "Observer", "STATUS_OK", "joseph_update", "symmetrize"]
+__all__ = ["ObserverOutput", "Observer", "STATUS_OK", "joseph_update", "symmetrize", "gain",
+           "expm_small"]
 
 STATUS_OK = "ok"
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -81,6 +81,32 @@ class ObserverOutput:
         return self.status == STATUS_OK
 
 
+def expm_small(Z: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix: scaling and squaring with a degree-10
+    Taylor polynomial (``||Z / 2^s||_1 <= 1/4``, truncation error < 1e-14 relative).
+
+    Used instead of ``scipy.linalg.expm`` because on 6x6..35x35 matrices scipy's routine
+    goes through OpenBLAS calls that may use a second thread: on a busy 2-core machine
+    that made it 10-20x slower than this plain numpy version. Falls back to scipy for a
+    large norm (never the case at Ts = 0.2 s with a sane state).
+    """
+    norm = float(np.abs(Z).sum(axis=0).max())
+    if not math.isfinite(norm):
+        raise NumericalError("non-finite matrix in the matrix exponential")
+    if norm > 64.0:
+        import scipy.linalg
+        return scipy.linalg.expm(Z)
+    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    X = Z * (0.5 ** s)
+    eye = np.eye(Z.shape[0])
+    E = eye + X * 0.1
+    for k in range(9, 0, -1):
+        E = eye + (X @ E) * (1.0 / k)
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
 def symmetrize(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
@@ -93,16 +119,21 @@ def joseph_update(P_pred: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarra
 
 
 def gain(P_pred: np.ndarray, H: np.ndarray, R: np.ndarray
-         ) -> tuple[np.ndarray, np.ndarray, Any]:
-    """Kalman gain K = P- H^T S^-1 via Cholesky of S = H P- H^T + R; returns (K, S, cho)."""
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kalman gain K = P- H^T S^-1 with S = H P- H^T + R; returns (K, S, S^-1).
+
+    S^-1 comes from the Cholesky factor (raises NumericalError if S is not positive
+    definite); numpy rather than scipy.linalg because on these 3x3 / 6x6 matrices the
+    call overhead dominates.
+    """
     PHt = P_pred @ H.T
     S = symmetrize(H @ PHt + R)
     try:
-        cho = scipy.linalg.cho_factor(S, lower=True, check_finite=False)
+        L_inv = np.linalg.inv(np.linalg.cholesky(S))
     except np.linalg.LinAlgError as exc:
         raise NumericalError(f"innovation covariance is not positive definite: {exc}") from exc
-    K = scipy.linalg.cho_solve(cho, PHt.T, check_finite=False).T
-    return K, S, cho
+    S_inv = L_inv.T @ L_inv
+    return PHt @ S_inv, S, S_inv
 
 
 class Observer:
@@ -181,7 +212,8 @@ class Observer:
                       + "; estimate held")
         else:
             try:
-                values = self._compute(y, u, first)
+                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                    values = self._compute(y, u, first)
                 self._check_finite(values)
             except (NumericalError, np.linalg.LinAlgError, FloatingPointError,
                     ValueError, OverflowError) as exc:
@@ -209,9 +241,8 @@ class Observer:
     @staticmethod
     def _check_finite(values: dict) -> None:
         for key, v in values.items():
-            if isinstance(v, np.ndarray) and v.dtype.kind == "f" and not np.isfinite(v).all():
-                raise NumericalError(f"'{key}' became non-finite")
-            if isinstance(v, float) and not math.isfinite(v):
+            # a sum is NaN/inf if any element is (or if it overflows: equally fatal)
+            if not math.isfinite(float(np.sum(v))):
                 raise NumericalError(f"'{key}' became non-finite")
 
     def _innovation(self, y: np.ndarray, y_pred: np.ndarray) -> np.ndarray:
@@ -221,9 +252,8 @@ class Observer:
         return eps
 
     @staticmethod
-    def _mahalanobis(eps: np.ndarray, cho) -> float:
-        return float(math.sqrt(max(0.0, float(
-            eps @ scipy.linalg.cho_solve(cho, eps, check_finite=False)))))
+    def _mahalanobis(eps: np.ndarray, S_inv: np.ndarray) -> float:
+        return float(math.sqrt(max(0.0, float(eps @ S_inv @ eps))))
 
     def _make_output(self, innovation_norm: float, status: str, step_time: float,
                      t: float, k: int) -> ObserverOutput:

@@ -3,11 +3,13 @@
 Used by the tests (tests/test_observers_*.py) and to compute the figures in
 docs/observers.md::
 
-    python -m auvftc.observers.bench            # all tables (a few minutes)
+    OPENBLAS_NUM_THREADS=1 python -m auvftc.observers.bench   # all tables (~2 min)
     python -m auvftc.observers.bench faults     # G1-G6, defaults vs thesis preset
     python -m auvftc.observers.bench drift      # plain vs drift-aware, with/without drift
     python -m auvftc.observers.bench derivative # recurrent vs static
-    python -m auvftc.observers.bench ekf        # EKF RMS / NEES
+    python -m auvftc.observers.bench ekf        # EKF RMS / NEES, Chapter 3 settings
+    python -m auvftc.observers.bench ekf_matched # EKF NEES, process noise matched
+    python -m auvftc.observers.bench noexc      # forgetting without excitation
     python -m auvftc.observers.bench timing     # median step times
 
 The input is a known, persistently exciting sum of sinusoids within the actuator limits
@@ -240,6 +242,51 @@ def _ekf_table(params, seeds=(0, 1, 2, 3, 4)) -> None:
               f"{frac:.3f} |")
 
 
+def _noexc_table(params, seed=1) -> None:
+    """G5 from 10 s; the yaw moment drops to 2 % of the PE input at 60 s (heading
+    settled, actuator 3 barely excited) until 300 s."""
+    def u_fun(t):
+        u = pe_input(t)
+        if t >= 60.0:
+            u[2] *= 0.02
+        return u
+    data = simulate(params, 1500, gamma=FAULT_SETS["G5"], config=PlantConfig(seed=seed),
+                    u_fun=u_fun)
+    k60 = int(60 / 0.2)
+    print("| settings | Pw_33 at 60 s | max Pw_33 after 60 s | max err gamma_3 after 60 s |"
+          " max err gamma_1,2 after 60 s |")
+    print("|---|---|---|---|---|")
+    cases = (("default (directional, cap 1)", DualEKFSettings()),
+             ("uniform lambda_w 0.97, cap 1", DualEKFSettings(forgetting="uniform")),
+             ("uniform lambda_w 0.97, no cap (1e6)",
+              DualEKFSettings(forgetting="uniform", pw_max=1e6)),
+             ("thesis (uniform 0.999)", DualEKFSettings.preset("thesis")))
+    for label, st in cases:
+        res = run(DualEKF(params, st), data)
+        err = gamma_errors(res, data)[k60:]
+        print(f"| {label} | {res.Pw_diag[k60, 2]:.3g} | {res.Pw_diag[k60:, 2].max():.3g} | "
+              f"{err[:, 2].max():.3f} | {np.array2string(err[:, :2].max(axis=0), precision=3)} |")
+
+
+def _ekf_matched_table(params, seeds=(0, 1, 2, 3, 4)) -> None:
+    from scipy.stats import chi2
+    lo, hi = chi2.ppf(0.025, 6), chi2.ppf(0.975, 6)
+    std = np.array([2.0, 2.0, 0.5])
+    Q = np.zeros((6, 6))
+    Q[3:, 3:] = params.M_inv @ np.diag(std ** 2 * 0.2) @ params.M_inv.T
+    print("| seed | pos RMS x, y [m] | mean NEES | frac in 95% band |")
+    print("|---|---|---|---|")
+    for seed in seeds:
+        data = simulate(params, 1000, gamma=(1, 1, 1),
+                        config=PlantConfig(seed=seed, process_std=std))
+        res = run(EKF(params, EKFSettings(Q=Q)), data)
+        e = res.x_hat - data.x
+        rms = np.sqrt(np.mean(e[1:] ** 2, axis=0))
+        v = nees(res, data)[1:]
+        print(f"| {seed} | {rms[0]:.4f}, {rms[1]:.4f} | {v.mean():.2f} | "
+              f"{np.mean((v >= lo) & (v <= hi)):.3f} |")
+
+
 def _timing(params) -> None:
     from .kf import KF
     data = simulate(params, 1000, gamma=FAULT_SETS["G5"])
@@ -258,9 +305,10 @@ def _timing(params) -> None:
 def main(argv: Sequence[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     params = load_vehicle()
-    which = argv or ["ekf", "faults", "drift", "derivative", "timing"]
-    tables = {"faults": _fault_table, "drift": _drift_table,
-              "derivative": _derivative_table, "ekf": _ekf_table, "timing": _timing}
+    tables = {"ekf": _ekf_table, "ekf_matched": _ekf_matched_table,
+              "faults": _fault_table, "drift": _drift_table,
+              "derivative": _derivative_table, "noexc": _noexc_table, "timing": _timing}
+    which = argv or list(tables)
     for name in which:
         t0 = time.perf_counter()
         print(f"\n## {name}\n")

@@ -62,13 +62,14 @@ on w, so dx-_0/dw = 0 and Kw = 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
-import scipy.linalg
 
 from ..dynamics import F, f, hessian_x, jacobians
-from .base import Observer, gain, joseph_update, symmetrize
+from ..errors import NumericalError
+from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .fdi import FaultDetector
 from .settings import DualEKFSettings
 
@@ -77,9 +78,11 @@ __all__ = ["DualEKF", "DriftAwareDualEKF"]
 
 def _clip_eig(P: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """Symmetric P with its eigenvalues clipped to [lo, hi]."""
-    ev, V = np.linalg.eigh(symmetrize(P))
-    if ev.min() >= lo and ev.max() <= hi:
-        return symmetrize(P)
+    P = symmetrize(P)
+    ev = np.linalg.eigvalsh(P)
+    if ev[0] >= lo and ev[-1] <= hi:
+        return P
+    ev, V = np.linalg.eigh(P)
     return symmetrize((V * np.clip(ev, lo, hi)) @ V.T)
 
 
@@ -109,7 +112,7 @@ class DualEKF(Observer):
         self.exact = st.sensitivity == "exact"
         self.detector = FaultDetector(st.fdi, self.Ts)
         self._Z = np.zeros((n + 3, n + 3))  # augmented matrix for the ZOH of (A, Bg)
-        self._Zb = np.zeros((4 * n, 4 * n))  # block matrix for the expm derivatives
+        self._Zb = np.zeros((4 * n + 3, 4 * n + 3))  # block matrix, recurrent variant
 
     def _reset_state(self) -> None:
         st, n = self.settings, self.n
@@ -198,16 +201,17 @@ class DualEKF(Observer):
         T[3:6, 6:8, 2] = mixed
         return T
 
-    def _forget(self, Pw: np.ndarray, Cw: np.ndarray, W_cho) -> np.ndarray:
+    def _forget(self, Pw: np.ndarray, Cw: np.ndarray, W_inv: np.ndarray) -> np.ndarray:
         st = self.settings
         lam = st.lambda_w
         if lam < 1.0:
             if st.forgetting == "uniform":
                 Pw = Pw / lam
             else:
-                L = np.linalg.cholesky(symmetrize(Pw))
+                ev, V = np.linalg.eigh(symmetrize(Pw))              # Pw = L L'
+                L = V * np.sqrt(np.maximum(ev, st.pw_min))
                 G = Cw @ L                                     # (6, 3)
-                Mx = G.T @ scipy.linalg.cho_solve(W_cho, G, check_finite=False)
+                Mx = G.T @ W_inv @ G
                 mu, U = np.linalg.eigh(symmetrize(Mx))
                 mu = np.maximum(mu, 0.0)
                 a = mu / (mu + st.excitation_ref)
@@ -226,11 +230,28 @@ class DualEKF(Observer):
         else:
             x = self.x
             A, Bg = self._jacobian(x, u, w_pred)
-            Z = self._Z
-            Z[:n, :n] = A * Ts
-            Z[:n, n:] = Bg * Ts
-            E = scipy.linalg.expm(Z)
-            phi, Gw = E[:n, :n], E[:n, n:]
+            At = A * Ts
+            if self.recurrent:
+                # one block exponential gives phi, G_w and the Frechet derivatives
+                # L(Ts A, Ts dA_i) of expm (eq. 4.11 through phi):
+                # expm([[X, E1, E2, E3, Ts Bg], [0, X, ...], ..., [0, ..., 0]]) has
+                # [phi, dphi_1, dphi_2, dphi_3, G_w] as its first block row.
+                T = self._hessian(x)
+                dA = (T.reshape(n * n, n) @ self.dxdw).reshape(n, n, 3)  # T . dx/dw
+                Zb = self._Zb
+                for j in range(4):
+                    Zb[j * n:(j + 1) * n, j * n:(j + 1) * n] = At
+                for i in range(3):
+                    Zb[:n, (i + 1) * n:(i + 2) * n] = dA[:, :, i] * Ts
+                Zb[:n, 4 * n:] = Bg * Ts
+                Eb = expm_small(Zb)
+                phi, Gw = Eb[:n, :n], Eb[:n, 4 * n:]
+            else:
+                Z = self._Z
+                Z[:n, :n] = At
+                Z[:n, n:] = Bg * Ts
+                E = expm_small(Z)
+                phi, Gw = E[:n, :n], E[:n, n:]
             Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
             x_pred = np.empty(n)
             x_pred[:6] = F(self.params, x[:6], u, Ts, gamma=w_pred, d_c=self._d_c(x),
@@ -245,47 +266,38 @@ class DualEKF(Observer):
             else:
                 S_pred = phi @ self.dxdw + Gw                           # eq. 4.5
             if self.recurrent:
-                T = self._hessian(x)
-                dA = np.tensordot(T, self.dxdw, axes=([2], [0]))        # (n, n, 3), eq. 4.11
                 dP_pred = np.empty((3, n, n))
-                # Frechet derivatives L(Ts A, Ts dA_i) of expm, all three from one block
-                # exponential: expm([[X, E1, E2, E3], [0, X, 0, 0], ...]) has them in
-                # its first block row.
-                Zb = self._Zb
-                for j in range(4):
-                    Zb[j * n:(j + 1) * n, j * n:(j + 1) * n] = A * Ts
-                for i in range(3):
-                    Zb[:n, (i + 1) * n:(i + 2) * n] = dA[:, :, i] * Ts
-                Eb = scipy.linalg.expm(Zb)
+                PphiT = self.P @ phi.T
+                QphiT = self.Qc @ phi.T
                 for i in range(3):
                     dphi = Eb[:n, (i + 1) * n:(i + 2) * n]
-                    a = dphi @ self.P @ phi.T
-                    q = dphi @ self.Qc @ phi.T
+                    a = dphi @ PphiT
+                    q = dphi @ QphiT
                     dP_pred[i] = (a + a.T + phi @ self.dPdw[i] @ phi.T
                                   + (q + q.T) * (0.5 * Ts)) * inv_lx
             else:
                 dP_pred = self.dPdw
         eps = self._innovation(y, H @ x_pred)
         # state filter
-        Kx, Sx, cho_x = gain(P_pred, H, self.R)
+        Kx, Sx, Sx_inv = gain(P_pred, H, self.R)
         x_new = x_pred + Kx @ eps
         P_new = joseph_update(P_pred, Kx, H, self.R)
         # weight filter
         Cw = H @ S_pred
-        W = self.Re + (Sx - self.R if st.weight_noise == "full" else 0.0)
-        W = symmetrize(W)
+        W = symmetrize(self.Re + (Sx - self.R if st.weight_noise == "full" else 0.0))
         try:
-            W_cho = scipy.linalg.cho_factor(W, lower=True, check_finite=False)
+            L_inv = np.linalg.inv(np.linalg.cholesky(W))
         except np.linalg.LinAlgError as exc:  # pragma: no cover - W is PD by construction
-            raise ValueError(f"weight innovation noise not positive definite: {exc}")
-        Pw_pred = self.Pw if first else self._forget(self.Pw, Cw, W_cho)
+            raise NumericalError(f"weight innovation noise not positive definite: {exc}")
+        W_inv = L_inv.T @ L_inv
+        Pw_pred = self.Pw if first else self._forget(self.Pw, Cw, W_inv)
         Kw, _Sw, _ = gain(Pw_pred, Cw, W)
         w_new = np.clip(w_pred + Kw @ eps, st.gamma_min, st.gamma_max)
         Pw_new = _clip_eig(joseph_update(Pw_pred, Kw, Cw, W), st.pw_min, st.pw_max)
         # posterior sensitivities
         IKC = self.I_n - Kx @ H
         if self.recurrent and not first:
-            Sx_inv_eps = scipy.linalg.cho_solve(cho_x, eps, check_finite=False)
+            Sx_inv_eps = Sx_inv @ eps
             dxdw = IKC @ S_pred
             dPdw = np.empty((3, n, n))
             for i in range(3):
@@ -296,7 +308,7 @@ class DualEKF(Observer):
             dxdw = IKC @ S_pred
             dPdw = self.dPdw
         return {"x": x_new, "P": P_new, "w": w_new, "Pw": Pw_new, "dxdw": dxdw,
-                "dPdw": dPdw, "innovation_norm": self._mahalanobis(eps, cho_x)}
+                "dPdw": dPdw, "innovation_norm": self._mahalanobis(eps, Sx_inv)}
 
     def _commit(self, values: dict) -> None:
         super()._commit(values)
@@ -329,6 +341,5 @@ class DriftAwareDualEKF(DualEKF):
         elif isinstance(settings, dict):
             settings = DualEKFSettings.from_dict({"drift_aware": True, **settings})
         if isinstance(settings, DualEKFSettings) and not settings.drift_aware:
-            import dataclasses
             settings = dataclasses.replace(settings, drift_aware=True)
         super().__init__(params, settings)

@@ -19,10 +19,9 @@ with C = I6 (all states measured, SPEC §1). Sample 0 is the update of the prior
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from ..dynamics import F, jacobians
-from .base import Observer, gain, joseph_update, symmetrize
+from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .settings import EKFSettings
 
 __all__ = ["EKF"]
@@ -50,7 +49,7 @@ class EKF(Observer):
     def _predict(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st, Ts = self.settings, self.Ts
         A = jacobians(self.params, self.x, u)[0]
-        phi = scipy.linalg.expm(Ts * A)
+        phi = expm_small(Ts * A)
         Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
         x_pred = F(self.params, self.x, u, Ts, substeps=st.substeps, method=st.method)
         P_pred = symmetrize(phi @ self.P @ phi.T + Qd)
@@ -62,9 +61,9 @@ class EKF(Observer):
         else:
             x_pred, P_pred = self._predict(u)
         eps = self._innovation(y, self.C @ x_pred)
-        K, _S, cho = gain(P_pred, self.C, self.R)
+        K, _S, S_inv = gain(P_pred, self.C, self.R)
         return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, self.R),
-                "innovation_norm": self._mahalanobis(eps, cho)}
+                "innovation_norm": self._mahalanobis(eps, S_inv)}
 
     def _output_fields(self) -> dict:
         x = self.x.copy()

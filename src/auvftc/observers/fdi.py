@@ -89,22 +89,25 @@ class FaultDetector:
         self.reset()
 
     def reset(self) -> None:
-        self._count = np.zeros(3, dtype=int)       # consecutive samples with c_i true
-        self._clear = np.zeros(3, dtype=int)       # consecutive samples with c_i false
-        self.detected = np.zeros(3, dtype=bool)
-        self.detection_time = np.full(3, NOT_DETECTED)
+        self._count = [0, 0, 0]          # consecutive samples with c_i true
+        self._clear = [0, 0, 0]          # consecutive samples with c_i false
+        self.detected = [False, False, False]
+        self.detection_time = [NOT_DETECTED] * 3
 
     def step(self, t: float, gamma_hat: np.ndarray, Pw_diag: np.ndarray
              ) -> tuple[tuple[bool, bool, bool], tuple[float, float, float]]:
         """Update with the estimate at time t [s]; returns (detected, detection_time)."""
         st = self.settings
         if st.enabled:
-            loss = 1.0 - np.asarray(gamma_hat, dtype=float)
-            sd = np.sqrt(np.maximum(np.asarray(Pw_diag, dtype=float), 0.0))
-            cond = (loss > st.threshold) & (loss > st.k_sigma * sd)
-            self._count = np.where(cond, self._count + 1, 0)
-            self._clear = np.where(cond, 0, self._clear + 1)
             for i in range(3):
+                loss = 1.0 - float(gamma_hat[i])
+                sd = math.sqrt(max(float(Pw_diag[i]), 0.0))
+                if loss > st.threshold and loss > st.k_sigma * sd:
+                    self._count[i] += 1
+                    self._clear[i] = 0
+                else:
+                    self._count[i] = 0
+                    self._clear[i] += 1
                 if not self.detected[i] and self._count[i] >= self.hold:
                     self.detected[i] = True
                     self.detection_time[i] = float(t)

@@ -36,13 +36,14 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen, load_toml
+from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix,
+                      check_keys, load_toml)
 from ..disturbances import MEAS_STD_THESIS
 from ..errors import ConfigError
 from ..vehicle import MODELS_DIR
 from .fdi import FDISettings
 
-__all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings", "PRESETS",
+__all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings",
            "X0_THESIS", "U0_THESIS", "RN_THESIS", "Q_CH3", "Q_CH4", "OBSERVER_SETTINGS_DIR",
            "DERIVATIVES", "SENSITIVITIES", "FORGETTING", "WEIGHT_NOISE"]
 
@@ -66,39 +67,8 @@ Q_MODES = ("continuous", "discrete")
 METHODS = ("rk4", "euler")
 
 
-def _cov(value: Any, n: int, key: str, definite: bool) -> np.ndarray:
-    """Scalar / diagonal (n,) / full (n, n) -> symmetric (n, n) read-only covariance."""
-    if isinstance(value, bool):
-        raise ConfigError(f"'{key}' must be a number, a list of {n} or a {n}x{n} matrix")
-    if isinstance(value, (int, float, np.floating, np.integer)):
-        mat = as_float(float(value), key) * np.eye(n)
-    else:
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"'{key}' must be numeric: {exc}") from exc
-        if arr.shape == (n,):
-            mat = np.diag(as_array(arr, key, (n,)))
-        elif arr.shape == (n, n):
-            mat = np.array(as_array(arr, key, (n, n)))
-        else:
-            raise ConfigError(f"'{key}' must be a scalar, a list of {n} (diagonal) or a "
-                              f"{n}x{n} matrix, got shape {arr.shape}")
-    if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, float(abs(mat).max()))):
-        raise ConfigError(f"'{key}' must be symmetric")
-    mat = 0.5 * (mat + mat.T)
-    ev = np.linalg.eigvalsh(mat)
-    if definite and ev.min() <= 0:
-        raise ConfigError(f"'{key}' must be positive definite (eigenvalues {ev.tolist()})")
-    if ev.min() < -1e-12 * max(1.0, float(abs(ev).max())):
-        raise ConfigError(f"'{key}' must be positive semidefinite (eigenvalues {ev.tolist()})")
-    return frozen(mat)
-
-
-def _bool(value: Any, key: str) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ConfigError(f"'{key}' must be true or false, got {type(value).__name__} {value!r}")
-    return bool(value)
+_cov = as_symmetric_matrix
+_bool = as_bool
 
 
 class _SettingsMixin:

@@ -1,0 +1,479 @@
+"""Export one closed-loop run of a scenario for other co-simulation tools (docs/interop.md).
+
+``auvftc export SCENARIO --format osp|ssp DIR`` writes the system of one run (one
+variant, fault case, drift level and seed of the scenario) with its four built FMUs:
+
+* ``osp``: ``DIR/OspSystemStructure.xml`` (Open Simulation Platform system structure,
+  version 0.1, fixed-step algorithm with the scenario's ``Ts``) beside copies of the
+  FMUs, parameters as ``InitialValues``;
+* ``ssp``: ``DIR/<scenario>.ssp``, an SSP 1.0 archive: ``SystemStructure.ssd`` (the
+  components with their connectors, inline parameter sets and the connections, the step
+  size as the OSP ``FixedStepAlgorithm`` annotation) and the FMUs in ``resources/``.
+
+Both load in libcosim (``libcosimpy``). Its fixed-step algorithm is a Jacobi scheme:
+every unit steps from the outputs of the previous communication point, so every
+connection carries one step of delay. Our master's ``jacobi`` algorithm does the same and
+reproduces libcosim exactly; against the ``gauss-seidel`` default (no artificial delay)
+the loop plant -> observer -> controller -> faults -> plant has three extra steps of
+delay (the observer's delayed input u(k-1) is the same in both). :func:`compare` measures
+what that changes.
+
+The FMU state of our units also supports libcosim's rollback features
+(``canGetAndSetFMUstate``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+from xml.etree.ElementTree import Element, SubElement, indent, tostring
+
+import numpy as np
+
+from .cosim import Connection, expand_connection
+from .errors import ConfigError
+from .scenario import Scenario, load_scenario
+
+FORMATS = ("osp", "ssp")
+OSP_NS = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+OSP_ANNOTATION_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+#: unit name -> the FMU file it uses, in this order in every export
+UNIT_ORDER = ("plant", "faults", "observer", "controller")
+
+
+@dataclass(frozen=True)
+class ExportedUnit:
+    """One component of an exported system."""
+
+    name: str
+    fmu: Path                     # the FMU copied into the export
+    parameters: Mapping[str, object]
+    types: Mapping[str, str]      # variable -> Real | Integer | Boolean | String
+
+
+@dataclass(frozen=True)
+class ExportedSystem:
+    """What :func:`export` wrote: the file a tool loads, the run it describes."""
+
+    path: Path                    # OspSystemStructure.xml or the .ssp archive
+    format: str
+    scenario: Scenario
+    spec: object                  # auvftc.experiment.RunSpec
+    units: tuple                  # ExportedUnit, in UNIT_ORDER
+    connections: tuple            # auvftc.cosim.Connection
+
+    @property
+    def steps(self) -> int:
+        return self.scenario.steps
+
+
+def select_run(scn: Scenario, variant: str | None = None, case: str | None = None,
+               drift: float | None = None, seed: int | None = None):
+    """The RunSpec of one run: the named variant (default: the first), fault case
+    (default: the first), drift level (default: the first) and seed (default: the
+    scenario's first seed). Raises ConfigError naming what does not exist."""
+    from .experiment import RunSpec
+    names = [v.name for v in scn.variants]
+    if variant is None:
+        chosen = scn.variants[0]
+    else:
+        matches = [v for v in scn.variants if v.name == variant]
+        if not matches:
+            raise ConfigError(f"scenario '{scn.name}' has no variant {variant!r}; "
+                              f"variants: {', '.join(repr(n) for n in names)}")
+        chosen = matches[0]
+    if case is None:
+        case = next(iter(scn.cases))
+    elif case not in scn.cases:
+        raise ConfigError(f"scenario '{scn.name}' has no fault case {case!r}; cases: "
+                          f"{', '.join(scn.cases)}")
+    if drift is None:
+        drift = scn.drift[0]
+    elif not any(math.isclose(drift, d) for d in scn.drift):
+        raise ConfigError(f"scenario '{scn.name}' has no drift level {drift}; levels: "
+                          f"{', '.join(f'{d:g}' for d in scn.drift)}")
+    if seed is None:
+        seed = scn.seed
+    return RunSpec(case, scn.cases[case], float(drift), chosen, int(seed))
+
+
+def _system(scn: Scenario, spec, fmus: Mapping[str, Path]):
+    """Units with parameters and types, and the expanded connections of one run."""
+    from fmpy import read_model_description
+
+    from .experiment import model_io, unit_specs
+    outs, ins = model_io(fmus, spec)
+    connections: list[Connection] = []
+    for src, dst, delayed in scn.connections:
+        connections += expand_connection(src, dst, outs, ins, delayed)
+    units = []
+    for u in unit_specs(scn, spec, fmus):
+        md = read_model_description(str(u.fmu))
+        types = {v.name: v.type for v in md.modelVariables}
+        unknown = [p for p in u.parameters if p not in types]
+        if unknown:
+            raise ConfigError(f"unit '{u.name}': unknown parameter(s) {', '.join(unknown)} "
+                              f"of {Path(u.fmu).name}")
+        units.append(ExportedUnit(u.name, Path(u.fmu), dict(u.parameters), types))
+    return units, connections
+
+
+def _text(value: object, kind: str) -> str:
+    if kind == "Boolean":
+        return "true" if value else "false"
+    if kind == "Integer":
+        return str(int(value))
+    if kind == "Real":
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"a non-finite Real parameter ({value}) cannot be exported")
+        return repr(value)
+    return str(value)
+
+
+def _pretty(root: Element) -> bytes:
+    """Indented UTF-8 XML; ElementTree writes a newline in an attribute value as &#10;
+    (a literal newline would be normalised to a space by every XML parser, and the
+    ``settings`` parameters are multi-line TOML)."""
+    indent(root, "  ")
+    return tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
+
+
+def osp_system_structure(scn: Scenario, units: Sequence[ExportedUnit],
+                         connections: Sequence[Connection], sources: Mapping[str, str],
+                         description: str = "") -> bytes:
+    """OspSystemStructure.xml (version 0.1) for the units and connections."""
+    root = Element("OspSystemStructure", {"xmlns": OSP_NS, "version": "0.1"})
+    SubElement(root, "StartTime").text = "0.0"
+    SubElement(root, "EndTime").text = repr(float(scn.T))
+    SubElement(root, "BaseStepSize").text = repr(float(scn.Ts))
+    SubElement(root, "Algorithm").text = "fixedStep"
+    sims = SubElement(root, "Simulators")
+    for u in units:
+        sim = SubElement(sims, "Simulator", {"name": u.name, "source": sources[u.name],
+                                             "stepSize": repr(float(scn.Ts))})
+        if u.parameters:
+            init = SubElement(sim, "InitialValues")
+            for name, value in u.parameters.items():
+                kind = u.types[name]
+                iv = SubElement(init, "InitialValue", {"variable": name})
+                SubElement(iv, kind, {"value": _text(value, kind)})
+    conns = SubElement(root, "Connections")
+    for c in connections:
+        vc = SubElement(conns, "VariableConnection")
+        SubElement(vc, "Variable", {"simulator": c.src_unit, "name": c.src_var})
+        SubElement(vc, "Variable", {"simulator": c.dst_unit, "name": c.dst_var})
+    out = _pretty(root)
+    if description:
+        comment = f"<!-- {description.replace('--', '- -')} -->\n".encode()
+        head, _, rest = out.partition(b"\n")
+        out = head + b"\n" + comment + rest
+    return out
+
+
+def system_structure_description(scn: Scenario, units: Sequence[ExportedUnit],
+                                 connections: Sequence[Connection],
+                                 sources: Mapping[str, str], name: str,
+                                 description: str = "") -> bytes:
+    """SystemStructure.ssd (SSP 1.0) for the units and connections."""
+    root = Element("ssd:SystemStructureDescription", {
+        "xmlns:ssd": SSD_NS, "xmlns:ssc": SSC_NS, "xmlns:ssv": SSV_NS,
+        "xmlns:osp": OSP_ANNOTATION_NS, "version": "1.0", "name": name})
+    system = SubElement(root, "ssd:System", {"name": name, "description": description}
+                        if description else {"name": name})
+    elements = SubElement(system, "ssd:Elements")
+    used: dict[str, dict[str, str]] = {u.name: {} for u in units}
+    for c in connections:
+        used[c.src_unit][c.src_var] = "output"
+        used[c.dst_unit][c.dst_var] = "input"
+    for u in units:
+        comp = SubElement(elements, "ssd:Component", {
+            "name": u.name, "type": "application/x-fmu-sharedlibrary",
+            "source": sources[u.name]})
+        connectors = SubElement(comp, "ssd:Connectors")
+        for var, kind in used[u.name].items():
+            con = SubElement(connectors, "ssd:Connector", {"name": var, "kind": kind})
+            SubElement(con, f"ssc:{u.types[var]}")
+        for var in u.parameters:
+            con = SubElement(connectors, "ssd:Connector", {"name": var, "kind": "parameter"})
+            SubElement(con, f"ssc:{u.types[var]}")
+        if u.parameters:
+            bindings = SubElement(comp, "ssd:ParameterBindings")
+            binding = SubElement(bindings, "ssd:ParameterBinding")
+            values = SubElement(binding, "ssd:ParameterValues")
+            pset = SubElement(values, "ssv:ParameterSet", {"version": "1.0",
+                                                           "name": f"{u.name}-parameters"})
+            params = SubElement(pset, "ssv:Parameters")
+            for var, value in u.parameters.items():
+                kind = u.types[var]
+                p = SubElement(params, "ssv:Parameter", {"name": var})
+                SubElement(p, f"ssv:{kind}", {"value": _text(value, kind)})
+    conns = SubElement(system, "ssd:Connections")
+    for c in connections:
+        SubElement(conns, "ssd:Connection", {
+            "startElement": c.src_unit, "startConnector": c.src_var,
+            "endElement": c.dst_unit, "endConnector": c.dst_var})
+    experiment = SubElement(root, "ssd:DefaultExperiment",
+                            {"startTime": "0.0", "stopTime": repr(float(scn.T))})
+    annotations = SubElement(experiment, "ssd:Annotations")
+    annotation = SubElement(annotations, "ssc:Annotation", {"type": "com.opensimulationplatform"})
+    algorithm = SubElement(annotation, "osp:Algorithm")
+    SubElement(algorithm, "osp:FixedStepAlgorithm", {"baseStepSize": repr(float(scn.Ts))})
+    return _pretty(root)
+
+
+def _check_out(out: Path, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"export folder '{out}' exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise ConfigError(f"export folder '{out}' is not empty: choose another folder "
+                              "or pass --force to replace it")
+
+
+def export(scenario: Scenario | str | Path, fmt: str, out: str | Path, *,
+           variant: str | None = None, case: str | None = None, drift: float | None = None,
+           seed: int | None = None, fmus: Mapping[str, Path] | None = None,
+           force: bool = False) -> ExportedSystem:
+    """Write one run of ``scenario`` as an OSP system structure or an SSP archive."""
+    if fmt not in FORMATS:
+        raise ConfigError(f"export format must be one of {', '.join(FORMATS)}; got {fmt!r}")
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    spec = select_run(scn, variant, case, drift, seed)
+    if fmus is None:
+        from . import build
+        from .experiment import fmu_names
+        fmus = build.ensure_built(fmu_names(scn))
+    units, connections = _system(scn, spec, fmus)
+    out = Path(out)
+    _check_out(out, force)
+    description = (f"auvftc scenario '{scn.name}', variant '{spec.variant.name}', case "
+                   f"'{spec.case}', drift {spec.drift:g}, seed {spec.seed}: {scn.steps} steps "
+                   f"of {scn.Ts:g} s (fixed step: one step of delay per connection)")
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent
+                                  if out.parent.exists() else None))
+    try:
+        fmu_dir = stage if fmt == "osp" else stage / "resources"
+        fmu_dir.mkdir(parents=True, exist_ok=True)
+        sources = {}
+        for u in units:
+            target = fmu_dir / Path(u.fmu).name
+            if not target.exists():
+                shutil.copy2(u.fmu, target)
+            sources[u.name] = target.name if fmt == "osp" else f"resources/{target.name}"
+        if fmt == "osp":
+            (stage / "OspSystemStructure.xml").write_bytes(
+                osp_system_structure(scn, units, connections, sources, description))
+            final_name = "OspSystemStructure.xml"
+        else:
+            ssd = system_structure_description(scn, units, connections, sources,
+                                               scn.path.stem, description)
+            final_name = f"{scn.path.stem}.ssp"
+            archive = stage / final_name
+            with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+                zf.writestr("SystemStructure.ssd", ssd)
+                for f in sorted(fmu_dir.iterdir()):
+                    zf.write(f, f"resources/{f.name}")
+            shutil.rmtree(fmu_dir)
+        if out.is_dir() and force:
+            shutil.rmtree(out)           # replaced only once the new export is complete
+        out.mkdir(parents=True, exist_ok=True)
+        for f in stage.iterdir():
+            shutil.move(str(f), out / f.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    exported = tuple(dataclasses.replace(u, fmu=(out / Path(u.fmu).name) if fmt == "osp"
+                                         else Path(u.fmu)) for u in units)
+    return ExportedSystem(out / final_name, fmt, scn, spec, exported, tuple(connections))
+
+
+# ---- running an export in libcosim ---------------------------------------------------
+
+def run_libcosim(system: ExportedSystem, steps: int | None = None
+                 ) -> dict[str, np.ndarray]:
+    """Run an exported system in libcosim (``pip install libcosimpy``) with its fixed-step
+    algorithm; returns ``t`` and the columns ``unit.variable`` of every Real and Integer
+    output, recorded like our master's Jacobi algorithm: row k holds the outputs at t_k,
+    before the step from t_k (row 0: after initialisation)."""
+    import ctypes
+
+    from libcosimpy._internal import get_last_error_message, libcosimc
+    from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    steps = system.steps if steps is None else int(steps)
+    if system.format == "osp":
+        execution = CosimExecution.from_osp_config_file(str(system.path.parent))
+    else:
+        execution = CosimExecution.from_ssp_file(str(system.path))
+    observer = CosimObserver.create_time_series(steps + 1)
+    execution.add_observer(observer)
+    kinds = {CosimVariableType.REAL.value: (CosimVariableType.REAL, ctypes.c_double,
+                                            "cosim_observer_slave_get_real_samples"),
+             CosimVariableType.INTEGER.value: (CosimVariableType.INTEGER, ctypes.c_int,
+                                               "cosim_observer_slave_get_integer_samples")}
+    observed = []
+    for u in system.units:
+        index = execution.slave_index_from_instance_name(u.name)
+        if index is None:
+            raise ConfigError(f"libcosim did not load unit '{u.name}' from {system.path}")
+        for v in execution.slave_variables(index):
+            if v.causality == CosimVariableCausality.OUTPUT.value and v.type in kinds:
+                kind, ctype, func = kinds[v.type]
+                observer.start_time_series(index, v.reference, kind)
+                observed.append((f"{u.name}.{v.name.decode()}", index, v.reference, ctype,
+                                 func))
+    if not execution.step(steps):
+        raise ConfigError(f"libcosim failed to run {system.path}: {get_last_error_message()}")
+    n = steps + 1
+    cols: dict[str, np.ndarray] = {}
+    ptr = observer.ptr()
+    for name, index, ref, ctype, func in observed:
+        fn = getattr(libcosimc(), func)
+        fn.restype = ctypes.c_int64
+        values, step_numbers, times = (ctype * n)(), (ctypes.c_int64 * n)(), \
+            (ctypes.c_int64 * n)()
+        fn.argtypes = [type(ptr), ctypes.c_int, ctypes.c_uint32, ctypes.c_int64,
+                       ctypes.c_size_t, type(values), type(step_numbers), type(times)]
+        got = fn(ptr, index, ref, 0, n, values, step_numbers, times)
+        if got < steps or list(step_numbers[:steps]) != list(range(steps)):
+            raise ConfigError(f"libcosim returned {got} samples of {name} for {steps} steps")
+        cols.setdefault("t", np.array(times[:steps], dtype=float) / 1e9)
+        cols[name] = np.array(values[:steps], dtype=float)
+    return cols
+
+
+def run_fixed_step(system: ExportedSystem, steps: int | None = None
+                   ) -> dict[str, np.ndarray]:
+    """libcosim's fixed-step algorithm re-implemented over fmpy, as the reference that
+    libcosim must reproduce exactly. Like libcosim: parameters are set in the
+    instantiated state; in initialisation mode the connections are propagated (outputs
+    read, inputs set) once per unit; after fmi2ExitInitializationMode every step from t_k
+    feeds each input the source's output at t_k (the outputs of the previous step: one
+    step of delay per connection) and then steps every unit. Our own master's ``jacobi``
+    algorithm differs only in that it sets no input during initialisation. Columns as
+    :func:`run_libcosim`."""
+    from .host import OK, STATUS_NAMES, FMUInstance
+
+    steps = system.steps if steps is None else int(steps)
+    h = system.scenario.Ts
+    step_ns = round(h * 1e9)
+    times = [k * step_ns / 1e9 for k in range(steps + 1)]
+    insts: dict[str, FMUInstance] = {}
+    try:
+        for u in system.units:
+            insts[u.name] = FMUInstance(u.fmu, u.name)
+        links = [(insts[c.src_unit], insts[c.src_unit].vr(c.src_var),
+                  insts[c.dst_unit], insts[c.dst_unit].vr(c.dst_var))
+                 for c in system.connections]
+
+        def transfer() -> None:
+            values = [src.get_reals([ref])[0] for src, ref, _, _ in links]
+            for (_, _, dst, ref), value in zip(links, values):
+                dst.set_reals([ref], [value])
+
+        for u in system.units:
+            insts[u.name].set(u.parameters)
+        for inst in insts.values():
+            inst.slave.setupExperiment(startTime=0.0)
+            inst.slave.enterInitializationMode()
+        for _ in insts:
+            transfer()
+        for inst in insts.values():
+            inst.slave.exitInitializationMode()
+        recorded = []
+        for inst in insts.values():
+            for v in inst.model_description.modelVariables:
+                if v.causality == "output" and v.type in ("Real", "Integer"):
+                    recorded.append((f"{inst.slave.instanceName}.{v.name}", inst, v))
+        rows: dict[str, list[float]] = {name: [] for name, _, _ in recorded}
+        for k in range(steps):
+            for name, inst, v in recorded:
+                get = inst.slave.getReal if v.type == "Real" else inst.slave.getInteger
+                rows[name].append(float(get([v.valueReference])[0]))
+            transfer()
+            for name, inst in insts.items():
+                status = inst.do_step(times[k + 1] - times[k], times[k])
+                if status != OK:
+                    raise ConfigError(f"unit '{name}' answered {STATUS_NAMES[status]} at "
+                                      f"t = {k * h:g} s: " + "; ".join(inst.messages()[-3:]))
+    finally:
+        for inst in insts.values():
+            inst.terminate()
+    cols = {"t": np.array(times[:steps])}
+    cols.update({name: np.array(values) for name, values in rows.items()})
+    return cols
+
+
+def compare(scenario: Scenario | str | Path = "default", *,
+            variant: str | None = "AFT MPC-RNN + dual EKF", case: str | None = None,
+            seed: int | None = None, T: float | None = None,
+            fmus: Mapping[str, Path] | None = None, fmt: str = "osp") -> dict:
+    """One run four ways: our master (Gauss-Seidel, no artificial delay), our master
+    with the Jacobi algorithm, the exported system in libcosim, and
+    :func:`run_fixed_step` (libcosim's algorithm over fmpy). Returns the columns, the
+    SPEC §8 metrics of each and the largest difference libcosim - reference."""
+    from .experiment import fmu_names, run_fmu
+    from .metrics import run_metrics
+    from .runner import _u0
+    from .scenario import OBSERVER_FMUS
+
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if T is not None:
+        scn = dataclasses.replace(scn, T=float(T))
+    spec = select_run(scn, variant, case, None, seed)
+    if fmus is None:
+        from . import build
+        fmus = build.ensure_built(fmu_names(scn))
+    runs = {"gauss-seidel": run_fmu(dataclasses.replace(scn, algorithm="gauss-seidel"),
+                                    spec, fmus),
+            "jacobi": run_fmu(dataclasses.replace(scn, algorithm="jacobi"), spec, fmus)}
+    with tempfile.TemporaryDirectory(prefix="auvftc_export_") as tmp:
+        system = export(scn, fmt, Path(tmp) / "system", variant=spec.variant.name,
+                        case=spec.case, seed=spec.seed, fmus=fmus)
+        cols = run_libcosim(system)
+        reference = run_fixed_step(system)
+    refs = {k: v for k, v in runs["jacobi"].items() if k.startswith("ref.")}
+    cols.update(refs)
+    reference.update(refs)
+    runs["libcosim"] = cols
+    runs["reference"] = reference
+    dual = OBSERVER_FMUS[spec.variant.observer] == "dual_ekf"
+    metrics = {name: run_metrics(run, scn.Ts, _u0(scn, spec), scn.onset, dual)
+               for name, run in runs.items()}
+    timing = ("solve_time", "step_time")
+    common = sorted(k for k in set(reference) & set(cols) if not k.endswith(timing))
+    diff = max(float(np.max(np.abs(reference[k] - cols[k]))) for k in common)
+    return {"scenario": scn.name, "variant": spec.variant.name, "case": spec.case,
+            "seed": spec.seed, "T": scn.T, "runs": runs, "metrics": metrics,
+            "libcosim_vs_reference": diff, "compared_columns": len(common)}
+
+
+def compare_table(result: dict) -> str:
+    """A markdown table of the metrics of :func:`compare` (docs/interop.md)."""
+    rows = [("mse x [m2]", "mse", "x"), ("mse y [m2]", "mse", "y"),
+            ("mse psi [rad2]", "mse", "psi"), ("mse_est x [m2]", "mse_est", "x"),
+            ("sse_final10 x [m]", "sse_final10", "x"), ("sse_final10 y [m]", "sse_final10", "y"),
+            ("control cost total", "control_cost", "total")]
+    if result["metrics"]["jacobi"]["gamma_error"] is not None:
+        rows += [(f"gamma_error {i}", "gamma_error", str(i)) for i in (1, 2, 3)]
+    m = result["metrics"]
+    lines = ["| metric | our master (Gauss-Seidel) | our master (Jacobi) | libcosim "
+             "(fixed step) | libcosim / Gauss-Seidel |", "|---|---|---|---|---|"]
+    for label, key, sub in rows:
+        g, j, c = (m[a][key][sub] for a in ("gauss-seidel", "jacobi", "libcosim"))
+        ratio = f"{c / g:.3g}" if g else "-"
+        lines.append(f"| {label} | {g:.4g} | {j:.4g} | {c:.4g} | {ratio} |")
+    return "\n".join(lines)

@@ -1,0 +1,126 @@
+"""Smoke test of the benchmark machinery (``auvftc bench``, src/auvftc/bench.py).
+
+Tiny settings, one run shared by the tests: bench.json's schema, key names and types,
+every figure positive and finite, the output files, the results-folder rules and the
+CLI wiring. No timing threshold is asserted anywhere (the targets are reported).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from auvftc.bench import BenchConfig, e4_2_fmus, format_tables, run_bench
+from auvftc.build import build_all
+from auvftc.errors import ConfigError
+
+TINY = BenchConfig(grid_N=(8, 9), grid_Nu=(1, 5), warmup=1, steps=3, repeats=1,
+                   e4_warmup=1, e4_steps=3, e3_1_qp_steps=8, e4_2_qp_steps=8,
+                   stress_qp_steps=4, fmu_rounds=30, e4_2_steps=6)
+
+CONTROLLER_KEYS = {"controller", "backend", "N", "Nu", "median_ms", "p95_ms"}
+QP_KEYS = {"rnn_ms_median", "osqp_ms_median", "ratio_rnn_osqp", "rnn_iterations_median"}
+
+
+def positive(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
+        and v > 0
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    fmu_dir = tmp_path_factory.mktemp("bench_fmus")
+    fmus = {p.stem: p for p in build_all(fmu_dir, e4_2_fmus())}
+    out = tmp_path_factory.mktemp("bench_out") / "bench"
+    messages = []
+    doc = run_bench(out, config=TINY, fmus=fmus, log=messages.append)
+    return doc, out, fmus, messages
+
+
+def test_files_written(bench):
+    doc, out, _, messages = bench
+    for name in ("bench.json", "table.txt", "growth.png", "qp_times.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    on_disk = json.loads((out / "bench.json").read_text())  # strict JSON (no NaN)
+    assert on_disk["e4_2_steps"] == doc["e4_2_steps"]
+    assert messages, "progress messages go to the log callback"
+
+
+def test_schema_and_values(bench):
+    doc = bench[0]
+    for key in ("machine", "qp", "controller", "observer", "fmu_overhead_us_per_call",
+                "e4_2_wall_s", "e4_2_steps"):
+        assert key in doc, key
+    assert QP_KEYS <= set(doc["qp"])
+    for key in QP_KEYS:
+        assert positive(doc["qp"][key]), (key, doc["qp"][key])
+    assert set(doc["qp"]["streams"]) == {"e3_1", "e4_2"}
+    assert doc["qp"]["streams"]["e3_1"]["N"] == 9 and doc["qp"]["streams"]["e3_1"]["Nu"] == 1
+    assert doc["qp"]["streams"]["e4_2"]["N"] == 20 and doc["qp"]["streams"]["e4_2"]["Nu"] == 5
+    assert doc["qp"]["n_qps"] > 0
+    assert positive(doc["qp_stress"]["rnn_ms_median"])
+
+    rows = doc["controller"]
+    # (8, 1), (8, 5), (9, 1), (9, 5) for each of the four controller/backend pairs
+    assert len(rows) == 4 * 4
+    assert {(r["controller"], r["backend"]) for r in rows} == {
+        ("mpc-rnn", "rnn"), ("mpc-rnn", "osqp"), ("nmpc", "lm"), ("lmpc", "closed_form")}
+    for r in rows + doc["controller_e4_2"]:
+        assert CONTROLLER_KEYS <= set(r)
+        assert isinstance(r["controller"], str) and isinstance(r["backend"], str)
+        assert isinstance(r["N"], int) and isinstance(r["Nu"], int) and r["Nu"] <= r["N"]
+        assert positive(r["median_ms"]) and positive(r["p95_ms"])
+        assert r["p95_ms"] >= r["median_ms"]
+    assert {(r["N"], r["Nu"]) for r in doc["controller_e4_2"]} == {(20, 5)}
+
+    obs = {r["observer"]: r for r in doc["observer"]}
+    assert {"ekf", "dual_ekf_recurrent", "dual_ekf_static"} <= set(obs)
+    for r in obs.values():
+        assert positive(r["median_ms"])
+
+    assert positive(doc["fmu_overhead_us_per_call"])
+    assert positive(doc["e4_2_wall_s"])
+    assert doc["e4_2_steps"] == TINY.e4_2_steps and isinstance(doc["e4_2_steps"], int)
+
+    m = doc["machine"]
+    for key in ("cpu_model", "cores", "python", "numpy", "scipy", "osqp",
+                "blas_threads_env", "loadavg"):
+        assert key in m, key
+    assert len(m["loadavg"]) == 3 and all(math.isfinite(v) for v in m["loadavg"])
+    assert isinstance(m["shared_with_other_jobs"], bool)
+
+    for t in doc["targets"]:
+        assert set(t) >= {"name", "target", "value", "met"}
+        assert t["met"] in (True, False, None)
+    # a 6-step master run is not the target's 1000 steps: reported, not judged
+    wall = next(t for t in doc["targets"] if "wall" in t["name"])
+    assert wall["met"] is None
+
+
+def test_printed_tables(bench):
+    text = format_tables(bench[0])
+    for marker in ("Table 3.5", "Table 3.7", "Table 4.11", "[91.2]", "[15.2-16.7]",
+                   "Targets"):
+        assert marker in text
+
+
+def test_never_overwrites(bench, tmp_path):
+    _, out, fmus, _ = bench
+    with pytest.raises(ConfigError, match="--force"):
+        run_bench(out, config=TINY, fmus=fmus, log=lambda m: None)
+    assert (out / "bench.json").is_file()
+
+
+def test_config_and_cli():
+    with pytest.raises(ConfigError):
+        BenchConfig(steps=0)
+    with pytest.raises(ConfigError):
+        BenchConfig(controllers=(("mpc-rnn", "quadprog"),))
+    quick = BenchConfig.preset(quick=True)
+    assert quick.quick and set(quick.grid()) < set(BenchConfig.preset().grid())
+    assert all(Nu <= N for N, Nu in BenchConfig.preset().grid())
+    from auvftc.cli import build_parser
+    args = build_parser().parse_args(["bench", "--quick", "--out", "x", "--force"])
+    assert args.quick and args.out == "x" and args.force and args.func.__name__ == "_cmd_bench"
