@@ -49,7 +49,8 @@ Output (``bench.json``; the key names are a contract)::
      "e4_2_wall_s": ..., "e4_2_steps": ..., "e4_2": {...},
      "targets": [...], "thesis": {...}, "total_s": ...}
 
-plus ``growth.png`` (controller median vs N per Nu), ``qp_times.png`` and
+plus ``growth.png`` (controller median vs N per Nu), ``qp_times.png``,
+``rnn_convergence.png`` (the network converging in neural time, the thesis's Figure 3.2) and
 ``table.txt`` (the thesis's Tables 3.5, 3.7 and 4.11 beside ours, also printed).
 No timing is ever asserted in the tests; the targets are reported.
 """
@@ -1133,6 +1134,18 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
                           "(run 'auvftc build')")
     qp_doc, streams, reps = bench_qp(cfg, log)
     stress, reps["e4_2_du_limits"] = bench_qp_stress(cfg, log)
+    # the thesis's Figure 3.2: the network converging on the first E4.2 QP (input limits
+    # active), integrated as the literal constant-step network from z(0) = 0
+    conv = None
+    if cfg.figures and streams["e4_2"].qps:
+        from .report import network_trajectory
+        tr = network_trajectory(streams["e4_2"].qps[0])
+        reps["convergence"] = (streams["e4_2"].qps[0], tr)
+        conv = {"qp": "first QP of the E4.2 stream", "euler_iterations": tr["iterations"],
+                "neural_time_s": tr["converged_t"], "sample_time_s": 0.2,
+                "max_abs_diff_osqp": float(np.max(np.abs(tr["x_rnn"] - tr["x_osqp"])))}
+        log(f"network convergence (Figure 3.2): {tr['iterations']} Euler steps, "
+            f"{tr['converged_t'] * 1e3:.3g} ms neural time")
     controller = bench_controllers(cfg, log)
     controller_e4, profile = bench_controllers_e4(cfg, log)
     observers = bench_observers(streams["e4_2"], log)
@@ -1159,6 +1172,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
                                "gc disabled in timed loops; medians"},
         "qp": qp_doc,
         "qp_stress": stress,
+        "rnn_convergence": conv,
         "controller": controller,
         "controller_e4_2": controller_e4,
         "profile": profile,
@@ -1190,6 +1204,12 @@ def run_bench(out: Path, *, quick: bool = False, force: bool = False,
         text = json.dumps(doc, indent=2, allow_nan=False)
         (tmp / "bench.json").write_text(text + "\n")
         (tmp / "table.txt").write_text(format_tables(doc) + "\n")
+        convergence = reps.pop("convergence", None)
         if cfg.figures:
             write_figures(doc, reps, tmp)
+            if convergence is not None:
+                from .report import network_convergence_figure
+                network_convergence_figure(convergence[0], tmp / "rnn_convergence.png",
+                                           Ts=0.2, title="E4.2, first sample: projection "
+                                           "network (Figure 3.2)")
     return doc

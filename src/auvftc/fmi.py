@@ -417,6 +417,8 @@ class AuvftcSlave(Fmi2Slave):
             self.log(self._state_error + "; doSteps are discarded until a valid state "
                      "is set", Fmi2Status.error)
             return
+        for name in [n for n in self.__dict__ if n not in saved and n not in _STATE_EXCLUDE]:
+            delattr(self, name)                       # created after the state was taken
         for name, value in saved.items():
             setattr(self, name, _restore_into(self.__dict__.get(name), value))
         self._state_error = None

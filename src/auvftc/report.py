@@ -204,3 +204,49 @@ def results_markdown(doc: dict) -> str:
         rows.append(f"| {label} | {triple('mse_est', 'mse')} | {triple('mse')} | {triple('sse')} "
                     f"| {triple('sse_final10')} | {cc} | {gtxt} | {ms} | {e['fallbacks']} |")
     return "\n".join(rows) + "\n"
+
+
+def network_trajectory(qp, lam: float = 100.0, points: int = 60) -> dict:
+    """The projection network's output x(t) over neural time from z(0) = 0 (SPEC §5),
+    integrated by plain forward Euler with the stable constant step (the literal network,
+    ``adaptive_step = False``): x after k iterations for a geometric grid of k up to
+    convergence. Returns {"t": neural time [s], "x": (K, n), "converged_t", "x_osqp"}.
+    """
+    from .qp import solve
+    ref = solve(qp, backend="osqp")
+    final = solve(qp, backend="rnn", lam=lam, adaptive_step=False, max_iter=200_000)
+    n_conv = max(1, final.iterations)
+    ks = np.unique(np.geomspace(1, n_conv, points).astype(int))
+    # z(0) = 0 gives x(0) = -H^-1 f, the unconstrained optimum (SPEC §5 output map)
+    xs, ts = [np.linalg.solve(qp.H, -qp.f)], [0.0]
+    for k in ks:
+        r = solve(qp, backend="rnn", lam=lam, adaptive_step=False, max_iter=int(k))
+        xs.append(np.asarray(r.x))
+        ts.append(r.neural_time)
+    return {"t": np.array(ts), "x": np.array(xs), "converged_t": final.neural_time,
+            "iterations": final.iterations, "x_osqp": np.asarray(ref.x),
+            "x_rnn": np.asarray(final.x)}
+
+
+def network_convergence_figure(qp, path: Path, Ts: float, lam: float = 100.0,
+                               title: str = "") -> dict:
+    """The thesis's Figure 3.2: the network's outputs (the first input increments)
+    converging in neural time, against OSQP's solution, with the sample time marked."""
+    plt = _plt()
+    tr = network_trajectory(qp, lam)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    t_ms = tr["t"] * 1e3
+    for j, label in enumerate(("dX", "dY", "dN")[:min(3, qp.n)]):
+        line, = ax.plot(t_ms, tr["x"][:, j], marker=".", ms=4, label=f"network {label}")
+        ax.axhline(tr["x_osqp"][j], color=line.get_color(), ls="--", lw=0.8)
+    ax.axvline(tr["converged_t"] * 1e3, color="k", ls=":", lw=1,
+               label=f"converged ({tr['iterations']} Euler steps): "
+                     f"{tr['converged_t'] * 1e3:.3g} ms neural time")
+    ax.set_xlabel(f"neural time [ms] (lambda = {lam:g}); sample time Ts = {Ts * 1e3:g} ms; "
+                  "dashed: OSQP")
+    ax.set_ylabel("input increment du(k|k) [N, N, N·m]")
+    ax.set_title(title or "projection network convergence within one sample")
+    ax.grid(True)
+    ax.legend(fontsize=7)
+    _save(fig, path, plt)
+    return tr
