@@ -31,6 +31,7 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
+from .errors import NumericalError
 from .vehicle import VehicleParams
 
 NX = 6  #: state dimension
@@ -208,17 +209,43 @@ def hessian_x(p: VehicleParams, x: np.ndarray, d_c: np.ndarray | None = None) ->
     return T
 
 
+def expm_small(Z: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix: scaling and squaring with a degree-10
+    Taylor polynomial (``||Z / 2^s||_1 <= 1/4``, truncation error < 1e-14 relative).
+
+    Used instead of ``scipy.linalg.expm`` because on 6x6..35x35 matrices scipy's routine
+    goes through OpenBLAS calls that may use a second thread: on a busy 2-core machine
+    that made it 10-20x slower than this plain numpy version. Falls back to scipy for a
+    large norm (never the case at Ts = 0.2 s with a sane state).
+    """
+    norm = float(np.abs(Z).sum(axis=0).max())
+    if not math.isfinite(norm):
+        raise NumericalError("non-finite matrix in the matrix exponential")
+    if norm > 64.0:
+        return scipy.linalg.expm(Z)
+    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    X = Z * (0.5 ** s)
+    eye = np.eye(Z.shape[0])
+    E = eye + X * 0.1
+    for k in range(9, 0, -1):
+        E = eye + (X @ E) * (1.0 / k)
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
 def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation: (Ad, Bd) = (e^{A Ts}, int_0^Ts e^{A s} ds B).
 
     A (n, n), B (n, m), Ts [s]. Exact, via the matrix exponential of the augmented
-    matrix [[A, B], [0, 0]] Ts (as MATLAB's c2d in the thesis code).
+    matrix [[A, B], [0, 0]] Ts (as MATLAB's c2d in the thesis code), computed by
+    :func:`expm_small`. Raises NumericalError for non-finite input.
     """
     n, m = B.shape
     aug = np.zeros((n + m, n + m))
     aug[:n, :n] = A * Ts
     aug[:n, n:] = B * Ts
-    e = scipy.linalg.expm(aug)
+    e = expm_small(aug)
     return e[:n, :n], e[:n, n:]
 
 

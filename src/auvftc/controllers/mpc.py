@@ -49,32 +49,13 @@ def sqrt_psd(Q: np.ndarray) -> np.ndarray:
 
 
 def zoh_small(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """ZOH discretisation (Ad, Bd) by a scaled Taylor series of the augmented exponential.
-
-    Same result as :func:`auvftc.dynamics.zoh` (to rounding, ~1e-15 relative) but with
-    matrix products only: ``scipy.linalg.expm`` calls LAPACK, whose multi-threaded
-    OpenBLAS build took milliseconds per call on a loaded 2-core machine. The matrix
-    ``M = [[A, B], [0, 0]] Ts`` is scaled by 2^-s so that ``|M|_1 <= 1/4``, the degree-12
-    Taylor polynomial is evaluated by Horner's rule (remainder < 3e-18 relative) and
-    squared s times.
-    """
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A * Ts
-    M[:n, n:] = B * Ts
-    nrm = float(np.abs(M).sum(axis=0).max())
-    if not math.isfinite(nrm):
-        raise failure(NumericalError, "linearization_nonfinite", "linearised model is not finite")
-    sq = max(0, int(math.ceil(math.log2(nrm / 0.25)))) if nrm > 0.25 else 0
-    if sq:
-        M *= 0.5 ** sq
-    eye = np.eye(n + m)
-    E = eye + M / 12.0
-    for k in range(11, 0, -1):
-        E = eye + (M @ E) / k
-    for _ in range(sq):
-        E = E @ E
-    return E[:n, :n], E[:n, n:]
+    """:func:`auvftc.dynamics.zoh`, with a non-finite linearisation reported as the
+    controller's ``linearization_nonfinite`` fallback reason."""
+    try:
+        return dynamics.zoh(A, B, Ts)
+    except NumericalError as exc:
+        raise failure(NumericalError, "linearization_nonfinite",
+                      "linearised model is not finite") from exc
 
 
 def step_response_G(Ad: np.ndarray, Bd: np.ndarray, N: int, Nu: int,
@@ -241,7 +222,7 @@ class MPCNPL(Controller):
     def _shift_maps(self) -> tuple[np.ndarray, np.ndarray]:
         """Index maps (new <- old) of the decision vector and of the constraint rows for
         the one-sample shift of the plan; -1 marks entries started at zero."""
-        nd, Nu, N = self._nd, self.Nu, self.N
+        nd, N = self._nd, self.N
         xmap = np.full(nd, -1)
         xmap[:nd - 3] = np.arange(3, nd)
         # input rows: block j <- block j+1, the last block keeps the old last block

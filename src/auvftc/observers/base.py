@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..dynamics import wrap_angle
+from ..dynamics import expm_small, wrap_angle  # noqa: F401 (re-exported)
 from ..errors import ConfigError, InputError, NumericalError
 from ..vehicle import VehicleParams
 from .fdi import NOT_DETECTED
@@ -79,32 +79,6 @@ class ObserverOutput:
     @property
     def ok(self) -> bool:
         return self.status == STATUS_OK
-
-
-def expm_small(Z: np.ndarray) -> np.ndarray:
-    """Matrix exponential of a small matrix: scaling and squaring with a degree-10
-    Taylor polynomial (``||Z / 2^s||_1 <= 1/4``, truncation error < 1e-14 relative).
-
-    Used instead of ``scipy.linalg.expm`` because on 6x6..35x35 matrices scipy's routine
-    goes through OpenBLAS calls that may use a second thread: on a busy 2-core machine
-    that made it 10-20x slower than this plain numpy version. Falls back to scipy for a
-    large norm (never the case at Ts = 0.2 s with a sane state).
-    """
-    norm = float(np.abs(Z).sum(axis=0).max())
-    if not math.isfinite(norm):
-        raise NumericalError("non-finite matrix in the matrix exponential")
-    if norm > 64.0:
-        import scipy.linalg
-        return scipy.linalg.expm(Z)
-    s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
-    X = Z * (0.5 ** s)
-    eye = np.eye(Z.shape[0])
-    E = eye + X * 0.1
-    for k in range(9, 0, -1):
-        E = eye + (X @ E) * (1.0 / k)
-    for _ in range(s):
-        E = E @ E
-    return E
 
 
 def symmetrize(P: np.ndarray) -> np.ndarray:
