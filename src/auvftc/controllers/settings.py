@@ -19,7 +19,6 @@ limits come from the vehicle (:class:`~auvftc.vehicle.VehicleParams`).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import types
 from dataclasses import dataclass, field
@@ -27,9 +26,9 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix,
-                      check_keys)
+from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix)
 from ..errors import ConfigError
+from ..settings_base import SettingsMixin
 from .reference import CH4_COSINE, E31_SETPOINT, reference_from_dict
 
 __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",
@@ -64,7 +63,7 @@ def _scalar_table(value: Any, key: str) -> types.MappingProxyType:
 
 
 @dataclass(frozen=True, eq=False)
-class _Common:
+class _Common(SettingsMixin):
     """Fields shared by all controllers."""
 
     Ts: float = 0.2
@@ -78,6 +77,7 @@ class _Common:
     model_substeps: int = 1
 
     _name: ClassVar[str] = "settings"
+    _presets: ClassVar[dict[str, dict[str, Any]]] = PRESETS
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -92,57 +92,6 @@ class _Common:
         s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
         s(self, "model_substeps", as_int(self.model_substeps, f"{w}.model_substeps",
                                          lo=1, hi=1000))
-
-    # -- construction helpers -------------------------------------------------------
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def preset(cls, name: str, **overrides: Any):
-        """Settings of a named preset (``"E3.1"``, ``"E4"``), with fields overridden."""
-        as_choice(name, f"{cls._name}.preset", PRESETS)
-        values = dict(PRESETS[name])
-        values.update(overrides)
-        return cls(**values)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str | None = None):
-        """From a TOML-like table; strict keys, optional ``preset`` key as the base."""
-        where = where or cls._name
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{where}: settings must be a table, got {data!r}")
-        allowed = ("preset",) + cls.field_names()
-        check_keys(data, allowed, where)
-        values: dict[str, Any] = {}
-        if "preset" in data:
-            values.update(PRESETS[as_choice(data["preset"], f"{where}.preset", PRESETS)])
-        values.update({k: v for k, v in data.items() if k != "preset"})
-        return cls(**values)
-
-    def replace(self, **changes: Any):
-        """A validated copy with some fields changed."""
-        check_keys(changes, self.field_names(), self._name)
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain (TOML-compatible) values; ``from_dict(to_dict())`` round-trips."""
-        out: dict[str, Any] = {}
-        for name in self.field_names():
-            v = getattr(self, name)
-            if isinstance(v, np.ndarray):
-                v = v.tolist()
-            elif isinstance(v, types.MappingProxyType):
-                v = dict(v)
-            elif hasattr(v, "to_dict"):
-                v = v.to_dict()
-            out[name] = v
-        return out
-
-    def __eq__(self, other: object) -> bool:
-        return type(self) is type(other) and self.to_dict() == other.to_dict()  # type: ignore
-
-    __hash__ = None  # type: ignore[assignment]
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,18 +28,16 @@ Defaults:
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
-import numpy as np
-
 from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix,
-                      check_keys, load_toml)
+                      load_toml)
 from ..disturbances import MEAS_STD_THESIS
 from ..errors import ConfigError
+from ..settings_base import SettingsMixin
 from ..vehicle import MODELS_DIR
 from .fdi import FDISettings
 
@@ -71,46 +69,22 @@ _cov = as_symmetric_matrix
 _bool = as_bool
 
 
-class _SettingsMixin:
-    """from_dict / from_toml / preset / to_dict shared by the settings dataclasses."""
+class _SettingsMixin(SettingsMixin):
+    """The shared settings behaviour (auvftc.settings_base), plus ``from_toml``."""
 
     _name: ClassVar[str] = "observer"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
 
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
-
-    @classmethod
-    def presets(cls) -> tuple[str, ...]:
-        return tuple(cls._presets)
-
-    @classmethod
-    def preset(cls, name: str, **overrides: Any):
-        """Settings of a named preset (see the class docstring), fields overridden."""
-        as_choice(name, f"{cls._name}.preset", cls._presets)
-        values = dict(cls._presets[name])
-        values.update(overrides)
-        return cls(**values)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str | None = None):
-        """From a TOML-like table; strict keys; optional ``preset`` key as the base."""
-        where = where or cls._name
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{where}: settings must be a table, got {data!r}")
-        check_keys(data, ("preset",) + cls.field_names(), where)
-        values: dict[str, Any] = {}
-        if "preset" in data:
-            values.update(cls._presets[as_choice(data["preset"], f"{where}.preset",
-                                                 cls._presets)])
-        values.update({k: v for k, v in data.items() if k != "preset"})
-        try:
-            return cls(**values)
-        except ConfigError as exc:
-            msg = str(exc)
-            named = msg.startswith(where) or f"'{where}." in msg
-            raise ConfigError(msg if named else f"{where}: {msg}") from exc
+    def _check_common(self) -> None:
+        s, w = object.__setattr__, self._name
+        s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
+        s(self, "x0", as_array(self.x0, f"{w}.x0", (6,)))
+        s(self, "P0", _cov(self.P0, 6, f"{w}.P0", definite=True))
+        s(self, "R", _cov(self.R, 6, f"{w}.R", definite=True))
+        s(self, "Q", _cov(self.Q, 6, f"{w}.Q", definite=False))
+        s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
+        s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
+        s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str | None = None):
@@ -125,18 +99,6 @@ class _SettingsMixin:
                 raise ConfigError(f"'{p}': no table [{table}]")
             data = data[table]
         return cls.from_dict(data, where=str(p) if table is None else f"{p} [{table}]")
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain (TOML-writable) values: arrays as nested lists."""
-        out: dict[str, Any] = {}
-        for name in self.field_names():
-            v = getattr(self, name)
-            if isinstance(v, np.ndarray):
-                v = v.tolist()
-            elif isinstance(v, FDISettings):
-                v = v.to_dict()
-            out[name] = v
-        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,17 +124,6 @@ class EKFSettings(_SettingsMixin):
 
     def __post_init__(self) -> None:
         self._check_common()
-
-    def _check_common(self) -> None:
-        s, w = object.__setattr__, self._name
-        s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
-        s(self, "x0", as_array(self.x0, f"{w}.x0", (6,)))
-        s(self, "P0", _cov(self.P0, 6, f"{w}.P0", definite=True))
-        s(self, "R", _cov(self.R, 6, f"{w}.R", definite=True))
-        s(self, "Q", _cov(self.Q, 6, f"{w}.Q", definite=False))
-        s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
-        s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
-        s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,17 +219,10 @@ class DualEKFSettings(_SettingsMixin):
     }
 
     def __post_init__(self) -> None:
+        self._check_common()
         s, w = object.__setattr__, self._name
-        s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
-        s(self, "x0", as_array(self.x0, f"{w}.x0", (6,)))
-        s(self, "P0", _cov(self.P0, 6, f"{w}.P0", definite=True))
-        s(self, "R", _cov(self.R, 6, f"{w}.R", definite=True))
-        s(self, "Q", _cov(self.Q, 6, f"{w}.Q", definite=False))
         s(self, "lambda_x", as_float(self.lambda_x, f"{w}.lambda_x", lo=0.0, hi=1.0,
                                      lo_open=True))
-        s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
-        s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
-        s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
         s(self, "Pw0", _cov(self.Pw0, 3, f"{w}.Pw0", definite=True))
         s(self, "Re", _cov(self.Re, 6, f"{w}.Re", definite=True))
         s(self, "weight_noise", as_choice(self.weight_noise, f"{w}.weight_noise",
