@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
+from thesis_reference import appendix_A_B
 
 from auvftc import dynamics as dyn
 from auvftc.vehicle import load_vehicle
@@ -67,20 +68,11 @@ def test_second_derivatives_match_differences_of_jacobian(model, rng):
 def test_thesis_code_jacobian_is_appendix_matrix(rng):
     """With diagonal M the analytic A is the appendix A matrix (lines 64–69)."""
     p = load_vehicle("thesis_code")
-    mu, mv, mr, du, dv, dr = 200, 250, 80, 170, 100, 50
     x = random_state(rng)
-    _, _, psi, u, v, r = x
-    c, s = math.cos(psi), math.sin(psi)
-    A_code = np.array([
-        [0, 0, -v * c - u * s, c, -s, 0],
-        [0, 0, u * c - v * s, s, c, 0],
-        [0, 0, 0, 0, 0, 1],
-        [0, 0, 0, -du / mu, mv * r / mu, mv * v / mu],
-        [0, 0, 0, -mu * r / mv, -dv / mv, -mu * u / mv],
-        [0, 0, 0, (mu - mv) * v / mr, (mu - mv) * u / mr, -dr / mr]])
+    A_code, B_code = appendix_A_B(x)
     A, B, _ = dyn.jacobians(p, x, np.zeros(3))
     assert np.allclose(A, A_code, rtol=1e-13, atol=1e-13)
-    assert np.allclose(B[3:], np.diag([1 / mu, 1 / mv, 1 / mr]))
+    assert np.allclose(B, B_code)
 
 
 def test_coriolis_does_no_work(vehicle, rng):

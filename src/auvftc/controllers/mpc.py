@@ -111,15 +111,23 @@ def free_trajectory(p: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float, N
                     d_c: np.ndarray | None = None) -> np.ndarray:
     """y0 (N, 6) from F with u (and the NED drift force d_c) held; NumericalError if the
     prediction is not finite."""
+    return finite_prediction(
+        lambda: dynamics.simulate_held(p, x, u, Ts, N, gamma, substeps=substeps, d_c=d_c),
+        "held-input prediction")
+
+
+def finite_prediction(compute, what: str) -> np.ndarray:
+    """``compute()`` (a model prediction), or NumericalError with the fallback reason
+    ``prediction_nonfinite`` if it overflows or is not finite (e.g. the thesis_text
+    vehicle with the Chapter 4 tuning, SPEC §1)."""
     try:
-        y0 = dynamics.simulate_held(p, x, u, Ts, N, gamma, substeps=substeps, d_c=d_c)
+        y = compute()
     except (ValueError, OverflowError, ArithmeticError) as exc:
         raise failure(NumericalError, "prediction_nonfinite",
-                      f"held-input prediction overflowed: {exc}") from exc
-    if not np.isfinite(y0).all():
-        raise failure(NumericalError, "prediction_nonfinite",
-                      "held-input prediction over the horizon is not finite")
-    return y0
+                      f"{what} overflowed: {exc}") from exc
+    if not np.isfinite(y).all():
+        raise failure(NumericalError, "prediction_nonfinite", f"{what} is not finite")
+    return y
 
 
 class MPCProblem:

@@ -38,7 +38,7 @@ from .. import dynamics
 from ..errors import NumericalError
 from ..vehicle import VehicleParams
 from .base import Controller, failure
-from .mpc import align_heading, sqrt_psd
+from .mpc import align_heading, finite_prediction, sqrt_psd
 from .settings import NMPCSettings
 
 __all__ = ["NMPC", "LMResult"]
@@ -94,16 +94,10 @@ class NMPC(Controller):
         return U.reshape(self.Nu, 3)[self._blk]
 
     def _predict(self, x: np.ndarray, g: np.ndarray, U: np.ndarray) -> np.ndarray:
-        try:
-            y = dynamics.simulate_inputs(self.params, x, self._taus(U), self.Ts, g,
-                                         substeps=self.settings.model_substeps)
-        except (ValueError, OverflowError, ArithmeticError) as exc:
-            raise failure(NumericalError, "prediction_nonfinite",
-                          f"nonlinear prediction overflowed: {exc}") from exc
-        if not np.isfinite(y).all():
-            raise failure(NumericalError, "prediction_nonfinite",
-                          "nonlinear prediction is not finite")
-        return y
+        return finite_prediction(
+            lambda: dynamics.simulate_inputs(self.params, x, self._taus(U), self.Ts, g,
+                                             substeps=self.settings.model_substeps),
+            "nonlinear prediction")
 
     def _residual_from(self, y: np.ndarray, r_bar: np.ndarray, U: np.ndarray,
                        u_prev: np.ndarray) -> np.ndarray:
