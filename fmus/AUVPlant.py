@@ -1,12 +1,12 @@
-"""FMU AUVPlant: the 3-DOF AUV of SPEC §1 (thin shell over auvftc.plant.Plant)."""
+"""FMU AUVPlant: the 3-DOF AUV of SPEC §1 (thin shell over auvftc.model.plant.Plant)."""
 
 import numpy as np
 
-from auvftc.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+from auvftc.model.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from auvftc.errors import ConfigError
-from auvftc.fmi import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
-from auvftc.plant import INTEGRATORS, Plant, PlantConfig
-from auvftc.vehicle import DEFAULT_MODEL, VehicleParams, load_vehicle
+from auvftc.fmi.slave import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
+from auvftc.model.plant import INTEGRATORS, Plant, PlantConfig
+from auvftc.model.vehicle import DEFAULT_MODEL, VehicleParams, load_vehicle
 
 _M_ENTRIES = ((0, 0), (1, 1), (1, 2), (2, 2))
 _M_UNITS = ("kg", "kg", "kg.m", "kg.m2")

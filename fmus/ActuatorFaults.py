@@ -1,12 +1,12 @@
-"""FMU ActuatorFaults: per-actuator faults of SPEC §2 (thin shell over auvftc.faults)."""
+"""FMU ActuatorFaults: per-actuator faults of SPEC §2 (thin shell over auvftc.model.faults)."""
 
 import numpy as np
 
-from auvftc.dynamics import INPUT_NAMES, INPUT_UNITS
-from auvftc.faults import (FAULT_TYPES, HARDOVER_SIDES, ActuatorFault, apply_faults,
-                           check_fault_limits, effectiveness)
-from auvftc.fmi import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
-from auvftc.vehicle import DEFAULT_MODEL, load_vehicle
+from auvftc.model.dynamics import INPUT_NAMES, INPUT_UNITS
+from auvftc.model.faults import (FAULT_TYPES, HARDOVER_SIDES, ActuatorFault, apply_faults,
+                                 check_fault_limits, effectiveness)
+from auvftc.fmi.slave import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
+from auvftc.model.vehicle import DEFAULT_MODEL, load_vehicle
 
 
 class ActuatorFaults(AuvftcSlave):

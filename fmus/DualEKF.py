@@ -1,7 +1,7 @@
 """FMU DualEKF: the dual EKF of SPEC §3 (thesis Algorithm 2), with FDI and the optional
 drift-aware augmentation (thin shell over auvftc.observers)."""
 
-from auvftc.fmi_units import DualObserverSlave
+from auvftc.fmi.units import DualObserverSlave
 
 
 class DualEKF(DualObserverSlave):

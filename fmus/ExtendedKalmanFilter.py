@@ -1,6 +1,6 @@
 """FMU ExtendedKalmanFilter: the EKF of SPEC §3 (thin shell over auvftc.observers)."""
 
-from auvftc.fmi_units import ObserverSlave
+from auvftc.fmi.units import ObserverSlave
 
 
 class ExtendedKalmanFilter(ObserverSlave):

@@ -1,6 +1,6 @@
 """FMU KalmanFilter: the KF of SPEC §3 (thin shell over auvftc.observers)."""
 
-from auvftc.fmi_units import ObserverSlave
+from auvftc.fmi.units import ObserverSlave
 
 
 class KalmanFilter(ObserverSlave):

@@ -1,6 +1,6 @@
 """FMU LinearMPC: linear MPC with a one-time linearisation (SPEC §6 baseline)."""
 
-from auvftc.fmi_units import ControllerSlave
+from auvftc.fmi.units import ControllerSlave
 
 
 class LinearMPC(ControllerSlave):

@@ -1,7 +1,7 @@
 """FMU MPCRNN: MPC with nonlinear prediction and linearised optimisation whose QP is
 solved by the projection recurrent neural network or OSQP (SPEC §4–§5)."""
 
-from auvftc.fmi_units import ControllerSlave
+from auvftc.fmi.units import ControllerSlave
 
 
 class MPCRNN(ControllerSlave):

@@ -1,6 +1,6 @@
 """FMU NMPC: nonlinear MPC by Levenberg-Marquardt (SPEC §6; FT-NMPC with gamma_hat)."""
 
-from auvftc.fmi_units import ControllerSlave
+from auvftc.fmi.units import ControllerSlave
 
 
 class NMPC(ControllerSlave):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from auvftc.build import build_all, fmu_scripts
-from auvftc.vehicle import load_vehicle
+from auvftc.fmi.build import build_all, fmu_scripts
+from auvftc.model.vehicle import load_vehicle
 
 
 @pytest.fixture(scope="session")

@@ -12,8 +12,8 @@ import math
 
 import pytest
 
-from auvftc.bench import BenchConfig, e4_2_fmus, format_tables, run_bench
-from auvftc.build import build_all
+from auvftc.bench.suite import BenchConfig, e4_2_fmus, format_tables, run_bench
+from auvftc.fmi.build import build_all
 from auvftc.errors import ConfigError
 
 TINY = BenchConfig(grid_N=(8, 9), grid_Nu=(1, 5), warmup=1, steps=3, repeats=1,

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from auvftc import catalogue
-from auvftc.build import ROOT, validate_all
+from auvftc.fmi import catalogue
+from auvftc.fmi.build import validate_all
+from auvftc.paths import ROOT
 from auvftc.cli import main
 
 
@@ -62,6 +63,7 @@ def test_fmu_is_self_contained(fmu_dir, tmp_path):
         import auvftc
         print(auvftc.__file__)
         print(s.getReal([vr['nu.u']])[0])
+        s.terminate(); s.freeInstance()
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           cwd=tmp_path, timeout=120)

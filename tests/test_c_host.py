@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from auvftc.build import fmu_scripts
-from auvftc.host import OK, FMUInstance
+from auvftc.fmi.build import fmu_scripts
+from auvftc.fmi.host import OK, FMUInstance
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux") or shutil.which("gcc") is None,

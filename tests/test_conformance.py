@@ -14,8 +14,8 @@ import math
 import numpy as np
 import pytest
 
-from auvftc.build import fmu_scripts, validate
-from auvftc.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.fmi.build import fmu_scripts, validate
+from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
 
 NAMES = [s.stem for s in fmu_scripts()]
 TS = 0.2

@@ -4,10 +4,10 @@ causes."""
 
 import numpy as np
 
-from auvftc import dynamics
+from auvftc.model import dynamics
 from auvftc.controllers import MPCNPL, MPCSettings
-from auvftc.plant import Plant, PlantConfig
-from auvftc.vehicle import load_vehicle
+from auvftc.model.plant import Plant, PlantConfig
+from auvftc.model.vehicle import load_vehicle
 
 D_C = np.array([30.0, -20.0, 0.0])   # N, NED
 

@@ -8,12 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from auvftc import dynamics
-from auvftc.controllers import (MPCNPL, NMPC, LinearMPC, LMPCSettings, MPCSettings,
-                                NMPCSettings)
+from auvftc.model import dynamics
+from auvftc.controllers import MPCNPL, NMPC, LinearMPC, LMPCSettings, MPCSettings, NMPCSettings
 from auvftc.errors import ConfigError, InputError
 from auvftc.qp import QPResult
-from auvftc.vehicle import load_vehicle
+from auvftc.model.vehicle import load_vehicle
 
 X0 = np.array([0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0])
 KINDS = [(MPCNPL, MPCSettings), (NMPC, NMPCSettings), (LinearMPC, LMPCSettings)]

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from auvftc import dynamics
+from auvftc.model import dynamics
 from auvftc.controllers import LinearMPC, LMPCSettings
 from auvftc.controllers.mpc import step_response_G
-from auvftc.vehicle import load_vehicle
+from auvftc.model.vehicle import load_vehicle
 
 X0 = np.array([0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0])
 

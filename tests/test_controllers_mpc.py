@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from auvftc import dynamics
+from auvftc.model import dynamics
 from auvftc.controllers import MPCNPL, ControllerOutput, MPCSettings
-from auvftc.vehicle import load_vehicle
+from auvftc.model.vehicle import load_vehicle
 
 BACKENDS = ("rnn", "osqp")
 X0 = np.array([0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0])

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from auvftc import dynamics
+from auvftc.model import dynamics
 from auvftc.controllers import NMPC, NMPCSettings
-from auvftc.vehicle import load_vehicle
+from auvftc.model.vehicle import load_vehicle
 
 X0 = np.array([0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0])
 G5 = np.array([0.25, 0.5, 0.75])

@@ -14,10 +14,10 @@ import math
 import numpy as np
 import pytest
 
-from auvftc import dynamics
+from auvftc.model import dynamics
 from auvftc.controllers import MPCNPL, MPCSettings, impulse_response_G, step_response_G
 from auvftc.controllers.mpc import zoh_small
-from auvftc.vehicle import load_vehicle
+from auvftc.model.vehicle import load_vehicle
 
 N, NU, TS = 20, 5, 0.2
 SCALES = np.array([0.5, 1.0, 2.0, 4.0, 8.0])   # |du| [N, N·m]

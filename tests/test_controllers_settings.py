@@ -184,7 +184,7 @@ def test_reference_from_dict_and_errors():
 
 def test_make_controller():
     from auvftc.controllers import MPCNPL, NMPC, LinearMPC, make_controller
-    from auvftc.vehicle import load_vehicle
+    from auvftc.model.vehicle import load_vehicle
     p = load_vehicle("thesis_code")
     c = make_controller("mpc", p, {"preset": "E3.1", "qp_backend": "osqp"})
     assert isinstance(c, MPCNPL) and c.settings.qp_backend == "osqp" and c.N == 9

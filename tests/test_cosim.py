@@ -1,4 +1,4 @@
-"""The fmpy master (auvftc.cosim): call order, connection checks, and a closed loop of
+"""The fmpy master (auvftc.fmi.master): call order, connection checks, and a closed loop of
 real FMUs that reproduces the in-process library loop exactly."""
 
 import math
@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from auvftc.controllers import CONTROLLERS
-from auvftc.cosim import Connection, Master, UnitSpec, expand_connection, step_order
+from auvftc.fmi.master import Connection, Master, UnitSpec, expand_connection, step_order
 from auvftc.errors import ConfigError
-from auvftc.faults import apply_faults, loe_faults
+from auvftc.model.faults import apply_faults, loe_faults
 from auvftc.observers import make_observer
-from auvftc.plant import Plant, PlantConfig
-from auvftc.vehicle import load_vehicle
+from auvftc.model.plant import Plant, PlantConfig
+from auvftc.model.vehicle import load_vehicle
 
 LOOP = [("plant.y", "observer.y"), ("controller.tau_cmd", "observer.u", True),
         ("observer.x_hat", "controller.x_hat"), ("observer.gamma_hat", "controller.gamma_hat"),

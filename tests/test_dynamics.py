@@ -8,8 +8,8 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 from thesis_reference import appendix_A_B
 
-from auvftc import dynamics as dyn
-from auvftc.vehicle import load_vehicle
+from auvftc.model import dynamics as dyn
+from auvftc.model.vehicle import load_vehicle
 
 
 def random_state(rng):

@@ -1,7 +1,7 @@
 """Export to OSP and SSP (issue 6): the files, and the exported systems run in libcosim.
 
 libcosim's fixed-step algorithm gives every connection one step of delay; it must match
-``auvftc.export.run_fixed_step`` (the same algorithm over fmpy) exactly, and the loop must
+``auvftc.experiments.export.run_fixed_step`` (the same algorithm over fmpy) exactly, and the loop must
 still track with it (docs/interop.md has the measured metric changes).
 """
 
@@ -15,9 +15,9 @@ import pytest
 
 from auvftc.cli import main
 from auvftc.errors import ConfigError
-from auvftc.export import (OSP_NS, SSD_NS, SSV_NS, compare, export, run_fixed_step,
-                           run_libcosim, select_run)
-from auvftc.scenario import load_scenario
+from auvftc.experiments.export import (OSP_NS, SSD_NS, SSV_NS, compare, export, run_fixed_step,
+                                       run_libcosim, select_run)
+from auvftc.experiments.scenario import load_scenario
 
 AFT = "AFT MPC-RNN + dual EKF"
 TIMING = ("solve_time", "step_time")
@@ -105,7 +105,7 @@ def test_select_run_and_bad_requests(fmus, tmp_path):
 
 
 def test_cli_export_never_overwrites(tmp_path, capsys, monkeypatch, fmus):
-    monkeypatch.setattr("auvftc.build.ensure_built", lambda names=None: fmus)
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     out = tmp_path / "e"
     assert main(["export", "default", str(out), "--format", "osp", "--variant", AFT]) == 0
     assert "OspSystemStructure.xml" in capsys.readouterr().out

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from auvftc.errors import ConfigError
-from auvftc.faults import (ActuatorFault, apply_faults, check_fault_limits, effectiveness,
-                           fault_from_dict, loe_faults)
+from auvftc.model.faults import (ActuatorFault, apply_faults, check_fault_limits, effectiveness,
+                                 fault_from_dict, loe_faults)
 
 LO = np.array([-400.0, -400.0, -100.0])
 HI = np.array([400.0, 400.0, 100.0])

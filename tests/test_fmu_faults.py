@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from auvftc.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
 
 CMD = ["tau_cmd.X", "tau_cmd.Y", "tau_cmd.N"]
 OUT = ["tau.X", "tau.Y", "tau.N"]

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from auvftc.controllers import CONTROLLERS
-from auvftc.faults import apply_faults, loe_faults
-from auvftc.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.model.faults import apply_faults, loe_faults
+from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
 from auvftc.observers import make_observer, settings_for
-from auvftc.plant import Plant, PlantConfig
-from auvftc.vehicle import load_vehicle
+from auvftc.model.plant import Plant, PlantConfig
+from auvftc.model.vehicle import load_vehicle
 
 STATES = ["x", "y", "psi", "u", "v", "r"]
 INPUTS = ["X", "Y", "N"]

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from auvftc.host import DISCARD, ERROR, OK, FMUInstance
-from auvftc.vehicle import load_vehicle
+from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.model.vehicle import load_vehicle
 
 TRUE = ["eta.x", "eta.y", "eta.psi", "nu.u", "nu.v", "nu.r"]
 MEAS = ["y.x", "y.y", "y.psi", "y.u", "y.v", "y.r"]
@@ -15,7 +15,7 @@ TAU = ["tau.X", "tau.Y", "tau.N"]
 
 
 def spec_f(p, x, tau):
-    """SPEC §1 written out in matrix form, independently of auvftc.dynamics."""
+    """SPEC §1 written out in matrix form, independently of auvftc.model.dynamics."""
     psi, nu = x[2], x[3:]
     J = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0],
                   [0, 0, 1]])

@@ -9,10 +9,10 @@ import pickle
 import numpy as np
 import pytest
 
-from auvftc.cosim import Master, UnitSpec, expand_connection
-from auvftc.fmi import STATE_MAGIC, FMUState, SettingsBinder, _restore_into
-from auvftc.host import DISCARD, ERROR, OK, FMUInstance
-from auvftc.scenario import DEFAULT_CONNECTIONS
+from auvftc.fmi.master import Master, UnitSpec, expand_connection
+from auvftc.fmi.slave import STATE_MAGIC, FMUState, SettingsBinder, _restore_into
+from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.experiments.scenario import DEFAULT_CONNECTIONS
 
 TS = 0.2
 TIMING = ("solve_time", "step_time")
@@ -205,7 +205,7 @@ def test_foreign_corrupt_and_hostile_states_are_refused(unit, tmp_path):
 
 def test_capability_flags_are_declared(fmu_path):
     from fmpy import read_model_description
-    from auvftc.build import fmu_scripts
+    from auvftc.fmi.build import fmu_scripts
     for script in fmu_scripts():
         cs = read_model_description(str(fmu_path(script.stem))).coSimulation
         assert cs.canGetAndSetFMUstate and cs.canSerializeFMUstate, script.stem

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from auvftc.dynamics import simulate_inputs
+from auvftc.model.dynamics import simulate_inputs
 from auvftc.observers import DriftAwareDualEKF, DualEKF, DualEKFSettings
-from auvftc.observers.bench import (FAULT_SETS, gamma_errors, pe_input, run, settle_time,
-                                    simulate)
-from auvftc.plant import PlantConfig
-from auvftc.vehicle import load_vehicle
+from auvftc.observers.accuracy import (FAULT_SETS, gamma_errors, pe_input, run, settle_time,
+                                       simulate)
+from auvftc.model.plant import PlantConfig
+from auvftc.model.vehicle import load_vehicle
 
 P = load_vehicle()
 X0 = np.array([0, 0, math.pi / 15, 0, 0, 0])

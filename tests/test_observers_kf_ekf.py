@@ -8,13 +8,13 @@ import pytest
 import scipy.linalg
 from scipy.stats import chi2
 
-from auvftc.dynamics import simulate_inputs, wrap_angle
+from auvftc.model.dynamics import simulate_inputs, wrap_angle
 from auvftc.errors import InputError
 from auvftc.observers import (EKF, KF, DualEKF, EKFSettings, KFSettings, ObserverOutput,
                               make_observer)
-from auvftc.observers.bench import nees, pe_input, run, simulate
-from auvftc.plant import PlantConfig
-from auvftc.vehicle import load_vehicle
+from auvftc.observers.accuracy import nees, pe_input, run, simulate
+from auvftc.model.plant import PlantConfig
+from auvftc.model.vehicle import load_vehicle
 
 P = load_vehicle()
 RN = np.diag([5e-2] * 3 + [1e-2] * 3) ** 2

@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 
 from auvftc.errors import ConfigError
-from auvftc.observers import (EKF, KF, DriftAwareDualEKF, DualEKF, DualEKFSettings,
-                              EKFSettings, FDISettings, KFSettings, OBSERVER_KINDS,
-                              make_observer)
+from auvftc.observers import (EKF, KF, DriftAwareDualEKF, DualEKF, DualEKFSettings, EKFSettings,
+                              FDISettings, KFSettings, OBSERVER_KINDS, make_observer)
 from auvftc.observers.settings import OBSERVER_SETTINGS_DIR
-from auvftc.vehicle import load_vehicle
+from auvftc.model.vehicle import load_vehicle
 
 RN = np.diag([5e-2] * 3 + [1e-2] * 3) ** 2
 Q3 = np.diag([5e-5] * 3 + [1e-5] * 3) ** 2

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from auvftc import dynamics as dyn
+from auvftc.model import dynamics as dyn
 from auvftc.errors import ConfigError, InputError
-from auvftc.plant import Plant, PlantConfig
-from auvftc.vehicle import load_vehicle
+from auvftc.model.plant import Plant, PlantConfig
+from auvftc.model.vehicle import load_vehicle
 
 
 def run(cfg, steps=50, tau=(40.0, 20.0, 5.0)):

@@ -11,9 +11,10 @@ import pytest
 from auvftc.cli import main
 from auvftc.config import load_toml
 from auvftc.errors import ConfigError
-from auvftc.experiment import run_fmu, run_in_process, run_specs
-from auvftc.runner import read_csv, run_scenario, variant_dir
-from auvftc.scenario import SCENARIOS_DIR, load_scenario, scenario_from_dict
+from auvftc.experiments.experiment import run_fmu, run_in_process, run_specs
+from auvftc.experiments.runner import read_csv, run_scenario, variant_dir
+from auvftc.experiments.scenario import load_scenario, scenario_from_dict
+from auvftc.paths import SCENARIOS_DIR
 
 SCENARIOS = ["default", "e3_1", "e3_2", "e4_1", "e4_2"]
 
@@ -50,7 +51,7 @@ def test_master_equals_in_process_loop(fmus, name, T, cases):
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_every_scenario_runs_to_completion_without_nan(tmp_path, monkeypatch, fmus, name):
-    monkeypatch.setattr("auvftc.build.ensure_built", lambda names=None: fmus)
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     T = 4.0 if name == "e3_2" else 12.0
     scn = short(name, T)
     doc = run_scenario(scn, tmp_path / name, quiet=True)
@@ -73,7 +74,7 @@ def test_every_scenario_runs_to_completion_without_nan(tmp_path, monkeypatch, fm
 
 
 def test_fault_scenario_reports_gamma_error_only_for_the_dual_ekf(tmp_path, monkeypatch, fmus):
-    monkeypatch.setattr("auvftc.build.ensure_built", lambda names=None: fmus)
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     doc = run_scenario(short("default", 20.0), tmp_path / "d", quiet=True)
     ekf = doc["variants"]["G5 | MPC-RNN + EKF (no FTC)"]
     dual = doc["variants"]["G5 | AFT MPC-RNN + dual EKF"]
@@ -84,7 +85,7 @@ def test_fault_scenario_reports_gamma_error_only_for_the_dual_ekf(tmp_path, monk
 
 
 def test_same_seed_same_results_and_jobs_do_not_matter(tmp_path, monkeypatch, fmus):
-    monkeypatch.setattr("auvftc.build.ensure_built", lambda names=None: fmus)
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     scn = dataclasses.replace(short("e3_1", 6.0), runs=2)
     run_scenario(scn, tmp_path / "a", quiet=True, figures=False)
     run_scenario(scn, tmp_path / "b", quiet=True, figures=False, jobs=2)
@@ -139,7 +140,7 @@ def _run_cli(args, capsys):
 
 
 def test_cli_bad_scenarios_exit_2_and_write_nothing(tmp_path, capsys, monkeypatch, fmus):
-    monkeypatch.setattr("auvftc.build.ensure_built", lambda names=None: fmus)
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     out = tmp_path / "out"
     bad = _write(tmp_path, lambda d: d.__setitem__("duration", 3.0))
     code, io = _run_cli(["run", str(bad), "--out", str(out)], capsys)
@@ -150,7 +151,7 @@ def test_cli_bad_scenarios_exit_2_and_write_nothing(tmp_path, capsys, monkeypatc
     code, io = _run_cli(["run", str(wrong), "--out", str(out)], capsys)
     assert code == 2 and "observer" in io.err and not out.exists()
     # a missing FMU file
-    monkeypatch.setattr("auvftc.build.ensure_built",
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built",
                         lambda names=None: {**fmus, "DualEKF": tmp_path / "gone.fmu"})
     code, io = _run_cli(["run", "default", "--out", str(out)], capsys)
     assert code == 2 and "gone.fmu" in io.err and not out.exists()
@@ -160,7 +161,7 @@ def test_cli_bad_scenarios_exit_2_and_write_nothing(tmp_path, capsys, monkeypatc
 
 
 def test_cli_run_default_never_overwrites(tmp_path, capsys, monkeypatch, fmus):
-    monkeypatch.setattr("auvftc.build.ensure_built", lambda names=None: fmus)
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     monkeypatch.chdir(tmp_path)
     code, io = _run_cli(["run", "--runs", "1"], capsys)
     assert code == 0, io.err

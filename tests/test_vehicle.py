@@ -7,7 +7,8 @@ import pytest
 
 from auvftc.config import load_toml
 from auvftc.errors import ConfigError, ModelFileError
-from auvftc.vehicle import MODELS_DIR, load_vehicle, vehicle_from_dict
+from auvftc.model.vehicle import load_vehicle, vehicle_from_dict
+from auvftc.paths import MODELS_DIR
 
 
 def test_both_model_sets_load_with_spec_values():

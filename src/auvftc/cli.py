@@ -11,25 +11,25 @@ import sys
 from pathlib import Path
 
 from .errors import AuvftcError
+from .paths import BUILD_DIR, ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cmd_build(args) -> int:
-    from .build import build_all
+    from .fmi.build import build_all
     for path in build_all(Path(args.out), args.names or None):
         print(f"built {path}")
     return 0
 
 
 def _cmd_validate(args) -> int:
-    from .build import main_validate
+    from .fmi.build import main_validate
     return main_validate(Path(args.dir))
 
 
 def _cmd_catalogue(args) -> int:
-    from . import catalogue
-    from .build import ensure_built, BUILD_DIR
+    from .fmi import catalogue
+    from .fmi.build import ensure_built
     ensure_built()
     text = catalogue.catalogue(BUILD_DIR)
     if args.write:
@@ -41,17 +41,17 @@ def _cmd_catalogue(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from .demo import run_demo
-    from .results import fresh_output_dir
+    from .experiments.demo import run_demo
+    from .experiments.results import fresh_output_dir
     out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "demo")
     run_demo(out, force=args.force)
     return 0
 
 
 def _cmd_run(args) -> int:
-    from .results import check_output_dir, fresh_output_dir
-    from .runner import run_scenario, sweep_table, table
-    from .scenario import load_scenario
+    from .experiments.results import check_output_dir, fresh_output_dir
+    from .experiments.runner import run_scenario, sweep_table, table
+    from .experiments.scenario import load_scenario
     scn = load_scenario(args.scenario)
     if args.runs is not None:
         scn = scn.with_runs(args.runs)
@@ -73,7 +73,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from .export import export
+    from .experiments.export import export
     system = export(args.scenario, args.format, Path(args.dir), variant=args.variant,
                     case=args.case, drift=args.drift, seed=args.seed, force=args.force)
     spec = system.spec
@@ -90,8 +90,8 @@ def _cmd_bench(args) -> int:
     # bench also limits an already loaded OpenBLAS at run time and reports both).
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
-    from .bench import format_tables, run_bench
-    from .results import check_output_dir, fresh_output_dir
+    from .bench.suite import format_tables, run_bench
+    from .experiments.results import check_output_dir, fresh_output_dir
     out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "bench")
     check_output_dir(out, args.force)
     doc = run_bench(out, quick=args.quick, force=args.force)
@@ -102,7 +102,6 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .build import BUILD_DIR
     parser = argparse.ArgumentParser(
         prog="auvftc", description="Fault-tolerant MPC of an AUV as FMI 2.0 co-simulation units")
     sub = parser.add_subparsers(dest="command", required=True)

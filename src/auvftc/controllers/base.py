@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import frozen
 from ..errors import ConfigError, InputError, NumericalError, SolverError
-from ..vehicle import VehicleParams
+from ..model.vehicle import VehicleParams
 
 __all__ = ["ControllerOutput", "Controller", "check_vector"]
 

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import dynamics
+from ..model import dynamics
 from ..errors import NumericalError
-from ..vehicle import VehicleParams
+from ..model.vehicle import VehicleParams
 from .base import Controller, failure
 from .mpc import align_heading, step_response_G
 from .settings import LMPCSettings

@@ -32,9 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import dynamics
+from ..model import dynamics
 from ..errors import ConfigError, NumericalError, SolverError
-from ..vehicle import VehicleParams
+from ..model.vehicle import VehicleParams
+from ..qp import QP, QPResult, make_solver
 from .base import Controller, failure
 from .settings import MPCSettings
 
@@ -49,7 +50,7 @@ def sqrt_psd(Q: np.ndarray) -> np.ndarray:
 
 
 def zoh_small(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`auvftc.dynamics.zoh`, with a non-finite linearisation reported as the
+    """:func:`auvftc.model.dynamics.zoh`, with a non-finite linearisation reported as the
     controller's ``linearization_nonfinite`` fallback reason."""
     try:
         return dynamics.zoh(A, B, Ts)
@@ -153,17 +154,12 @@ class MPCProblem:
         return float(max(0.0, np.max(self.lower - Ex), np.max(Ex - self.upper)))
 
 
-def _qp_module():
-    from .. import qp  # the QP layer (SPEC §5)
-    return qp
-
-
 def make_qp_solver(backend: str, settings: Any):
     """A reusable solver object of the QP layer (caches factorisations / OSQP workspace).
 
     Unknown or invalid solver settings raise ConfigError (from the QP layer).
     """
-    return _qp_module().make_solver(backend, **dict(settings))
+    return make_solver(backend, **dict(settings))
 
 
 class MPCNPL(Controller):
@@ -223,7 +219,6 @@ class MPCNPL(Controller):
         self._solver = make_qp_solver(s.qp_backend, s.qp_settings)
         self._shift_warm = True
         self._maps = self._shift_maps()
-        self._qp_mod = _qp_module()
         self._reset()
 
     # -- warm start ---------------------------------------------------------------------
@@ -256,7 +251,7 @@ class MPCNPL(Controller):
             return res
         x = np.where(xmap >= 0, x_old[np.maximum(xmap, 0)], 0.0)
         z = np.where(zmap >= 0, z_old[np.maximum(zmap, 0)], 0.0)
-        return self._qp_mod.QPResult(x=x, status=res.status, iterations=0,
+        return QPResult(x=x, status=res.status, iterations=0,
                                      residual=float(res.residual), solve_time=0.0, z=z,
                                      backend=getattr(res, "backend", ""))
 
@@ -264,7 +259,7 @@ class MPCNPL(Controller):
         """The warm start this controller derives from a QP result for the next sample
         (``res`` shifted by one sample). Public so that recorded QPs
         (``last_info["problem"]``) can be replayed with the controller's own warm-start
-        chain (``auvftc.bench``); it does not change the controller's state."""
+        chain (``auvftc.bench.suite``); it does not change the controller's state."""
         return self._shifted_warm(res)
 
     # -- state ------------------------------------------------------------------------
@@ -338,7 +333,7 @@ class MPCNPL(Controller):
         u_prev = self._u_prev
         prob = self.build_problem(x, g, t)
         try:
-            qp = self._qp_mod.QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
+            qp = QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
         except ConfigError as exc:  # e.g. H not numerically positive definite
             raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
         t0 = time.perf_counter()

@@ -34,9 +34,9 @@ import math
 
 import numpy as np
 
-from .. import dynamics
+from ..model import dynamics
 from ..errors import NumericalError
-from ..vehicle import VehicleParams
+from ..model.vehicle import VehicleParams
 from .base import Controller, failure
 from .mpc import align_heading, finite_prediction, sqrt_psd
 from .settings import NMPCSettings

@@ -14,7 +14,7 @@ R = I3, u(0) = [4, 4, 0]`` and the Chapter 4 cosine reference. Presets:
 Weights ``Q`` (6x6, output order ``x, y, psi, u, v, r``) and ``R`` (3x3, input order
 ``X, Y, N``) may be given as a scalar (times the identity), a diagonal (list) or a full
 symmetric matrix; ``Q`` must be positive semidefinite, ``R`` positive definite. Input
-limits come from the vehicle (:class:`~auvftc.vehicle.VehicleParams`).
+limits come from the vehicle (:class:`~auvftc.model.vehicle.VehicleParams`).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix)
+from ..config import as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix
 from ..errors import ConfigError
-from ..settings_base import SettingsMixin
+from ..settings import SettingsMixin
 from .reference import CH4_COSINE, E31_SETPOINT, reference_from_dict
 
 __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",

@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from ..config import as_choice
-from ..vehicle import VehicleParams
+from ..model.vehicle import VehicleParams
 from .base import STATUS_OK, Observer, ObserverOutput
 from .dual_ekf import DriftAwareDualEKF, DualEKF
 from .ekf import EKF

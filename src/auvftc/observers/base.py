@@ -28,9 +28,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..dynamics import expm_small, wrap_angle  # noqa: F401 (re-exported)
+from ..model.dynamics import expm_small, wrap_angle  # noqa: F401 (re-exported)
 from ..errors import ConfigError, InputError, NumericalError
-from ..vehicle import VehicleParams
+from ..model.vehicle import VehicleParams
 from .fdi import NOT_DETECTED
 
 __all__ = ["ObserverOutput", "Observer", "STATUS_OK", "joseph_update", "symmetrize", "gain",

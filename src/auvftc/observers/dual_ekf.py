@@ -67,7 +67,7 @@ import math
 
 import numpy as np
 
-from ..dynamics import F, f, hessian_x, jacobians
+from ..model.dynamics import F, f, hessian_x, jacobians
 from ..errors import NumericalError
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .fdi import FaultDetector

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import F, jacobians
+from ..model.dynamics import F, jacobians
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .settings import EKFSettings
 

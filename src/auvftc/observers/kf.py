@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import jacobians, zoh
+from ..model.dynamics import jacobians, zoh
 from .base import symmetrize
 from .ekf import EKF
 from .settings import KFSettings

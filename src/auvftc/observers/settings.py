@@ -33,12 +33,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
-from ..config import (as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix,
-                      load_toml)
-from ..disturbances import MEAS_STD_THESIS
+from ..config import as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix, load_toml
+from ..model.disturbances import MEAS_STD_THESIS
 from ..errors import ConfigError
-from ..settings_base import SettingsMixin
-from ..vehicle import MODELS_DIR
+from ..settings import SettingsMixin
+from ..paths import MODELS_DIR
 from .fdi import FDISettings
 
 __all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings",
@@ -70,7 +69,7 @@ _bool = as_bool
 
 
 class _SettingsMixin(SettingsMixin):
-    """The shared settings behaviour (auvftc.settings_base), plus ``from_toml``."""
+    """The shared settings behaviour (auvftc.settings), plus ``from_toml``."""
 
     _name: ClassVar[str] = "observer"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}

@@ -16,9 +16,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import disturbances as dist
-from .config import as_array, as_choice, as_float, as_int, check_keys, frozen
+from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
 from .dynamics import NX, f_current, integrate
-from .errors import ConfigError, InputError, NumericalError
+from ..errors import ConfigError, InputError, NumericalError
 from .vehicle import VehicleParams
 
 #: SPEC §7 initial state [0, 0, pi/15, 0, 0, 0].

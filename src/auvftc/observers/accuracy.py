@@ -3,19 +3,19 @@
 Used by the tests (tests/test_observers_*.py) and to compute the figures in
 docs/observers.md::
 
-    OPENBLAS_NUM_THREADS=1 python -m auvftc.observers.bench   # all tables (~2 min)
-    python -m auvftc.observers.bench faults     # G1-G6, defaults vs thesis preset
-    python -m auvftc.observers.bench drift      # plain vs drift-aware, with/without drift
-    python -m auvftc.observers.bench derivative # recurrent vs static
-    python -m auvftc.observers.bench ekf        # EKF RMS / NEES, Chapter 3 settings
-    python -m auvftc.observers.bench ekf_matched # EKF NEES, process noise matched
-    python -m auvftc.observers.bench noexc      # forgetting without excitation
-    python -m auvftc.observers.bench timing     # median step times
+    OPENBLAS_NUM_THREADS=1 python -m auvftc.observers.accuracy   # all tables (~2 min)
+    python -m auvftc.observers.accuracy faults     # G1-G6, defaults vs thesis preset
+    python -m auvftc.observers.accuracy drift      # plain vs drift-aware, with/without drift
+    python -m auvftc.observers.accuracy derivative # recurrent vs static
+    python -m auvftc.observers.accuracy ekf        # EKF RMS / NEES, Chapter 3 settings
+    python -m auvftc.observers.accuracy ekf_matched # EKF NEES, process noise matched
+    python -m auvftc.observers.accuracy noexc      # forgetting without excitation
+    python -m auvftc.observers.accuracy timing     # median step times
 
 The input is a known, persistently exciting sum of sinusoids within the actuator limits
-(:func:`pe_input`); the plant is :class:`auvftc.plant.Plant` (RK4, 0.01 s substeps,
+(:func:`pe_input`); the plant is :class:`auvftc.model.plant.Plant` (RK4, 0.01 s substeps,
 measurement noise Rn, optional drift), the faults are applied to the commanded input by
-:func:`auvftc.faults.apply_faults`, and the observer sees the commanded input.
+:func:`auvftc.model.faults.apply_faults`, and the observer sees the commanded input.
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ..dynamics import wrap_angle
-from ..faults import apply_faults, effectiveness, loe_faults
-from ..plant import Plant, PlantConfig
-from ..vehicle import VehicleParams, load_vehicle
+from ..model.dynamics import wrap_angle
+from ..model.faults import apply_faults, effectiveness, loe_faults
+from ..model.plant import Plant, PlantConfig
+from ..model.vehicle import VehicleParams, load_vehicle
 from .base import Observer
 from .dual_ekf import DualEKF
 from .ekf import EKF

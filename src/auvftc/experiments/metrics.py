@@ -28,7 +28,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .dynamics import wrap_angle
+from ..model.dynamics import wrap_angle
 
 AXES = ("x", "y", "psi")
 INPUTS = ("X", "Y", "N")

@@ -36,8 +36,8 @@ from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
 import numpy as np
 
-from .cosim import Connection, expand_connection
-from .errors import ConfigError
+from ..fmi.master import Connection, expand_connection
+from ..errors import ConfigError
 from .scenario import Scenario, load_scenario
 
 FORMATS = ("osp", "ssp")
@@ -67,9 +67,9 @@ class ExportedSystem:
     path: Path                    # OspSystemStructure.xml or the .ssp archive
     format: str
     scenario: Scenario
-    spec: object                  # auvftc.experiment.RunSpec
+    spec: object                  # auvftc.experiments.experiment.RunSpec
     units: tuple                  # ExportedUnit, in UNIT_ORDER
-    connections: tuple            # auvftc.cosim.Connection
+    connections: tuple            # auvftc.fmi.master.Connection
 
     @property
     def steps(self) -> int:
@@ -250,7 +250,7 @@ def export(scenario: Scenario | str | Path, fmt: str, out: str | Path, *,
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     spec = select_run(scn, variant, case, drift, seed)
     if fmus is None:
-        from . import build
+        from ..fmi import build
         from .experiment import fmu_names
         fmus = build.ensure_built(fmu_names(scn))
     units, connections = _system(scn, spec, fmus)
@@ -365,7 +365,7 @@ def run_fixed_step(system: ExportedSystem, steps: int | None = None
     step of delay per connection) and then steps every unit. Our own master's ``jacobi``
     algorithm differs only in that it sets no input during initialisation. Columns as
     :func:`run_libcosim`."""
-    from .host import OK, STATUS_NAMES, FMUInstance
+    from ..fmi.host import OK, STATUS_NAMES, FMUInstance
 
     steps = system.steps if steps is None else int(steps)
     h = system.scenario.Ts
@@ -435,7 +435,7 @@ def compare(scenario: Scenario | str | Path = "default", *,
         scn = dataclasses.replace(scn, T=float(T))
     spec = select_run(scn, variant, case, None, seed)
     if fmus is None:
-        from . import build
+        from ..fmi import build
         fmus = build.ensure_built(fmu_names(scn))
     runs = {"gauss-seidel": run_fmu(dataclasses.replace(scn, algorithm="gauss-seidel"),
                                     spec, fmus),

@@ -3,7 +3,7 @@
 Runs are spread over ``jobs`` worker processes (spawned, each loading its own FMUs);
 each run's seed fixes its result, so the output does not depend on ``jobs``. Results
 are written into a temporary folder that replaces ``--out`` only when everything has
-succeeded (:mod:`auvftc.results`).
+succeeded (:mod:`auvftc.experiments.results`).
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from typing import Mapping
 
 import numpy as np
 
-from . import __version__
-from .errors import ConfigError
+from .. import __version__
+from ..errors import ConfigError
 from .experiment import MODES, RunSpec, fmu_names, run_one, run_specs
 from .metrics import aggregate, run_metrics
 from .results import prepare_output_dir
@@ -54,7 +54,7 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def _u0(scn: Scenario, spec: RunSpec):
-    from .controllers import CONTROLLERS
+    from ..controllers import CONTROLLERS
     from .experiment import controller_settings
     from .scenario import CONTROLLER_FMUS
     cls = CONTROLLERS[CONTROLLER_FMUS[spec.variant.controller]][1]
@@ -129,7 +129,7 @@ def run_scenario(scn: Scenario, out: Path, *, jobs: int = 1, force: bool = False
     with prepare_output_dir(out, force) as tmp:
         fmus = None
         if mode == "fmu":
-            from .build import ensure_built
+            from ..fmi.build import ensure_built
             fmus = ensure_built(fmu_names(scn))
         progress = Progress(len(specs), f"{scn.name}") if not quiet else None
         results = []

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import lapack as _lapack
 
-from auvftc.errors import ConfigError
+from ..errors import ConfigError
 
 __all__ = [
     "BACKENDS",

@@ -3,7 +3,7 @@
 Each run wires the four FMUs (plant, fault block, observer, controller) with the
 scenario's connections and steps them with the fmpy master (``mode = "fmu"``), or runs
 the same loop on the library objects (``mode = "in-process"``, the cross-check). Both
-return the same tidy columns (see :mod:`auvftc.metrics`).
+return the same tidy columns (see :mod:`auvftc.experiments.metrics`).
 """
 
 from __future__ import annotations
@@ -15,17 +15,17 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from .config import toml_dumps
-from .controllers import CONTROLLERS
-from .cosim import Master, UnitSpec, expand_connection
-from .dynamics import INPUT_NAMES, STATE_NAMES
-from .faults import apply_faults, effectiveness, loe_faults
-from .observers import make_observer
-from .plant import Plant, PlantConfig
-from .errors import ConfigError, NumericalError
-from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, FAULTS_FMU, OBSERVER_FMUS,
-                       PLANT_FMU, Scenario, Variant)
-from .vehicle import load_vehicle
+from ..config import toml_dumps
+from ..controllers import CONTROLLERS
+from ..fmi.master import Master, UnitSpec, expand_connection
+from ..model.dynamics import INPUT_NAMES, STATE_NAMES
+from ..model.faults import apply_faults, effectiveness, loe_faults
+from ..observers import make_observer
+from ..model.plant import Plant, PlantConfig
+from ..errors import ConfigError, NumericalError
+from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU,
+                       Scenario, Variant)
+from ..model.vehicle import load_vehicle
 
 MODES = ("fmu", "in-process")
 

@@ -212,7 +212,7 @@ def network_trajectory(qp, lam: float = 100.0, points: int = 60) -> dict:
     ``adaptive_step = False``): x after k iterations for a geometric grid of k up to
     convergence. Returns {"t": neural time [s], "x": (K, n), "converged_t", "x_osqp"}.
     """
-    from .qp import solve
+    from ..qp import solve
     ref = solve(qp, backend="osqp")
     final = solve(qp, backend="rnn", lam=lam, adaptive_step=False, max_iter=200_000)
     n_conv = max(1, final.iterations)

@@ -11,10 +11,10 @@ import csv
 import math
 from pathlib import Path
 
-from .build import ensure_built
-from .dynamics import INPUT_NAMES, STATE_NAMES
-from .errors import ConfigError
-from .host import OK, FMUInstance
+from ..fmi.build import ensure_built
+from ..model.dynamics import INPUT_NAMES, STATE_NAMES
+from ..errors import ConfigError
+from ..fmi.host import OK, FMUInstance
 from .results import prepare_output_dir
 
 TS = 0.2

@@ -5,7 +5,7 @@ its ``resources/``, so a host needs only the Python packages auvftc depends on
 (numpy, scipy, osqp, pythonfmu's runtime is bundled by pythonfmu itself).
 
 Every FMU declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``: the state is the
-slave's whole internal state (:class:`auvftc.fmi.FMUState`).
+slave's whole internal state (:class:`auvftc.fmi.slave.FMUState`).
 """
 
 from __future__ import annotations
@@ -15,12 +15,9 @@ import io
 import sys
 from pathlib import Path
 
-from .errors import ModelFileError
+from ..errors import ModelFileError
+from ..paths import BUILD_DIR, FMU_SOURCES, MODELS_DIR, PACKAGE_DIR
 
-ROOT = Path(__file__).resolve().parents[2]
-FMU_SOURCES = ROOT / "fmus"
-BUILD_DIR = FMU_SOURCES / "build"
-PACKAGE_DIR = Path(__file__).resolve().parent
 #: pythonfmu model options (CoSimulation attributes) every FMU is built with
 BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 
@@ -37,7 +34,7 @@ def build_fmu(script: Path, dest: Path = BUILD_DIR) -> Path:
     from pythonfmu.builder import FmuBuilder
 
     dest.mkdir(parents=True, exist_ok=True)
-    project_files = [PACKAGE_DIR, ROOT / "models"]
+    project_files = [PACKAGE_DIR, MODELS_DIR]
     with contextlib.redirect_stdout(io.StringIO()):
         return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
                                          **BUILD_OPTIONS))
@@ -61,7 +58,7 @@ def ensure_built(names: list[str] | None = None, dest: Path = BUILD_DIR) -> dict
     scripts = {s.stem: s for s in fmu_scripts()}
     names = names or sorted(scripts)
     newest_src = max(p.stat().st_mtime for p in
-                     [*PACKAGE_DIR.rglob("*.py"), *(ROOT / "models").rglob("*.toml"),
+                     [*PACKAGE_DIR.rglob("*.py"), *MODELS_DIR.rglob("*.toml"),
                       *scripts.values()])
     out = {}
     for name in names:

@@ -22,8 +22,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .config import as_choice, as_float, check_keys
-from .errors import ConfigError
+from ..config import as_choice, as_float, check_keys
+from ..errors import ConfigError
 
 FAULT_TYPES = ("none", "loe", "float", "lock", "hardover")
 HARDOVER_SIDES = ("max", "min")

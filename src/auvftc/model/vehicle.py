@@ -14,11 +14,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .config import as_array, as_float, check_keys, frozen, load_toml
-from .errors import ConfigError
+from ..config import as_array, as_float, check_keys, frozen, load_toml
+from ..errors import ConfigError
+from ..paths import MODELS_DIR
 
 #: Directory of the model files shipped with the project (``models/`` at the top level).
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 #: Name of the default vehicle model (appendix A code, which produced the thesis tables).
 DEFAULT_MODEL = "thesis_code"
 

@@ -39,9 +39,9 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-from . import __version__
-from .errors import AuvftcError, ConfigError
-from .vehicle import MODELS_DIR
+from .. import __version__
+from ..errors import AuvftcError, ConfigError
+from ..paths import MODELS_DIR
 
 #: Declared units: name -> SI base-unit exponents (FMI 2.0 BaseUnit), None where the
 #: unit has no integer-exponent form.
@@ -114,7 +114,7 @@ _SAFE_GLOBALS = frozenset({
     ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"),
     ("numpy.random._generator", "Generator"), ("numpy.random.mtrand", "RandomState"),
     ("collections", "OrderedDict"), ("collections", "deque"),
-    ("copyreg", "_reconstructor"), ("auvftc.fmi", "_mappingproxy"),
+    ("copyreg", "_reconstructor"), ("auvftc.fmi.slave", "_mappingproxy"),
 })
 
 
@@ -158,7 +158,7 @@ class _StatePickler(pickle.Pickler):
     def __init__(self, file, slave) -> None:
         super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
         self.slave = slave
-        from .qp import OSQPSolver
+        from ..qp import OSQPSolver
         self._reducers = {OSQPSolver: _reduce_osqp,
                           types.MappingProxyType: lambda m: (_mappingproxy, (dict(m),))}
 

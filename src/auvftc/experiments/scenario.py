@@ -34,13 +34,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .config import as_array, as_choice, as_float, as_int, check_keys, load_toml
-from .cosim import ALGORITHMS
-from .errors import ConfigError
-from .plant import X0_THESIS
+from ..config import as_array, as_choice, as_float, as_int, check_keys, load_toml
+from ..fmi.master import ALGORITHMS
+from ..errors import ConfigError
+from ..paths import SCENARIOS_DIR
+from ..model.plant import X0_THESIS
 
-ROOT = Path(__file__).resolve().parents[2]
-SCENARIOS_DIR = ROOT / "scenarios"
 DEFAULT_SCENARIO = "default"
 
 #: observer FMU -> library kind (for the in-process cross-check)
@@ -250,7 +249,7 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
                     as_int(v, f"sweep.{key}[{j}]", lo=1, hi=200)
         reference = dict(_table(data.get("reference", {}), "reference"))
         if reference:
-            from .controllers import reference_from_dict
+            from ..controllers import reference_from_dict
             reference_from_dict(reference, where="reference")
         x0 = as_array(data.get("x0", list(X0_THESIS)), "x0", (6,))
         plant_extra = dict(_table(data.get("plant", {}), "plant"))

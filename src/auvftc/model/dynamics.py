@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 import scipy.linalg
 
-from .errors import NumericalError
+from ..errors import NumericalError
 from .vehicle import VehicleParams
 
 NX = 6  #: state dimension

@@ -23,10 +23,10 @@ What is measured (docs/performance.md has the latest figures):
 * **Observer step time** (``ObserverOutput.step_time``): KF, EKF, dual EKF (recurrent
   and static derivative) replayed on the measurements and inputs of the E4.2 stream.
 * **FMU call overhead**: setReal (3 values) / doStep / getReal (3 values) rounds on the
-  trivial ActuatorFaults unit through :class:`auvftc.host.FMUInstance` (fmpy).
+  trivial ActuatorFaults unit through :class:`auvftc.fmi.host.FMUInstance` (fmpy).
 * **E4.2 wall time**: one run (case G5, no drift, AFT MPC-RNN + dual EKF, 4 FMUs)
-  through the fmpy master, :func:`auvftc.experiment.run_fmu` (FMUs from
-  :func:`auvftc.build.ensure_built`; the build is not part of the wall time).
+  through the fmpy master, :func:`auvftc.experiments.experiment.run_fmu` (FMUs from
+  :func:`auvftc.fmi.build.ensure_built`; the build is not part of the wall time).
 
 Timing hygiene: BLAS threads limited to 1 (the ``auvftc bench`` command sets
 ``OPENBLAS_NUM_THREADS``/``OMP_NUM_THREADS``/``MKL_NUM_THREADS`` before numpy is
@@ -73,8 +73,8 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__
-from .errors import ConfigError
+from .. import __version__
+from ..errors import ConfigError
 
 __all__ = ["BenchConfig", "run_bench", "measure", "format_tables", "machine_info",
            "limit_blas_threads", "BLAS_ENV", "TARGETS", "CONTROLLER_CASES"]
@@ -337,7 +337,7 @@ def _p95(a) -> float:
 # ----------------------------------------------------------------------------------
 
 def _make_controller(case: tuple[str, str], preset: str, N: int, Nu: int, params):
-    from .controllers import MPCNPL, NMPC, LinearMPC, LMPCSettings, MPCSettings, NMPCSettings
+    from ..controllers import MPCNPL, NMPC, LinearMPC, LMPCSettings, MPCSettings, NMPCSettings
     name, backend = case
     if name == "mpc-rnn":
         return MPCNPL(params, MPCSettings.preset(preset, N=N, Nu=Nu, qp_backend=backend))
@@ -359,8 +359,8 @@ def _closed_loop(ctrl, params, warmup: int, steps: int,
                  keep: list | None = None) -> tuple[list[float], list[int], dict]:
     """True-state feedback loop; returns the timed solve_time [s], iterations, statuses.
     ``keep`` collects (x, gamma, t, u_prev) of the timed steps (for the profile)."""
-    from . import dynamics
-    from .plant import X0_THESIS
+    from ..model import dynamics
+    from ..model.plant import X0_THESIS
     x = np.array(X0_THESIS, dtype=float)
     times, iters, statuses = [], [], {}
     for k in range(warmup + steps):
@@ -391,7 +391,7 @@ def bench_controllers(cfg: BenchConfig, log: Callable[[str], None]) -> list[dict
     """The grid in the E3.2 setting (E3.1 preset with N, Nu overridden). The repeats
     are the outer loop, so that a burst of load from other jobs hits one repeat of
     many points rather than every sample of one point."""
-    from .vehicle import load_vehicle
+    from ..model.vehicle import load_vehicle
     params = load_vehicle("thesis_code")
     gamma_at = _gamma_schedule(None)
     points = [(tuple(case), N, Nu) for case in cfg.controllers for N, Nu in cfg.grid()]
@@ -419,7 +419,7 @@ def bench_controllers_e4(cfg: BenchConfig, log: Callable[[str], None]
                          ) -> tuple[list[dict], dict]:
     """The four controllers at N = 20, Nu = 5 in the E4.2 setting, and a profile of the
     MPC-RNN step (where the time goes)."""
-    from .vehicle import load_vehicle
+    from ..model.vehicle import load_vehicle
     params = load_vehicle("thesis_code")
     gamma_at = _gamma_schedule(G5)
     rows, states = [], []
@@ -440,10 +440,10 @@ def bench_controllers_e4(cfg: BenchConfig, log: Callable[[str], None]
 def _profile_mpc(params, states: list, rows: list[dict]) -> dict:
     """Medians of the parts of an MPC-RNN step (E4.2 setting, N = 20, Nu = 5), each
     timed alone on the states of the timed closed loop."""
-    from . import dynamics
-    from . import qp as qpmod
-    from .controllers import MPCNPL, MPCSettings
-    from .controllers.mpc import free_trajectory, step_response_G, zoh_small
+    from ..model import dynamics
+    from .. import qp as qpmod
+    from ..controllers import MPCNPL, MPCSettings
+    from ..controllers.mpc import free_trajectory, step_response_G, zoh_small
     s = MPCSettings.preset("E4", qp_backend="rnn")
     ctrl = MPCNPL(params, s)
     solver = qpmod.make_solver("rnn")
@@ -538,14 +538,15 @@ def record_stream(name: str, scenario: str, variant: str, observer: str, case: s
     """Run the scenario's MPC-RNN variant in process (plant with noise, observer,
     faults, Gauss-Seidel data flow as the master) and record every QP the controller
     passes to its solver; ``overrides`` change the controller's settings."""
-    from . import qp as qpmod
-    from .controllers import MPCNPL, MPCSettings
-    from .experiment import _plant_config_extra, controller_settings, observer_settings
-    from .faults import apply_faults, loe_faults
-    from .observers import make_observer
-    from .plant import Plant, PlantConfig
-    from .scenario import OBSERVER_FMUS, load_scenario
-    from .vehicle import load_vehicle
+    from .. import qp as qpmod
+    from ..controllers import MPCNPL, MPCSettings
+    from ..experiments.experiment import (_plant_config_extra, controller_settings,
+                                          observer_settings)
+    from ..model.faults import apply_faults, loe_faults
+    from ..observers import make_observer
+    from ..model.plant import Plant, PlantConfig
+    from ..experiments.scenario import OBSERVER_FMUS, load_scenario
+    from ..model.vehicle import load_vehicle
     scn = load_scenario(scenario)
     v = _variant(scn, variant, "MPCRNN", observer)
     gamma = scn.cases[case]
@@ -588,7 +589,7 @@ def _active(qp, x: np.ndarray) -> bool:
 def replay_stream(stream: Stream) -> dict:
     """Solve the recorded QPs with a fresh rnn and a fresh osqp solver, interleaved,
     each with its own warm-start chain as in the controller."""
-    from .controllers.mpc import make_qp_solver
+    from ..controllers.mpc import make_qp_solver
     s = stream.ctrl.settings
     solvers = {"rnn": make_qp_solver("rnn", s.qp_settings if s.qp_backend == "rnn" else {}),
                "osqp": make_qp_solver("osqp", s.qp_settings if s.qp_backend == "osqp" else {})}
@@ -711,8 +712,8 @@ OBSERVER_CASES = (("kf", "kf", {}), ("ekf", "ekf", {}),
 
 def bench_observers(stream: Stream, log: Callable[[str], None]) -> list[dict]:
     """Each observer replayed on the stream's (y, u(k-1)); step_time medians."""
-    from .observers import make_observer
-    from .vehicle import load_vehicle
+    from ..observers import make_observer
+    from ..model.vehicle import load_vehicle
     params = load_vehicle("thesis_code")
     base = {k: v for k, v in stream.observer_table["table"].items() if k in ("Ts", "x0")}
     rows = []
@@ -733,7 +734,7 @@ def bench_observers(stream: Stream, log: Callable[[str], None]) -> list[dict]:
 
 def bench_fmu_calls(fmu: Path, rounds: int) -> dict:
     """setReal(3) / doStep / getReal(3) rounds on ActuatorFaults through fmpy [us]."""
-    from .host import OK, FMUInstance
+    from ..fmi.host import OK, FMUInstance
     inst = FMUInstance(fmu, "bench", logging_on=False)
     try:
         inst.initialize({})
@@ -766,7 +767,7 @@ def bench_fmu_calls(fmu: Path, rounds: int) -> dict:
 
 
 def e4_2_fmus() -> list[str]:
-    from .scenario import FAULTS_FMU, PLANT_FMU, load_scenario
+    from ..experiments.scenario import FAULTS_FMU, PLANT_FMU, load_scenario
     v = _variant(load_scenario("e4_2"), E42_VARIANT, "MPCRNN", "DualEKF")
     return sorted({PLANT_FMU, FAULTS_FMU, v.observer, v.controller})
 
@@ -774,8 +775,8 @@ def e4_2_fmus() -> list[str]:
 def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
                log: Callable[[str], None]) -> dict:
     """One E4.2 run (G5, no drift, AFT MPC-RNN + dual EKF) through the fmpy master."""
-    from .experiment import RunSpec, run_fmu
-    from .scenario import load_scenario
+    from ..experiments.experiment import RunSpec, run_fmu
+    from ..experiments.scenario import load_scenario
     scn = load_scenario("e4_2")
     if steps is not None and steps != scn.steps:
         scn = dataclasses.replace(scn, T=steps * scn.Ts)
@@ -813,7 +814,7 @@ def _fmi_calls_per_step(fmus: Mapping[str, Path], spec) -> int:
     """FMI calls the master makes per communication step: per unit one setReal (if it
     has inputs), one doStep, one getReal, one getInteger/getBoolean per such output."""
     from fmpy import read_model_description
-    from .scenario import FAULTS_FMU, PLANT_FMU
+    from ..experiments.scenario import FAULTS_FMU, PLANT_FMU
     n = 0
     for name in (PLANT_FMU, FAULTS_FMU, spec.variant.observer, spec.variant.controller):
         md = read_model_description(str(fmus[name]))
@@ -826,8 +827,8 @@ def _fmi_calls_per_step(fmus: Mapping[str, Path], spec) -> int:
 def _plant_step_ms(scn, steps: int) -> float:
     """Median in-process Plant.step [ms] (RK4, 0.01 s substeps, noise), for the split of
     the master's time."""
-    from .plant import Plant, PlantConfig
-    from .vehicle import load_vehicle
+    from ..model.plant import Plant, PlantConfig
+    from ..model.vehicle import load_vehicle
     plant = Plant(load_vehicle(scn.plant_model),
                   PlantConfig(x0=scn.x0, seed=scn.seed, drift_bound=scn.drift_bound))
     tau = np.array([10.0, 5.0, 1.0])
@@ -885,7 +886,7 @@ def targets(doc: dict) -> list[dict]:
 
 
 def thesis_block() -> dict:
-    from .thesis import TABLE_3_5_MS, TABLE_3_7_MS, TABLE_3_7_N, TABLE_4_11_MS
+    from ..experiments.thesis import TABLE_3_5_MS, TABLE_3_7_MS, TABLE_3_7_N, TABLE_4_11_MS
     return {"table_3_5_ms": dict(TABLE_3_5_MS),
             "table_3_7_N": list(TABLE_3_7_N),
             "table_3_7_ms": {f"{c} Nu={nu}": list(v) for (c, nu), v in TABLE_3_7_MS.items()},
@@ -909,7 +910,7 @@ def _table(rows: list[list[str]]) -> str:
 def format_tables(doc: dict) -> str:
     """The printed report: the thesis's Tables 3.5, 3.7, 4.11 beside ours, QP, observers,
     FMU overhead, E4.2 wall, targets."""
-    from .thesis import TABLE_3_5_MS, TABLE_3_7_MS, TABLE_3_7_N, TABLE_4_11_MS
+    from ..experiments.thesis import TABLE_3_5_MS, TABLE_3_7_MS, TABLE_3_7_N, TABLE_4_11_MS
     rows, e4 = doc["controller"], doc.get("controller_e4_2", [])
     m = doc["machine"]
     out = [f"machine: {m['cpu_model']}, {m['cores']} cores, python {m['python']}, numpy "
@@ -1031,7 +1032,7 @@ def _plt():
 def write_figures(doc: dict, reps: Mapping[str, dict], out: Path) -> list[Path]:
     """growth.png (median controller time vs N, one line per Nu, per controller) and
     qp_times.png (per-solve time distributions of both backends)."""
-    from .thesis import TABLE_3_7_MS, TABLE_3_7_N
+    from ..experiments.thesis import TABLE_3_7_MS, TABLE_3_7_N
     plt = _plt()
     from matplotlib.ticker import NullFormatter
     paths = []
@@ -1103,7 +1104,7 @@ def _stderr(msg: str) -> None:
 def measure(cfg: BenchConfig | None = None, *, fmus: Mapping[str, Path] | None = None,
             log: Callable[[str], None] | None = None) -> tuple[dict, dict]:
     """Run every measurement; returns (the bench.json document, the QP replays for the
-    figures). ``fmus``: name -> FMU path (default: :func:`auvftc.build.ensure_built`)."""
+    figures). ``fmus``: name -> FMU path (default: :func:`auvftc.fmi.build.ensure_built`)."""
     cfg = cfg or BenchConfig.preset()
     log = log or _stderr
     before = limit_blas_threads(None)
@@ -1124,7 +1125,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
         f"BLAS threads {threads or mach['blas_threads_env']}")
     build_s = 0.0
     if fmus is None:
-        from .build import ensure_built
+        from ..fmi.build import ensure_built
         t0 = time.perf_counter()
         fmus = ensure_built(e4_2_fmus())
         build_s = time.perf_counter() - t0
@@ -1138,7 +1139,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
     # active), integrated as the literal constant-step network from z(0) = 0
     conv = None
     if cfg.figures and streams["e4_2"].qps:
-        from .report import network_trajectory
+        from ..experiments.report import network_trajectory
         tr = network_trajectory(streams["e4_2"].qps[0])
         reps["convergence"] = (streams["e4_2"].qps[0], tr)
         conv = {"qp": "first QP of the E4.2 stream", "euler_iterations": tr["iterations"],
@@ -1195,7 +1196,7 @@ def run_bench(out: Path, *, quick: bool = False, force: bool = False,
               log: Callable[[str], None] | None = None) -> dict:
     """Measure and write ``out`` (bench.json, growth.png, qp_times.png, table.txt);
     never overwrites a non-empty ``out`` unless ``force``. Returns the document."""
-    from .results import check_output_dir, prepare_output_dir
+    from ..experiments.results import check_output_dir, prepare_output_dir
     cfg = config or BenchConfig.preset(quick)
     out = Path(out)
     check_output_dir(out, force)
@@ -1208,7 +1209,7 @@ def run_bench(out: Path, *, quick: bool = False, force: bool = False,
         if cfg.figures:
             write_figures(doc, reps, tmp)
             if convergence is not None:
-                from .report import network_convergence_figure
+                from ..experiments.report import network_convergence_figure
                 network_convergence_figure(convergence[0], tmp / "rnn_convergence.png",
                                            Ts=0.2, title="E4.2, first sample: projection "
                                            "network (Figure 3.2)")

@@ -4,7 +4,7 @@
 subclass :class:`ObserverSlave`; ``fmus/MPCRNN.py``, ``fmus/NMPC.py`` and
 ``fmus/LinearMPC.py`` subclass :class:`ControllerSlave`. They only pick the library class;
 the variable map lives here once. Settings fields become parameters through
-:class:`auvftc.fmi.SettingsBinder`.
+:class:`auvftc.fmi.slave.SettingsBinder`.
 
 Both kinds are discrete-time units with sample time ``Ts``: a ``doStep`` from t_k uses
 the inputs set at t_k and publishes the result (x_hat(k), or u(k)) as its outputs; the
@@ -18,12 +18,12 @@ from typing import ClassVar
 import numpy as np
 from pythonfmu.enums import Fmi2Status
 
-from .controllers import CONTROLLERS, reference_from_dict
-from .dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
-from .errors import ConfigError, InputError
-from .fmi import INPUT, OUTPUT, PARAM, AuvftcSlave, SettingsBinder
-from .observers import OBSERVER_KINDS, make_observer
-from .vehicle import DEFAULT_MODEL, load_vehicle
+from ..controllers import CONTROLLERS, reference_from_dict
+from ..model.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+from ..errors import ConfigError, InputError
+from .slave import INPUT, OUTPUT, PARAM, AuvftcSlave, SettingsBinder
+from ..observers import OBSERVER_KINDS, make_observer
+from ..model.vehicle import DEFAULT_MODEL, load_vehicle
 
 _SQ = ("m2", "m2", "rad2", "m2/s2", "m2/s2", "rad2/s2")
 _Q_INTENSITY = ("m2/s", "m2/s", "rad2/s", "m2/s3", "m2/s3", "rad2/s3")

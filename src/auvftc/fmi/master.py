@@ -1,6 +1,6 @@
 """The co-simulation master over fmpy's FMI 2.0 API (SPEC §10).
 
-Units are FMUs (loaded through :class:`auvftc.host.FMUInstance`), connections map one
+Units are FMUs (loaded through :class:`auvftc.fmi.host.FMUInstance`), connections map one
 unit's output onto another's input. Two algorithms with a fixed communication step h:
 
 * ``gauss-seidel`` (default): at each t_k the units are stepped one after another in the
@@ -26,7 +26,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .errors import ConfigError, SolverError
+from ..errors import ConfigError, SolverError
 from .host import OK, STATUS_NAMES, FMUInstance
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
