@@ -1,4 +1,4 @@
-"""Smoke test of the benchmark machinery (``auvftc bench``, src/auvftc/bench.py).
+"""Smoke test of the benchmark machinery (``auvftc bench``, src/auvftc/bench/).
 
 Tiny settings, one run shared by the tests: bench.json's schema, key names and types,
 every figure positive and finite, the output files, the results-folder rules and the
@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from auvftc.bench.suite import BenchConfig, e4_2_fmus, format_tables, run_bench
+from auvftc.bench import BenchConfig, e4_2_fmus, format_tables, run_bench
 from auvftc.fmi.build import build_all
 from auvftc.errors import ConfigError
 

@@ -10,7 +10,7 @@ import pytest
 
 from auvftc.fmi import catalogue
 from auvftc.fmi.build import validate_all
-from auvftc.paths import ROOT
+from auvftc.paths import CATALOGUE_DOC, ROOT
 from auvftc.cli import main
 
 
@@ -30,10 +30,10 @@ def test_validate_fails_on_a_missing_or_broken_fmu(tmp_path, fmu_dir, capsys):
     assert validate_all(tmp_path)["AUVPlant"]
 
 
-def test_readme_catalogue_matches_built_model_descriptions(fmu_dir):
-    readme = (ROOT / "README.md").read_text()
-    assert catalogue.embedded(readme) == catalogue.catalogue(fmu_dir).strip("\n") + "\n", (
-        "README catalogue is stale: run 'auvftc catalogue --write'")
+def test_docs_catalogue_matches_built_model_descriptions(fmu_dir):
+    doc = CATALOGUE_DOC.read_text()
+    assert catalogue.embedded(doc) == catalogue.catalogue(fmu_dir).strip("\n") + "\n", (
+        "docs/fmus.md catalogue is stale: run 'auvftc catalogue --write'")
 
 
 def test_fmu_is_self_contained(fmu_dir, tmp_path):
@@ -70,7 +70,13 @@ def test_fmu_is_self_contained(fmu_dir, tmp_path):
     assert proc.returncode == 0, proc.stderr
     origin, speed = proc.stdout.split()
     assert str(tmp_path / "x" / "resources") in origin
-    assert float(speed) > 0
+    # the bundled copy computes what the source tree does: one 0.2 s step from rest
+    # under X = 100 N (0.0920 m/s; printed with repr, so compared exactly)
+    from auvftc.model.plant import Plant, PlantConfig
+    from auvftc.model.vehicle import load_vehicle
+    plant = Plant(load_vehicle(), PlantConfig())
+    plant.step([100.0, 0.0, 0.0], 0.2)
+    assert float(speed) == plant.x[3]
 
 
 def test_run_demo_writes_and_never_overwrites(tmp_path, capsys):

@@ -235,10 +235,20 @@ def test_bad_step_sizes_are_refused(instance, name):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_fmpy_simulate_fmu_alone(fmu_path, name):
+def test_fmpy_simulate_fmu_alone(fmu_path, instance, name):
     from fmpy import simulate_fmu
     result = simulate_fmu(str(fmu_path(name)), stop_time=4.0, step_size=TS,
                           output_interval=TS)
     assert len(result) == round(4.0 / TS) + 1
     for field in result.dtype.names:
         assert np.isfinite(result[field].astype(float)).all(), field
+    # the same outputs as our own host stepping the FMU with its default inputs: the row
+    # after initialisation, then one per step (bitwise; timing outputs excluded)
+    inst = instance(name)
+    _, outs = io(inst)
+    rows = [inst.get(outs)]
+    for k in range(round(4.0 / TS)):
+        assert inst.do_step(TS, k * TS) == OK
+        rows.append(inst.get(outs))
+    got = np.column_stack([result[n].astype(float) for n in outs])
+    assert np.array_equal(got, np.array(rows, dtype=float))

@@ -77,5 +77,8 @@ def test_closed_loop_bounded(vehicle, preset, gamma):
     assert np.abs(xs[:, :2]).max() < 5.0 and np.abs(xs[:, 3:]).max() < 2.0
     assert (np.abs(us) <= vehicle.tau_max).all()
     ref = ctrl.reference(100 * 0.2)[:3]
-    # the linear model is wrong away from (x0, u0): an offset remains, but it is bounded
-    assert np.abs(xs[-1, :3] - ref).max() < 0.5
+    # the linear model is wrong away from (x0, u0): an offset remains, but it is small.
+    # Measured at t = 20 s: E3.1 (0.026, 0.038, 0.000), E4 (-0.005, -0.060, 0.000);
+    # a zero command leaves (-2.4, -2.0, -0.58) / (-1.24, -2.5, -0.84), holding u0
+    # (-2.1, -1.2, -0.59) / (-0.88, -2.07, -0.85)
+    assert np.abs(xs[-1, :3] - ref).max() < 0.2

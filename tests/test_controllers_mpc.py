@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -189,10 +190,20 @@ def test_backends_agree_in_closed_loop(vehicle, case):
 
 def test_output_and_state(vehicle):
     ctrl = MPCNPL(vehicle, MPCSettings.preset("E3.1"))
+    start = time.perf_counter()
     out = ctrl.step(X0, np.ones(3), 0.0)
+    wall = time.perf_counter() - start
     assert isinstance(out, ControllerOutput)
     assert out.tau_cmd.shape == (3,) and not out.tau_cmd.flags.writeable
-    assert out.solve_time > 0 and out.iterations >= 0 and out.violation >= 0
+    assert 0 < out.solve_time <= wall     # timed inside the call
+    assert out.iterations >= 0 and out.violation >= 0
+    # the command is the first move of the plan, u0 + du(0), and the same as with the
+    # other QP solver (OSQP; the two agree to ~1e-10 N here)
+    u0 = np.array([4.0, 4.0, 0.0])
+    np.testing.assert_array_equal(out.tau_cmd, u0 + ctrl.last_info["du"][:3])
+    ref = MPCNPL(vehicle, MPCSettings.preset("E3.1", qp_backend="osqp")).step(
+        X0, np.ones(3), 0.0)
+    np.testing.assert_allclose(out.tau_cmd, ref.tau_cmd, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(ctrl.u_prev, out.tau_cmd)
     ctrl.reset()
     np.testing.assert_array_equal(ctrl.u_prev, [4.0, 4.0, 0.0])

@@ -124,7 +124,12 @@ def test_master_reproduces_the_in_process_loop(fmu_path):
     assert np.max(np.abs(x - x_ref)) <= 1e-12
     assert np.max(np.abs(u - u_ref)) <= 1e-12 * max(1.0, np.abs(u_ref).max())
     assert np.max(np.abs(g - g_ref)) <= 1e-12
-    assert np.isfinite(x).all() and abs(x[-1, 0] - 2.4) < 0.5   # heading to the setpoint
+    # heading to the setpoint (2.4, 2, pi/4): at t = 11.8 s the error is (-0.070, -0.061,
+    # -0.014) (seeds 1-5: |x|, |y| <= 0.077, |psi| <= 0.018); a zero command leaves it
+    # at (-2.4, -2.0, -0.58)
+    assert np.isfinite(x).all()
+    assert np.abs(x[-1, :2] - [2.4, 2.0]).max() < 0.25
+    assert abs(x[-1, 2] - math.pi / 4) < 0.06
 
 
 def test_jacobi_adds_one_step_of_delay_per_connection(fmu_path):
@@ -137,4 +142,9 @@ def test_jacobi_adds_one_step_of_delay_per_connection(fmu_path):
     # its first steps
     u_plant = rec["faults"]["tau.X"]
     assert u_plant[0] == 0.0 and u_plant[1] == 4.0
+    # ... and every force the fault block passes on is the controller's command of the
+    # step before (before the onset at 4 s; in Gauss-Seidel it is the same step's)
+    for n in "XYN":
+        assert np.array_equal(rec["faults"][f"tau.{n}"][1:],
+                              rec["controller"][f"tau_cmd.{n}"][:-1]), n
     assert math.isfinite(rec["plant"]["eta.x"][-1])

@@ -65,6 +65,48 @@ def test_second_derivatives_match_differences_of_jacobian(model, rng):
         assert np.allclose(T, np.swapaxes(T, 1, 2), atol=1e-14)
 
 
+@pytest.mark.parametrize("model", ["thesis_code", "thesis_text"])
+@pytest.mark.parametrize("quad", [False, True])
+def test_f_is_the_spec_equation_of_motion(model, quad, rng):
+    """f is SPEC §1 (eq. 2.10 with the current of eq. 2.19–2.20), term by term:
+
+        eta_dot = J(psi) nu
+        nu_dot  = M^-1 (Gamma tau + J(psi)^T d_c + w - C(nu) nu - D(nu) nu)
+
+    Gamma = diag(gamma), d_c the NED drift force (3,), w the body-frame process force
+    (3,), J(psi) = [[c, -s, 0], [s, c, 0], [0, 0, 1]]. The reference is built here from
+    ``coriolis``, ``damping``, the vehicle's M (solved, not M_inv) and J written out;
+    ``coriolis`` and ``damping`` are themselves checked against the matrices of SPEC §1
+    first. 250 random states, inputs, gammas, drift forces and process forces per case;
+    relative tolerance 1e-12 on the max-norm of x_dot. The shipped models have no
+    quadratic damping, so ``quad`` adds some to exercise D(nu)'s |nu| terms."""
+    p = load_vehicle(model)
+    if quad:
+        p = p.replace(D_quad=np.array([30.0, 60.0, 10.0]))
+    m11, m22, m23 = p.M[0, 0], p.M[1, 1], p.M[1, 2]
+    for _ in range(250):
+        x = np.concatenate([rng.uniform(-50, 50, 2), rng.uniform(-2 * math.pi, 2 * math.pi, 1),
+                            rng.uniform(-3, 3, 2), rng.uniform(-1, 1, 1)])
+        tau = rng.uniform(p.tau_min, p.tau_max)
+        gamma = rng.uniform(0.0, 1.2, 3)
+        d_c = rng.uniform(-50, 50, 3)
+        w = rng.normal(scale=20.0, size=3)
+        psi, nu = x[2], x[3:]
+        u, v, r = nu
+        c, s = math.cos(psi), math.sin(psi)
+        J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        C = dyn.coriolis(p, nu)
+        D = dyn.damping(p, nu)
+        a = m22 * v + m23 * r
+        np.testing.assert_array_equal(C, [[0, 0, -a], [0, 0, m11 * u], [a, -m11 * u, 0]])
+        np.testing.assert_array_equal(D, p.D_lin + np.diag(p.D_quad * np.abs(nu)))
+        force = np.diag(gamma) @ tau + J.T @ d_c + w - C @ nu - D @ nu
+        ref = np.concatenate([J @ nu, np.linalg.solve(p.M, force)])
+        got = dyn.f(p, x, tau, gamma, d_c, w)
+        scale = np.abs(ref).max()
+        assert np.abs(got - ref).max() <= 1e-12 * scale, (x, tau, gamma, d_c, w)
+
+
 def test_thesis_code_jacobian_is_appendix_matrix(rng):
     """With diagonal M the analytic A is the appendix A matrix (lines 64–69)."""
     p = load_vehicle("thesis_code")

@@ -135,6 +135,7 @@ def test_libcosim_runs_the_export_like_its_algorithm_over_fmpy(tmp_path, fmus, f
     assert cols["observer.x_hat.x"][0] == 0.0
 
 
+@pytest.mark.slow
 def test_fixed_step_delay_changes_the_metrics_but_the_loop_tracks(fmus):
     pytest.importorskip("libcosimpy")
     result = compare("default", variant=AFT, T=60.0, fmus=fmus)

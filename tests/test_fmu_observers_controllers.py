@@ -146,6 +146,11 @@ def test_controller_fmu_parameters_and_bad_input(fmu_path):
         assert fmu.do_step(TS, 0.0) == OK
         tau = fmu.get(["tau_cmd.X", "tau_cmd.Y"])
         assert tau[0] > 4 and tau[1] > 4          # pushes towards the setpoint (2.4, 2)
+        cls, settings_cls = CONTROLLERS["mpc"]    # ... exactly as the library controller
+        ctrl = cls(load_vehicle(), settings_cls.from_dict({"N": 9, "Nu": 1, "reference": {
+            "kind": "setpoint", "point": [2.4, 2.0, math.pi / 4]}}))
+        x0 = np.array([0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0])
+        assert tau == ctrl.step(x0, np.ones(3), 0.0).tau_cmd[:2].tolist()
         fmu.set({"gamma_hat[2]": math.inf})
         assert fmu.do_step(TS, 0.2) in (DISCARD, ERROR)
         assert any("gamma_hat[2]" in m for m in fmu.messages())
@@ -176,5 +181,12 @@ def test_waypoint_reference_parameter(fmu_path):
         fmu.set({"x_hat.x": 0.0})
         assert fmu.do_step(TS, 0.0) == OK
         assert fmu.get(["tau_cmd.X"])[0] > 4
+        # the same command as the library controller with these waypoints as its reference
+        cls, settings_cls = CONTROLLERS["mpc"]
+        ctrl = cls(load_vehicle(), settings_cls.from_dict({"N": 9, "Nu": 1, "reference": {
+            "kind": "waypoints", "times": [0, 10, 20],
+            "points": [[0, 0, 0], [5, 0, 0], [5, 5, 1.57]]}}))
+        out = ctrl.step(np.zeros(6), np.ones(3), 0.0)
+        assert fmu.get([f"tau_cmd.{n}" for n in INPUTS]) == out.tau_cmd.tolist()
     finally:
         fmu.terminate()

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from auvftc.fmi.master import Master, UnitSpec, expand_connection
-from auvftc.fmi.slave import STATE_MAGIC, FMUState, SettingsBinder, _restore_into
+from auvftc.fmi.binder import SettingsBinder
+from auvftc.fmi.state import STATE_MAGIC, FMUState, restore_into
 from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
 from auvftc.experiments.scenario import DEFAULT_CONNECTIONS
 
@@ -185,7 +186,11 @@ def test_foreign_corrupt_and_hostile_states_are_refused(unit, tmp_path):
         def __reduce__(self):
             import os
             return (os.system, (f"touch {marker}",))
-    for blob in (b"garbage", STATE_MAGIC + b"DualEKF\n" + b"\x80\x05junk",
+    # a state serialised before the package layout by layer (version 1): refused
+    old_version = b"AUVFTC-FMUSTATE-1\nDualEKF\n" + bytes(obs.slave.serializeFMUstate(good))[
+        len(STATE_MAGIC) + len(b"DualEKF\n"):]
+    assert STATE_MAGIC == b"AUVFTC-FMUSTATE-2\n"
+    for blob in (b"garbage", old_version, STATE_MAGIC + b"DualEKF\n" + b"\x80\x05junk",
                  STATE_MAGIC + b"DualEKF\n" + pickle.dumps(Evil())):
         state = obs.slave.deSerializeFMUstate(blob)
         obs.slave.setFMUstate(state)
@@ -216,13 +221,13 @@ def test_restore_into_keeps_identity_of_closed_over_objects():
     getter = lambda: float(arr[1])                                     # noqa: E731
     saved = copy.deepcopy((np.array([1.0, 2.0, 3.0]), [np.array([5.0, 6.0]), "b"],
                            {"k": np.array([7.0, 8.0]), "new": 2}))
-    assert _restore_into(arr, saved[0]) is arr and getter() == 2.0
+    assert restore_into(arr, saved[0]) is arr and getter() == 2.0
     inner = lst[0]
-    assert _restore_into(lst, saved[1]) is lst and lst[0] is inner and lst[1] == "b"
+    assert restore_into(lst, saved[1]) is lst and lst[0] is inner and lst[1] == "b"
     k = table["k"]
-    assert _restore_into(table, saved[2]) is table and table["k"] is k
+    assert restore_into(table, saved[2]) is table and table["k"] is k
     assert table == {"k": k, "new": 2} and k.tolist() == [7.0, 8.0]
     # a differently shaped array or another type is replaced
-    assert _restore_into(np.zeros(2), saved[0]) is saved[0]
+    assert restore_into(np.zeros(2), saved[0]) is saved[0]
     assert SettingsBinder._state_in_place
     assert repr(FMUState("AUVPlant", b"xy")).startswith("FMUState('AUVPlant', 2 bytes")

@@ -71,8 +71,8 @@ def test_recurrent_and_static_both_converge_on_g5(derivative):
 @pytest.mark.parametrize("drift_aware", [False, True])
 def test_recurrent_derivative_equals_finite_differences(drift_aware):
     """eq. 4.5–4.7 and 4.11: with the exact Jacobians of F in the sensitivity recursion,
-    dx_k/dw and dP_k/dw of the filter equal central finite differences of runs with
-    frozen w (Pw0 ~ 0); the static derivative (dK/dw dropped) does not."""
+    dx_k/dgamma and dP_k/dgamma of the filter equal central finite differences of runs
+    with frozen gamma (Pw0 ~ 0); the static derivative (dKx/dgamma dropped) does not."""
     data = simulate(P, 80, gamma=(1, 1, 1), config=PlantConfig(seed=4))
     g0 = np.array([0.8, 0.7, 0.9])
     base = DualEKFSettings(Pw0=1e-12, pw_min=1e-14, lambda_w=1.0, sensitivity="exact",
@@ -84,10 +84,10 @@ def test_recurrent_derivative_equals_finite_differences(drift_aware):
         for k in range(len(data.t)):
             obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
             xs.append(obs.x.copy())
-            S.append(obs.dxdw.copy())
-            dP.append(obs.dPdw.copy())
+            S.append(obs.dx_dgamma.copy())
+            dP.append(obs.dP_dgamma.copy())
             Ps.append(obs.P.copy())
-        assert np.abs(obs.w - g).max() < 1e-6          # w effectively frozen
+        assert np.abs(obs.gamma - g).max() < 1e-6          # gamma effectively frozen
         return np.array(xs), np.array(S), np.array(dP), np.array(Ps)
 
     _, S, dP, _ = trajectory(g0)
@@ -115,7 +115,7 @@ def test_zoh_sensitivity_is_first_order_close():
         S = []
         for k in range(len(data.t)):
             obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
-            S.append(obs.dxdw.copy())
+            S.append(obs.dx_dgamma.copy())
         out[sens] = np.array(S)
     rel = np.abs(out["zoh"] - out["exact"]).max() / np.abs(out["exact"]).max()
     assert rel < 0.1, rel
@@ -129,6 +129,7 @@ def _weak_yaw(t):
     return u
 
 
+@pytest.mark.slow
 def test_no_excitation_directional_forgetting_holds_estimate():
     """SPEC §3 last bullet: once N is barely used, uniform forgetting inflates Pw_33
     (windup) and gamma_3 wanders off on noise; directional forgetting keeps Pw_33 and
@@ -188,16 +189,16 @@ def test_nan_measurement_keeps_weights_and_detection_state():
     obs = DualEKF(P)
     for k in range(120):
         obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
-    before = (obs.w.copy(), obs.Pw.copy(), obs.dxdw.copy(), obs.dPdw.copy(),
+    before = (obs.gamma.copy(), obs.P_gamma.copy(), obs.dx_dgamma.copy(), obs.dP_dgamma.copy(),
               obs.fault_detected, obs.detection_time)
     y = data.y[120].copy()
     y[0] = np.nan
     out = obs.step(y, data.u[119])
     assert not out.ok and "y[0]" in out.status
-    np.testing.assert_array_equal(obs.w, before[0])
-    np.testing.assert_array_equal(obs.Pw, before[1])
-    np.testing.assert_array_equal(obs.dxdw, before[2])
-    np.testing.assert_array_equal(obs.dPdw, before[3])
+    np.testing.assert_array_equal(obs.gamma, before[0])
+    np.testing.assert_array_equal(obs.P_gamma, before[1])
+    np.testing.assert_array_equal(obs.dx_dgamma, before[2])
+    np.testing.assert_array_equal(obs.dP_dgamma, before[3])
     assert (obs.fault_detected, obs.detection_time) == before[4:]
     assert out.fault_detected == before[4] and out.detection_time == before[5]
     assert all(math.isfinite(v) for v in out.detection_time)
@@ -209,6 +210,7 @@ def _check_cov(M):
     assert np.linalg.eigvalsh(M).min() > 0
 
 
+@pytest.mark.slow
 def test_100k_steps_dual_ekf_covariances_stay_symmetric_pd():
     """100,000 dual-EKF steps (default settings, recurrent derivative) near rest with
     noise and a small random input (weak, intermittent excitation)."""
@@ -223,11 +225,11 @@ def test_100k_steps_dual_ekf_covariances_stay_symmetric_pd():
         if k % 5000 == 0:
             assert out.ok, out.status
             _check_cov(obs.P)
-            _check_cov(obs.Pw)
-            assert np.isfinite(obs.dxdw).all() and np.isfinite(obs.dPdw).all()
+            _check_cov(obs.P_gamma)
+            assert np.isfinite(obs.dx_dgamma).all() and np.isfinite(obs.dP_dgamma).all()
     assert out.ok
     _check_cov(obs.P)
-    _check_cov(obs.Pw)
-    assert np.linalg.eigvalsh(obs.Pw).max() <= 1.0 + 1e-12
+    _check_cov(obs.P_gamma)
+    assert np.linalg.eigvalsh(obs.P_gamma).max() <= 1.0 + 1e-12
     assert not any(out.fault_detected)
     assert np.abs(out.gamma_hat - 1.0).max() < 0.1

@@ -171,8 +171,8 @@ def test_non_finite_input_holds_last_good_estimate(kind, bad):
     for k in range(5):
         good = obs.step(X0 + 0.01 * k, pe_input(0.2 * k))
     x_before, P_before = obs.x.copy(), obs.P.copy()
-    w_before = getattr(obs, "w", np.ones(3)).copy()
-    Pw_before = getattr(obs, "Pw", np.zeros((3, 3))).copy()
+    gamma_before = getattr(obs, "gamma", np.ones(3)).copy()          # dual EKF only
+    P_gamma_before = getattr(obs, "P_gamma", np.zeros((3, 3))).copy()
     y, u = X0 + 0.05, np.array([10.0, 10.0, 1.0])
     if bad.startswith("y"):
         y[2] = np.nan if bad == "y_nan" else np.inf
@@ -185,8 +185,9 @@ def test_non_finite_input_holds_last_good_estimate(kind, bad):
     np.testing.assert_array_equal(obs.P, P_before)
     np.testing.assert_array_equal(obs.x, x_before)
     np.testing.assert_array_equal(out.gamma_hat, good.gamma_hat)
-    np.testing.assert_array_equal(getattr(obs, "w", np.ones(3)), w_before)
-    np.testing.assert_array_equal(getattr(obs, "Pw", np.zeros((3, 3))), Pw_before)
+    np.testing.assert_array_equal(getattr(obs, "gamma", np.ones(3)), gamma_before)
+    np.testing.assert_array_equal(getattr(obs, "P_gamma", np.zeros((3, 3))), P_gamma_before)
+    assert kind.startswith("dual") == hasattr(obs, "gamma") == hasattr(obs, "P_gamma")
     assert out.innovation_norm == -1.0
     for v in (out.x_hat, out.gamma_hat, out.P_diag, out.Pw_diag, out.d_hat):
         assert np.isfinite(v).all()
@@ -219,6 +220,7 @@ def _check_cov(M):
     assert np.linalg.eigvalsh(M).min() > 0
 
 
+@pytest.mark.slow
 def test_100k_steps_ekf_covariance_stays_symmetric_pd():
     """100,000 EKF steps (5.6 h of data) with noise and a small random input."""
     K = 100_000

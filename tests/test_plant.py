@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from auvftc.model import dynamics as dyn
 from auvftc.errors import ConfigError, InputError
 from auvftc.model.plant import Plant, PlantConfig
 from auvftc.model.vehicle import load_vehicle

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from auvftc.bench.suite import record_stream, replay_stream
+from auvftc.bench.qp import record_stream, replay_stream
 from auvftc.experiments.experiment import run_in_process, run_specs
 from auvftc.experiments.report import network_convergence_figure
 from auvftc.experiments.scenario import Variant, load_scenario

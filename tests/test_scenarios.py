@@ -12,7 +12,8 @@ from auvftc.cli import main
 from auvftc.config import load_toml
 from auvftc.errors import ConfigError
 from auvftc.experiments.experiment import run_fmu, run_in_process, run_specs
-from auvftc.experiments.runner import read_csv, run_scenario, variant_dir
+from auvftc.experiments.results import read_csv, variant_dir
+from auvftc.experiments.runner import run_scenario
 from auvftc.experiments.scenario import load_scenario, scenario_from_dict
 from auvftc.paths import SCENARIOS_DIR
 
@@ -39,7 +40,7 @@ def _compare(a, b, tol):
 
 @pytest.mark.parametrize("name, T, cases", [
     ("e3_1", 20.0, None),
-    ("e4_2", 30.0, {"G5": (0.25, 0.5, 0.75)}),
+    pytest.param("e4_2", 30.0, {"G5": (0.25, 0.5, 0.75)}, marks=pytest.mark.slow),   # ~15 s
 ])
 def test_master_equals_in_process_loop(fmus, name, T, cases):
     scn = short(name, T, **({"cases": cases} if cases else {}))
@@ -49,7 +50,9 @@ def test_master_equals_in_process_loop(fmus, name, T, cases):
         _compare(a, b, 1e-12)
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("name", [   # e3_2, e4_1, e4_2 take 8-24 s each
+    pytest.param(n, marks=pytest.mark.slow) if n in ("e3_2", "e4_1", "e4_2") else n
+    for n in SCENARIOS])
 def test_every_scenario_runs_to_completion_without_nan(tmp_path, monkeypatch, fmus, name):
     monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     T = 4.0 if name == "e3_2" else 12.0
@@ -75,15 +78,22 @@ def test_every_scenario_runs_to_completion_without_nan(tmp_path, monkeypatch, fm
 
 def test_fault_scenario_reports_gamma_error_only_for_the_dual_ekf(tmp_path, monkeypatch, fmus):
     monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
-    doc = run_scenario(short("default", 20.0), tmp_path / "d", quiet=True)
+    doc = run_scenario(short("default", 60.0), tmp_path / "d", quiet=True)
     ekf = doc["variants"]["G5 | MPC-RNN + EKF (no FTC)"]
     dual = doc["variants"]["G5 | AFT MPC-RNN + dual EKF"]
     assert ekf["gamma_error"] is None
     assert set(dual["gamma_error"]) == {"1", "2", "3"}
-    # the dual EKF has moved gamma_hat towards the fault by 10 s after onset
-    assert dual["gamma_error"]["1"] < 0.75
+    # gamma_error_i = |gamma_hat_i(T) - gamma_i| with G5 = (0.25, 0.5, 0.75) from t = 10 s;
+    # an estimator frozen at gamma_hat = 1 scores (0.75, 0.5, 0.25). At T = 60 s (seed 1)
+    # the dual EKF reaches (0.268, 0.207, 0.261); seeds 2-5 give 0.19-0.29 and 0.21-0.38
+    # for actuators 1 and 2. (At T = 20 s, 10 s after onset, it had hardly moved: 0.713
+    # against 0.75 frozen, so the run is the full 60 s.) gamma_3 (0.75) is not identified
+    # within 60 s (0.261, frozen 0.25): not checked.
+    assert dual["gamma_error"]["1"] < 0.4     # frozen: 0.75
+    assert dual["gamma_error"]["2"] < 0.35    # frozen: 0.5
 
 
+@pytest.mark.slow
 def test_same_seed_same_results_and_jobs_do_not_matter(tmp_path, monkeypatch, fmus):
     monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     scn = dataclasses.replace(short("e3_1", 6.0), runs=2)
@@ -160,6 +170,7 @@ def test_cli_bad_scenarios_exit_2_and_write_nothing(tmp_path, capsys, monkeypatc
     assert code == 2 and "no_such_scenario" in io.err
 
 
+@pytest.mark.slow
 def test_cli_run_default_never_overwrites(tmp_path, capsys, monkeypatch, fmus):
     monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: fmus)
     monkeypatch.chdir(tmp_path)

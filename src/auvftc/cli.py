@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import AuvftcError
-from .paths import BUILD_DIR, ROOT
+from .paths import BUILD_DIR, CATALOGUE_DOC, ROOT
 
 
 
@@ -33,8 +33,8 @@ def _cmd_catalogue(args) -> int:
     ensure_built()
     text = catalogue.catalogue(BUILD_DIR)
     if args.write:
-        catalogue.write_into(ROOT / "README.md", text)
-        print("README.md catalogue updated")
+        catalogue.write_into(CATALOGUE_DOC, text)
+        print(f"{CATALOGUE_DOC.relative_to(ROOT)} catalogue updated")
     else:
         print(text)
     return 0
@@ -50,7 +50,8 @@ def _cmd_demo(args) -> int:
 
 def _cmd_run(args) -> int:
     from .experiments.results import check_output_dir, fresh_output_dir
-    from .experiments.runner import run_scenario, sweep_table, table
+    from .experiments.report import sweep_table, table
+    from .experiments.runner import run_scenario
     from .experiments.scenario import load_scenario
     scn = load_scenario(args.scenario)
     if args.runs is not None:
@@ -90,7 +91,7 @@ def _cmd_bench(args) -> int:
     # bench also limits an already loaded OpenBLAS at run time and reports both).
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
-    from .bench.suite import format_tables, run_bench
+    from .bench import format_tables, run_bench
     from .experiments.results import check_output_dir, fresh_output_dir
     out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "bench")
     check_output_dir(out, args.force)
@@ -112,8 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="run fmpy's validation on every built FMU")
     p.add_argument("--dir", default=str(BUILD_DIR), help="folder of the built FMUs")
     p.set_defaults(func=_cmd_validate)
-    p = sub.add_parser("catalogue", help="print (or --write into README.md) the FMU catalogue")
-    p.add_argument("--write", action="store_true", help="update README.md in place")
+    p = sub.add_parser("catalogue", help="print (or --write into docs/fmus.md) the FMU catalogue")
+    p.add_argument("--write", action="store_true", help="update docs/fmus.md in place")
     p.set_defaults(func=_cmd_catalogue)
     p = sub.add_parser("run", help="run a scenario (default: scenarios/default.toml)")
     p.add_argument("scenario", nargs="?", default=None,

@@ -24,3 +24,5 @@ FMU_SOURCES = ROOT / "fmus"
 BUILD_DIR = FMU_SOURCES / "build"
 #: the project's documentation
 DOCS_DIR = ROOT / "docs"
+#: the FMU guide whose catalogue ``auvftc catalogue --write`` regenerates
+CATALOGUE_DOC = DOCS_DIR / "fmus.md"

@@ -19,9 +19,9 @@ from .errors import ConfigError
 
 class SettingsMixin:
     """Mixed into ``@dataclass(frozen=True, eq=False)`` settings classes, which set
-    ``_name`` (used in messages) and ``_presets`` (name -> field values)."""
+    ``section`` (the table name used in messages) and ``_presets`` (name -> field values)."""
 
-    _name: ClassVar[str] = "settings"
+    section: ClassVar[str] = "settings"
     _presets: ClassVar[Mapping[str, Mapping[str, Any]]] = {"default": {}}
 
     @classmethod
@@ -35,7 +35,7 @@ class SettingsMixin:
     @classmethod
     def preset(cls, name: str, **overrides: Any):
         """Settings of a named preset, some fields overridden."""
-        as_choice(name, f"{cls._name}.preset", cls._presets)
+        as_choice(name, f"{cls.section}.preset", cls._presets)
         values = dict(cls._presets[name])
         values.update(overrides)
         return cls(**values)
@@ -43,7 +43,7 @@ class SettingsMixin:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str | None = None):
         """From a TOML-like table; strict keys; an optional ``preset`` key is the base."""
-        where = where or cls._name
+        where = where or cls.section
         if not isinstance(data, Mapping):
             raise ConfigError(f"{where}: settings must be a table, got {data!r}")
         check_keys(data, ("preset",) + cls.field_names(), where)
@@ -61,7 +61,7 @@ class SettingsMixin:
 
     def replace(self, **changes: Any):
         """A validated copy with some fields changed."""
-        check_keys(changes, self.field_names(), self._name)
+        check_keys(changes, self.field_names(), self.section)
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
     def to_dict(self) -> dict[str, Any]:

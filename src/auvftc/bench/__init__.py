@@ -1,1 +1,49 @@
-"""auvftc.bench."""
+"""``auvftc bench``: runtime and scaling of the controllers, the QP solvers, the
+observers, the FMI layer and a full E4.2 run, in one run on one machine (issue 7);
+docs/performance.md has the latest figures. One module per benchmark family:
+
+* :mod:`.qp` -- QP solvers (rnn vs osqp) on the QPs an MPC-RNN closed loop of E3.1 and
+  of E4.2 passes to its solver, replayed with each backend's own warm-start chain, plus
+  a constrained stress stream (E4.2 with increment limits), reported apart;
+* :mod:`.controllers` -- controller step time over a grid N x Nu (MPC-RNN with each
+  backend, NMPC, linear MPC; E3.2 setting, true-state feedback), the same controllers at
+  N = 20, Nu = 5 in the E4.2 setting across the fault onset, and a profile of the
+  MPC-RNN step;
+* :mod:`.observers` -- KF, EKF, dual EKF step time on the E4.2 stream's measurements;
+* :mod:`.fmu` -- setReal/doStep/getReal overhead on the ActuatorFaults FMU via fmpy;
+* :mod:`.e4_2` -- wall time of one E4.2 run (G5, AFT MPC-RNN + dual EKF, 4 FMUs)
+  through the fmpy master, split into its parts;
+* :mod:`.tables`, :mod:`.figures` -- targets, the thesis's tables beside ours, PNGs;
+* :mod:`.common` -- :class:`BenchConfig`, timing hygiene (one BLAS thread, gc off in
+  timed loops, medians, the machine block with the load average), statistics helpers;
+* :mod:`.run` -- :func:`measure` and :func:`run_bench`, the orchestration.
+
+Output (``bench.json``; the key names are a contract)::
+
+    {"machine": {...}, "settings": {...},
+     "qp": {"rnn_ms_median", "osqp_ms_median", "ratio_rnn_osqp", "rnn_iterations_median",
+            ... "streams": {"e3_1": {...}, "e4_2": {...}}},
+     "qp_stress": {... the constrained stress stream, same keys ...},
+     "controller": [{"controller", "backend", "N", "Nu", "median_ms", "p95_ms", ...}],
+     "controller_e4_2": [... same rows, E4.2 setting ...],
+     "profile": {...}, "observer": [{"observer", "median_ms", ...}],
+     "fmu_overhead_us_per_call": ..., "fmu_overhead": {...},
+     "e4_2_wall_s": ..., "e4_2_steps": ..., "e4_2": {...},
+     "targets": [...], "thesis": {...}, "total_s": ...}
+
+plus ``growth.png`` (controller median vs N per Nu), ``qp_times.png``,
+``rnn_convergence.png`` (the network converging in neural time, the thesis's Figure 3.2) and
+``table.txt`` (the thesis's Tables 3.5, 3.7 and 4.11 beside ours, also printed).
+No timing is ever asserted in the tests; the targets are reported.
+"""
+
+from .common import (BLAS_ENV, CONTROLLER_CASES, BenchConfig, limit_blas_threads,
+                     machine_info)
+from .e4_2 import e4_2_fmus
+from .qp import Stream, record_stream, replay_stream
+from .run import measure, run_bench
+from .tables import TARGETS, format_tables
+
+__all__ = ["BenchConfig", "run_bench", "measure", "format_tables", "machine_info",
+           "limit_blas_threads", "BLAS_ENV", "TARGETS", "CONTROLLER_CASES", "e4_2_fmus",
+           "Stream", "record_stream", "replay_stream"]

@@ -97,7 +97,7 @@ class Controller(ABC):
         self.Ts, self.N, self.Nu = settings.Ts, settings.N, settings.Nu
         self.u_min = np.array(params.tau_min, dtype=float)
         self.u_max = np.array(params.tau_max, dtype=float)
-        self._check_u0(settings.u0, f"{settings._name}.u0", ConfigError)
+        self._check_u0(settings.u0, f"{settings.section}.u0", ConfigError)
         self.reference = settings.reference
         self._u_prev = np.array(settings.u0, dtype=float)
         #: NED drift-force estimate of the current sample (see step)

@@ -259,7 +259,7 @@ class MPCNPL(Controller):
         """The warm start this controller derives from a QP result for the next sample
         (``res`` shifted by one sample). Public so that recorded QPs
         (``last_info["problem"]``) can be replayed with the controller's own warm-start
-        chain (``auvftc.bench.suite``); it does not change the controller's state."""
+        chain (``auvftc.bench.qp``); it does not change the controller's state."""
         return self._shifted_warm(res)
 
     # -- state ------------------------------------------------------------------------

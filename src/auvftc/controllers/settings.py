@@ -76,12 +76,12 @@ class _Common(SettingsMixin):
     wrap_heading: bool = True
     model_substeps: int = 1
 
-    _name: ClassVar[str] = "settings"
+    section: ClassVar[str] = "settings"
     _presets: ClassVar[dict[str, dict[str, Any]]] = PRESETS
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        w = self._name
+        w = self.section
         s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
         s(self, "N", as_int(self.N, f"{w}.N", lo=1, hi=10_000))
         s(self, "Nu", as_int(self.Nu, f"{w}.Nu", lo=1, hi=self.N))
@@ -123,12 +123,12 @@ class MPCSettings(_Common):
     qp_settings: Any = field(default_factory=dict)
     accept_unconverged: bool = False
 
-    _name: ClassVar[str] = "mpc"
+    section: ClassVar[str] = "mpc"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         s = object.__setattr__
-        w = self._name
+        w = self.section
         du_min = as_array(self.du_min, f"{w}.du_min", (3,), allow_inf=True)
         du_max = as_array(self.du_max, f"{w}.du_max", (3,), allow_inf=True)
         if (du_min > 0).any() or np.isposinf(du_min).any():
@@ -169,12 +169,12 @@ class NMPCSettings(_Common):
     jacobian: str = "sensitivity"
     accept_unconverged: bool = True
 
-    _name: ClassVar[str] = "nmpc"
+    section: ClassVar[str] = "nmpc"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         s = object.__setattr__
-        w = self._name
+        w = self.section
         s(self, "max_iter", as_int(self.max_iter, f"{w}.max_iter", lo=1, hi=100_000))
         for key in ("gtol", "xtol", "ftol"):
             s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0, hi=1.0))
@@ -194,8 +194,8 @@ class LMPCSettings(_Common):
 
     x0: Any = _X0_THESIS
 
-    _name: ClassVar[str] = "lmpc"
+    section: ClassVar[str] = "lmpc"
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "x0", as_array(self.x0, f"{self._name}.x0", (6,)))
+        object.__setattr__(self, "x0", as_array(self.x0, f"{self.section}.x0", (6,)))

@@ -167,7 +167,7 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
     cfg = {"x0": list(scn.x0), "seed": spec.seed, "drift_sigma": spec.drift,
            "drift_bound": scn.drift_bound}
     extra = {k: v_ for k, v_ in scn.plant.items()}
-    plant = Plant(plant_p, PlantConfig.from_dict({**cfg, **_plant_config_extra(extra)}))
+    plant = Plant(plant_p, PlantConfig.from_dict({**cfg, **plant_config_extra(extra)}))
     faults = loe_faults(spec.gamma, onset=scn.onset, ramp=scn.ramp)
     obs = make_observer(OBSERVER_FMUS[v.observer], model_p, observer_settings(scn, v))
     ctrl_cls, ctrl_settings = CONTROLLERS[CONTROLLER_FMUS[v.controller]]
@@ -208,7 +208,7 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
     return cols
 
 
-def _plant_config_extra(extra: Mapping[str, object]) -> dict:
+def plant_config_extra(extra: Mapping[str, object]) -> dict:
     """Scenario [plant] FMU parameters that the in-process PlantConfig understands."""
     out: dict = {}
     for key, value in extra.items():
@@ -238,3 +238,10 @@ def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode:
             raise NumericalError(f"run {spec.group} seed {spec.seed}: column '{name}' "
                                  "has non-finite values")
     return cols, wall
+
+
+def initial_input(scn: Scenario, spec: RunSpec) -> np.ndarray:
+    """u(-1) of the run's controller [N, N, N·m], (3,): the reference for the control
+    cost's first increment (SPEC §8)."""
+    cls = CONTROLLERS[CONTROLLER_FMUS[spec.variant.controller]][1]
+    return cls.from_dict(controller_settings(scn, spec.variant)).u0

@@ -425,9 +425,8 @@ def compare(scenario: Scenario | str | Path = "default", *,
     with the Jacobi algorithm, the exported system in libcosim, and
     :func:`run_fixed_step` (libcosim's algorithm over fmpy). Returns the columns, the
     SPEC §8 metrics of each and the largest difference libcosim - reference."""
-    from .experiment import fmu_names, run_fmu
+    from .experiment import fmu_names, initial_input, run_fmu
     from .metrics import run_metrics
-    from .runner import _u0
     from .scenario import OBSERVER_FMUS
 
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -451,7 +450,7 @@ def compare(scenario: Scenario | str | Path = "default", *,
     runs["libcosim"] = cols
     runs["reference"] = reference
     dual = OBSERVER_FMUS[spec.variant.observer] == "dual_ekf"
-    metrics = {name: run_metrics(run, scn.Ts, _u0(scn, spec), scn.onset, dual)
+    metrics = {name: run_metrics(run, scn.Ts, initial_input(scn, spec), scn.onset, dual)
                for name, run in runs.items()}
     timing = ("solve_time", "step_time")
     common = sorted(k for k in set(reference) & set(cols) if not k.endswith(timing))

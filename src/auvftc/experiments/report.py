@@ -8,11 +8,14 @@ iterations per step.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
 from .experiment import RunSpec
+from .results import read_csv, variant_dir
 from .metrics import estimation_errors
 from .scenario import Scenario
 
@@ -32,7 +35,6 @@ def figure_name(case: str, drift: float, kind: str) -> str:
 
 
 def _first_runs(scn: Scenario, specs: list[RunSpec], out: Path) -> dict:
-    from .runner import read_csv, variant_dir
     groups: dict[tuple, list] = {}
     seen = set()
     for s in specs:
@@ -123,7 +125,6 @@ def _save(fig, path: Path, plt) -> Path:
 
 def write_report(scn: Scenario, doc: dict, out: Path) -> Path:
     """``report.md``: the table, the per-variant metrics and every figure."""
-    from .runner import table
     lines = [f"# {scn.name}: results", "", scn.description, "",
              f"{doc['runs']} run(s) per variant, {doc['steps']} steps of {doc['Ts']} s, "
              f"mode `{doc['mode']}`, algorithm `{doc['algorithm']}`, "
@@ -159,51 +160,86 @@ def write_report(scn: Scenario, doc: dict, out: Path) -> Path:
     return path
 
 
-def _g(v, digits=3) -> str:
+def _fmt(v) -> str:
     if v is None:
-        return "–"
-    return f"{v:.{digits}g}"
+        return "-"
+    if isinstance(v, float) and (v == 0 or 1e-3 <= abs(v) < 1e4):
+        return f"{v:.4g}"
+    return f"{v:.2e}" if isinstance(v, float) else str(v)
 
 
-def _th(thesis: dict | None, key: str, sub: str | None = None):
-    if not thesis or key not in thesis:
-        return None
-    v = thesis[key]
-    if sub is None:
-        return v if not isinstance(v, dict) else None
-    return v.get(sub) if isinstance(v, dict) else None
+def _thesis(entry: dict, key: str, sub: str | None = None):
+    th = entry.get("thesis") or {}
+    v = th.get(key)
+    if isinstance(v, Mapping) and sub is not None:
+        return v.get(sub)
+    return None if isinstance(v, Mapping) else v
 
 
-def results_markdown(doc: dict) -> str:
-    """Markdown tables of a metrics.json document, the thesis's value beside ours
-    ("ours / thesis"), for docs/results.md."""
-    rows = ["| variant | MSE_est x / y / psi | MSE x / y / psi (tracking) | SSE x / y / psi "
-            "| final-10% mean abs e x / y / psi | control cost (total) | abs gamma error 1 / 2 / 3 "
-            "| controller ms median / p95 | fallbacks |",
-            "|---|---|---|---|---|---|---|---|---|"]
+def table(doc: dict) -> str:
+    """The compact end-of-run table: ours, with the thesis's value in brackets."""
+    head = ["variant", "MSE x", "MSE y", "MSE psi", "MSE_est x", "SSE x", "SSE y",
+            "SSE psi", "ctrl cost", "max|gamma err|", "ctrl ms (med)", "obs ms"]
+    rows = [head]
     for name, e in doc["variants"].items():
-        th = e.get("thesis") or {}
-
-        def triple(key, thesis_key=None):
-            ours = " / ".join(_g(e[key][a]) for a in ("x", "y", "psi"))
-            tk = thesis_key or key
-            if isinstance(th.get(tk), dict):
-                ours += " (thesis " + " / ".join(_g(th[tk].get(a)) for a in ("x", "y", "psi")) + ")"
-            return ours
+        def pair(value, thesis):
+            return _fmt(value) + (f" [{_fmt(thesis)}]" if thesis is not None else "")
         ge = e["gamma_error"]
-        gtxt = "–" if ge is None else " / ".join(_g(ge[k]) for k in ("1", "2", "3"))
-        if isinstance(th.get("gamma_error"), dict):
-            gtxt += " (thesis " + " / ".join(_g(th["gamma_error"].get(k)) for k in ("1", "2", "3")) + ")"
-        cc = _g(e["control_cost"]["total"], 4)
-        if th.get("control_cost_total") is not None:
-            cc += f" (thesis {_g(th['control_cost_total'], 4)})"
-        ms = f"{_g(e['controller_ms']['median'])} / {_g(e['controller_ms']['p95'])}"
-        if th.get("controller_ms") is not None:
-            ms += f" (thesis {_g(th['controller_ms'])})"
-        label = name.replace("|", "\\|")
-        rows.append(f"| {label} | {triple('mse_est', 'mse')} | {triple('mse')} | {triple('sse')} "
-                    f"| {triple('sse_final10')} | {cc} | {gtxt} | {ms} | {e['fallbacks']} |")
-    return "\n".join(rows) + "\n"
+        ge_max = max(ge.values()) if ge else None
+        th_ge = _thesis(e, "gamma_error", None)
+        th_ge_tab = (e.get("thesis") or {}).get("gamma_error")
+        if isinstance(th_ge_tab, Mapping):
+            th_ge = max(th_ge_tab.values())
+        rows.append([
+            name,
+            pair(e["mse"]["x"], _thesis(e, "mse", "x")),
+            pair(e["mse"]["y"], _thesis(e, "mse", "y")),
+            pair(e["mse"]["psi"], _thesis(e, "mse", "psi")),
+            # the thesis's "MSE" matches the estimation error's magnitude (SPEC §8)
+            pair(e["mse_est"]["x"], _thesis(e, "mse_est", "x") or _thesis(e, "mse", "x")),
+            pair(e["sse"]["x"], _thesis(e, "sse", "x")),
+            pair(e["sse"]["y"], _thesis(e, "sse", "y")),
+            pair(e["sse"]["psi"], _thesis(e, "sse", "psi")),
+            pair(e["control_cost"]["total"], _thesis(e, "control_cost_total")),
+            pair(ge_max, th_ge),
+            pair(e["controller_ms"]["median"], _thesis(e, "controller_ms")),
+            _fmt(e["observer_ms"]["median"]),
+        ])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def sweep_table(doc: dict) -> str | None:
+    """Table 3.7 layout (rows: controller and Nu, columns: N): our median controller
+    time per step [ms] with the thesis's in brackets; None if the scenario has no sweep."""
+    from .thesis import TABLE_3_7_MS
+    cells: dict[tuple[str, int], dict[int, float]] = {}
+    for name, e in doc["variants"].items():
+        m = re.match(r".*\| N=(\d+) Nu=(\d+) (.*)$", name)
+        if not m:
+            return None
+        N, Nu, method = int(m.group(1)), int(m.group(2)), m.group(3)
+        ctrl = "NMPC" if "NMPC" in method else "MPC-RNN"
+        cells.setdefault((ctrl, Nu), {})[N] = e["controller_ms"]["median"]
+    Ns = sorted({N for row in cells.values() for N in row})
+    head = ["Nu", "controller"] + [f"N = {N}" for N in Ns]
+    rows = [head]
+    for (ctrl, Nu) in sorted(cells, key=lambda k: (k[1], k[0] != "MPC-RNN")):
+        thesis = TABLE_3_7_MS.get((ctrl, Nu))
+        row = [str(Nu), ctrl]
+        for N in Ns:
+            ours = cells[(ctrl, Nu)].get(N)
+            th = thesis[N - 8] if thesis and 8 <= N <= 11 else None
+            row.append(("-" if ours is None else f"{ours:.3g}")
+                       + ("" if th is None else f" [{th:g}]"))
+        rows.append(row)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "median controller time per step [ms], thesis (Table 3.7) in brackets\n" + \
+        "\n".join(lines)
 
 
 def network_trajectory(qp, lam: float = 100.0, points: int = 60) -> dict:

@@ -8,10 +8,14 @@ an existing results folder is replaced only with ``force``.
 from __future__ import annotations
 
 import contextlib
+import csv
+import re
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Mapping
+
+import numpy as np
 
 from ..errors import ConfigError
 
@@ -55,3 +59,28 @@ def prepare_output_dir(out: Path, force: bool) -> Iterator[Path]:
     tmp.rename(out)
     if backup is not None:
         shutil.rmtree(backup, ignore_errors=True)
+
+
+def variant_dir(group: str) -> str:
+    """A folder name for a variant NAME ("G5 | MPC-RNN + dual EKF" -> "G5__MPC-RNN_+_dual_EKF")."""
+    name = group.replace(" | ", "__").replace(" ", "_")
+    return re.sub(r"[^A-Za-z0-9._+=-]", "", name)
+
+
+def write_csv(path: Path, cols: Mapping[str, np.ndarray]) -> None:
+    """A tidy table: one row per sample, one column per signal, full precision."""
+    first = [c for c in ("t", "ref.x", "ref.y", "ref.psi") if c in cols]
+    names = first + sorted(c for c in cols if c not in first)
+    data = np.column_stack([np.asarray(cols[c], dtype=float) for c in names])
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(names)
+        writer.writerows([[repr(float(v)) for v in row] for row in data])
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """A table written by :func:`write_csv`: column name -> values."""
+    with path.open() as fh:
+        rows = list(csv.reader(fh))
+    data = np.array(rows[1:], dtype=float)
+    return {name: data[:, j] for j, name in enumerate(rows[0])}

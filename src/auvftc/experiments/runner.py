@@ -8,57 +8,22 @@ succeeded (:mod:`auvftc.experiments.results`).
 
 from __future__ import annotations
 
-import csv
 import json
 import multiprocessing
 import platform
-import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
 from .. import __version__
 from ..errors import ConfigError
-from .experiment import MODES, RunSpec, fmu_names, run_one, run_specs
+from .experiment import MODES, RunSpec, fmu_names, initial_input, run_one, run_specs
 from .metrics import aggregate, run_metrics
-from .results import prepare_output_dir
+from .results import prepare_output_dir, variant_dir, write_csv
 from .scenario import OBSERVER_FMUS, Scenario
-
-
-def variant_dir(group: str) -> str:
-    """A folder name for a variant NAME ("G5 | MPC-RNN + dual EKF" -> "G5__MPC-RNN_+_dual_EKF")."""
-    name = group.replace(" | ", "__").replace(" ", "_")
-    return re.sub(r"[^A-Za-z0-9._+=-]", "", name)
-
-
-def write_csv(path: Path, cols: Mapping[str, np.ndarray]) -> None:
-    """A tidy table: one row per sample, one column per signal, full precision."""
-    first = [c for c in ("t", "ref.x", "ref.y", "ref.psi") if c in cols]
-    names = first + sorted(c for c in cols if c not in first)
-    data = np.column_stack([np.asarray(cols[c], dtype=float) for c in names])
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(names)
-        writer.writerows([[repr(float(v)) for v in row] for row in data])
-
-
-def read_csv(path: Path) -> dict[str, np.ndarray]:
-    with path.open() as fh:
-        rows = list(csv.reader(fh))
-    data = np.array(rows[1:], dtype=float)
-    return {name: data[:, j] for j, name in enumerate(rows[0])}
-
-
-def _u0(scn: Scenario, spec: RunSpec):
-    from ..controllers import CONTROLLERS
-    from .experiment import controller_settings
-    from .scenario import CONTROLLER_FMUS
-    cls = CONTROLLERS[CONTROLLER_FMUS[spec.variant.controller]][1]
-    return cls.from_dict(controller_settings(scn, spec.variant)).u0
 
 
 def _job(scn: Scenario, spec: RunSpec, fmus, mode: str, out_dir: str) -> dict:
@@ -67,7 +32,7 @@ def _job(scn: Scenario, spec: RunSpec, fmus, mode: str, out_dir: str) -> dict:
     folder = Path(out_dir) / variant_dir(spec.group)
     folder.mkdir(parents=True, exist_ok=True)
     write_csv(folder / f"run{spec.seed}.csv", cols)
-    metrics = run_metrics(cols, scn.Ts, _u0(scn, spec), scn.onset,
+    metrics = run_metrics(cols, scn.Ts, initial_input(scn, spec), scn.onset,
                           estimates_gamma=OBSERVER_FMUS[spec.variant.observer] == "dual_ekf")
     return {"group": spec.group, "seed": spec.seed, "metrics": metrics, "wall": wall,
             "controller": cols["controller.solve_time"], "observer": cols["observer.step_time"],
@@ -186,85 +151,3 @@ def summarise(scn: Scenario, specs: list[RunSpec], results: list[dict], mode: st
             "mode": mode, "algorithm": scn.algorithm, "Ts": scn.Ts, "T": scn.T,
             "steps": scn.steps, "runs": scn.runs, "jobs": jobs,
             "total_wall_s": total_wall, "machine": machine(), "variants": variants}
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float) and (v == 0 or 1e-3 <= abs(v) < 1e4):
-        return f"{v:.4g}"
-    return f"{v:.2e}" if isinstance(v, float) else str(v)
-
-
-def _thesis(entry: dict, key: str, sub: str | None = None):
-    th = entry.get("thesis") or {}
-    v = th.get(key)
-    if isinstance(v, Mapping) and sub is not None:
-        return v.get(sub)
-    return None if isinstance(v, Mapping) else v
-
-
-def table(doc: dict) -> str:
-    """The compact end-of-run table: ours, with the thesis's value in brackets."""
-    head = ["variant", "MSE x", "MSE y", "MSE psi", "MSE_est x", "SSE x", "SSE y",
-            "SSE psi", "ctrl cost", "max|gamma err|", "ctrl ms (med)", "obs ms"]
-    rows = [head]
-    for name, e in doc["variants"].items():
-        def pair(value, thesis):
-            return _fmt(value) + (f" [{_fmt(thesis)}]" if thesis is not None else "")
-        ge = e["gamma_error"]
-        ge_max = max(ge.values()) if ge else None
-        th_ge = _thesis(e, "gamma_error", None)
-        th_ge_tab = (e.get("thesis") or {}).get("gamma_error")
-        if isinstance(th_ge_tab, Mapping):
-            th_ge = max(th_ge_tab.values())
-        rows.append([
-            name,
-            pair(e["mse"]["x"], _thesis(e, "mse", "x")),
-            pair(e["mse"]["y"], _thesis(e, "mse", "y")),
-            pair(e["mse"]["psi"], _thesis(e, "mse", "psi")),
-            # the thesis's "MSE" matches the estimation error's magnitude (SPEC §8)
-            pair(e["mse_est"]["x"], _thesis(e, "mse_est", "x") or _thesis(e, "mse", "x")),
-            pair(e["sse"]["x"], _thesis(e, "sse", "x")),
-            pair(e["sse"]["y"], _thesis(e, "sse", "y")),
-            pair(e["sse"]["psi"], _thesis(e, "sse", "psi")),
-            pair(e["control_cost"]["total"], _thesis(e, "control_cost_total")),
-            pair(ge_max, th_ge),
-            pair(e["controller_ms"]["median"], _thesis(e, "controller_ms")),
-            _fmt(e["observer_ms"]["median"]),
-        ])
-    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-def sweep_table(doc: dict) -> str | None:
-    """Table 3.7 layout (rows: controller and Nu, columns: N): our median controller
-    time per step [ms] with the thesis's in brackets; None if the scenario has no sweep."""
-    from .thesis import TABLE_3_7_MS
-    cells: dict[tuple[str, int], dict[int, float]] = {}
-    for name, e in doc["variants"].items():
-        m = re.match(r".*\| N=(\d+) Nu=(\d+) (.*)$", name)
-        if not m:
-            return None
-        N, Nu, method = int(m.group(1)), int(m.group(2)), m.group(3)
-        ctrl = "NMPC" if "NMPC" in method else "MPC-RNN"
-        cells.setdefault((ctrl, Nu), {})[N] = e["controller_ms"]["median"]
-    Ns = sorted({N for row in cells.values() for N in row})
-    head = ["Nu", "controller"] + [f"N = {N}" for N in Ns]
-    rows = [head]
-    for (ctrl, Nu) in sorted(cells, key=lambda k: (k[1], k[0] != "MPC-RNN")):
-        thesis = TABLE_3_7_MS.get((ctrl, Nu))
-        row = [str(Nu), ctrl]
-        for N in Ns:
-            ours = cells[(ctrl, Nu)].get(N)
-            th = thesis[N - 8] if thesis and 8 <= N <= 11 else None
-            row.append(("-" if ours is None else f"{ours:.3g}")
-                       + ("" if th is None else f" [{th:g}]"))
-        rows.append(row)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "median controller time per step [ms], thesis (Table 3.7) in brackets\n" + \
-        "\n".join(lines)

@@ -5,7 +5,7 @@ its ``resources/``, so a host needs only the Python packages auvftc depends on
 (numpy, scipy, osqp, pythonfmu's runtime is bundled by pythonfmu itself).
 
 Every FMU declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``: the state is the
-slave's whole internal state (:class:`auvftc.fmi.slave.FMUState`).
+slave's whole internal state (:class:`auvftc.fmi.state.FMUState`).
 """
 
 from __future__ import annotations

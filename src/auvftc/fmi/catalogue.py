@@ -1,7 +1,7 @@
 """The FMU catalogue: every unit's variables, units and parameters, as Markdown.
 
 Generated from the built FMUs' model descriptions (so it cannot drift from them); the
-README embeds it between markers and a test regenerates and compares it.
+docs/fmus.md embeds it between markers and a test regenerates and compares it.
 """
 
 from __future__ import annotations
@@ -40,15 +40,15 @@ def catalogue(build_dir: Path) -> str:
     return "\n".join(sections)
 
 
-def embedded(readme_text: str) -> str:
-    """The catalogue text currently between the README's markers."""
-    start = readme_text.index(BEGIN) + len(BEGIN)
-    return readme_text[start:readme_text.index(END)].strip("\n") + "\n"
+def embedded(doc_text: str) -> str:
+    """The catalogue text currently between the markers of ``doc_text``."""
+    start = doc_text.index(BEGIN) + len(BEGIN)
+    return doc_text[start:doc_text.index(END)].strip("\n") + "\n"
 
 
-def write_into(readme: Path, text: str) -> None:
-    """Replace the README's catalogue block with ``text``."""
-    content = readme.read_text()
+def write_into(doc: Path, text: str) -> None:
+    """Replace the catalogue block between the markers of the file ``doc`` with ``text``."""
+    content = doc.read_text()
     head = content[:content.index(BEGIN) + len(BEGIN)]
     tail = content[content.index(END):]
-    readme.write_text(head + "\n" + text.strip("\n") + "\n" + tail)
+    doc.write_text(head + "\n" + text.strip("\n") + "\n" + tail)

@@ -4,7 +4,7 @@
 subclass :class:`ObserverSlave`; ``fmus/MPCRNN.py``, ``fmus/NMPC.py`` and
 ``fmus/LinearMPC.py`` subclass :class:`ControllerSlave`. They only pick the library class;
 the variable map lives here once. Settings fields become parameters through
-:class:`auvftc.fmi.slave.SettingsBinder`.
+:class:`auvftc.fmi.binder.SettingsBinder`.
 
 Both kinds are discrete-time units with sample time ``Ts``: a ``doStep`` from t_k uses
 the inputs set at t_k and publishes the result (x_hat(k), or u(k)) as its outputs; the
@@ -21,7 +21,8 @@ from pythonfmu.enums import Fmi2Status
 from ..controllers import CONTROLLERS, reference_from_dict
 from ..model.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from ..errors import ConfigError, InputError
-from .slave import INPUT, OUTPUT, PARAM, AuvftcSlave, SettingsBinder
+from .binder import SettingsBinder
+from .slave import INPUT, OUTPUT, PARAM, AuvftcSlave
 from ..observers import OBSERVER_KINDS, make_observer
 from ..model.vehicle import DEFAULT_MODEL, load_vehicle
 
@@ -48,7 +49,7 @@ OBSERVER_DESCRIPTIONS = {
     "lambda_x": "forgetting factor of the state filter",
     "gamma_min": "lower clamp of gamma_hat", "gamma_max": "upper clamp of gamma_hat",
     "derivative": "dx/dgamma: recurrent (eq. 4.5-4.7, 4.11) or static",
-    "forgetting": "uniform or directional forgetting of Pw",
+    "forgetting": "uniform or directional forgetting of P_gamma (the covariance of gamma_hat)",
     "drift_aware": "also estimate the NED drift force (augmented state)",
     "u0": "input at which the KF linearises",
 }
@@ -147,7 +148,7 @@ class ObserverSlave(AuvftcSlave):
 
 
 class DualObserverSlave(ObserverSlave):
-    """The dual EKF's extra outputs: fault flags, detection times, Pw, drift estimate."""
+    """The dual EKF's extra outputs: fault flags, detection times, Pw_diag (diagonal of P_gamma), drift estimate."""
 
     observer_kind = "dual_ekf"
 

@@ -2,7 +2,8 @@
 
 Every observer is a class ``Obs(params: VehicleParams, settings: <Settings>)`` with
 
-- ``reset()``: back to the prior ``(x0, P0)`` at ``t_0 = 0`` (and ``gamma0, Pw0``);
+- ``reset()``: back to the prior ``(x0, P0)`` at ``t_0 = 0`` (and ``(gamma0, Pw0)``, the
+  dual EKF's prior of gamma and of its covariance P_gamma);
 - ``step(y, u) -> ObserverOutput``: one sample. ``y`` (6,) is the measurement at
   ``t_k``; ``u`` (3,) is the commanded input applied over the previous sample
   ``[t_{k-1}, t_k)``, i.e. ``u(k-1)``. The first call after construction or ``reset()``
@@ -56,11 +57,11 @@ class ObserverOutput:
     gamma_hat (3,) actuator effectiveness estimate (ones for KF/EKF); P_diag (6,) the
     diagonal of the state covariance; innovation_norm: sqrt(eps^T S^-1 eps), the
     Mahalanobis norm of the innovation eps = y - C x- with S = C P- C^T + R (-1.0 when the
-    sample was rejected); status "ok" or a message; Pw_diag (3,) diagonal of the weight
-    covariance (zeros for KF/EKF); fault_detected (3,) bools and detection_time (3,) [s]
-    (-1.0 when not detected); d_hat (3,) NED drift force estimate [N, N, N·m] (zeros
-    unless drift-aware); step_time [s] wall time of the step (perf_counter); t [s] sample
-    time t_k; k the sample index.
+    sample was rejected); status "ok" or a message; Pw_diag (3,) diagonal of P_gamma, the
+    covariance of gamma_hat (zeros for KF/EKF); fault_detected (3,) bools and
+    detection_time (3,) [s] (-1.0 when not detected); d_hat (3,) NED drift force estimate
+    [N, N, N·m] (zeros unless drift-aware); step_time [s] wall time of the step
+    (perf_counter); t [s] sample time t_k; k the sample index.
     """
 
     x_hat: np.ndarray
@@ -85,29 +86,35 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def joseph_update(P_pred: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray
+def joseph_update(P_pred: np.ndarray, K: np.ndarray, C: np.ndarray, R: np.ndarray
                   ) -> np.ndarray:
-    """(I - K H) P- (I - K H)^T + K R K^T, symmetrised (PD whenever P- is)."""
-    IKH = np.eye(P_pred.shape[0]) - K @ H
-    return symmetrize(IKH @ P_pred @ IKH.T + K @ R @ K.T)
+    """(I - K C) P- (I - K C)^T + K R K^T, symmetrised (PD whenever P- is).
+
+    C is the measurement (output) matrix of the filter being updated (y = C x + n; for the
+    dual EKF's parameter filter C_gamma = C dx-/dgamma), never the Coriolis matrix C(nu).
+    """
+    IKC = np.eye(P_pred.shape[0]) - K @ C
+    return symmetrize(IKC @ P_pred @ IKC.T + K @ R @ K.T)
 
 
-def gain(P_pred: np.ndarray, H: np.ndarray, R: np.ndarray
+def gain(P_pred: np.ndarray, C: np.ndarray, R: np.ndarray
          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Kalman gain K = P- H^T S^-1 with S = H P- H^T + R; returns (K, S, S^-1).
+    """Kalman gain K = P- C^T S^-1 with S = C P- C^T + R; returns (K, S, S^-1).
+
+    C is the measurement (output) matrix, as in :func:`joseph_update`.
 
     S^-1 comes from the Cholesky factor (raises NumericalError if S is not positive
     definite); numpy rather than scipy.linalg because on these 3x3 / 6x6 matrices the
     call overhead dominates.
     """
-    PHt = P_pred @ H.T
-    S = symmetrize(H @ PHt + R)
+    PCt = P_pred @ C.T
+    S = symmetrize(C @ PCt + R)
     try:
         L_inv = np.linalg.inv(np.linalg.cholesky(S))
     except np.linalg.LinAlgError as exc:
         raise NumericalError(f"innovation covariance is not positive definite: {exc}") from exc
     S_inv = L_inv.T @ L_inv
-    return PHt @ S_inv, S, S_inv
+    return PCt @ S_inv, S, S_inv
 
 
 class Observer:

@@ -1,63 +1,78 @@
 """Dual EKF: joint estimation of the state and the actuator effectiveness gamma
 (SPEC §3, thesis Algorithm 2, eq. 4.5–4.7, 4.11; appendix A.2 lines 97–179).
 
-Two coupled EKFs share the innovation ``eps_k = y_k - C x-_k``. The parameters are
-``w = gamma`` (3,), the effectiveness of the X, Y, N actuators (the applied input is
-``Gamma tau``). Per sample k >= 1, from (x_{k-1}, P_{k-1}, w_{k-1}, Pw_{k-1}) and u(k-1):
+Notation. The thesis calls the estimated parameters ``w``; here they are ``gamma`` (3,),
+the effectiveness of the X, Y, N actuators (the applied input is ``Gamma tau``,
+``Gamma = diag(gamma)``; estimated directly, not as ``Gamma - I``, SPEC §3). Its
+covariance is ``P_gamma`` (thesis P_w), its gain ``K_gamma`` (K^w), the parameter
+filter's output matrix ``C_gamma`` (C^w_k) and its innovation noise ``R_gamma``.
+``C`` is the measurement (output) matrix of ``y = C x + n`` (thesis C; ``[I6, 0]``):
+never the Coriolis matrix C(nu) of the model, which this module does not use (it enters
+only through ``dynamics.jacobians`` / ``hessian_x``).
 
-Weight filter, time update (random-walk parameters with forgetting):
+Two coupled EKFs share the innovation ``eps_k = y_k - C x-_k``. Per sample k >= 1,
+from (x_{k-1}, P_{k-1}, gamma_{k-1}, P_gamma_{k-1}) and u(k-1):
 
-    w-  = w_{k-1}
-    Pw- = Pw_{k-1} / lambda_w                      ("uniform", thesis)
-        = Pw^1/2 U diag(1 + (1/lambda_w - 1) a_i) U^T Pw^T/2   ("directional")
+Parameter filter, time update (random-walk parameters with forgetting, Algorithm 2 with
+R^r_k = (1/lambda_w - 1) P_gamma as in the text after it):
+
+    gamma-   = gamma_{k-1}
+    P_gamma- = P_gamma_{k-1} / lambda_w                              ("uniform", thesis)
+             = P_gamma^1/2 U diag(1 + (1/lambda_w - 1) a_i) U^T P_gamma^T/2
+                                                                     ("directional")
 
   where for "directional" U, mu are the eigenvectors/values of
-  ``Pw^T/2 Cw^T W^-1 Cw Pw^1/2`` (the information this sample brings, relative to the
-  information stored, per direction) and ``a_i = mu_i / (mu_i + excitation_ref)``: only
-  directions that the current input excites are forgotten. The eigenvalues of Pw- are
-  then clipped to [pw_min, pw_max] (the covariance cap).
+  ``P_gamma^T/2 C_gamma^T R_gamma^-1 C_gamma P_gamma^1/2`` (the information this sample
+  brings, relative to the information stored, per direction) and
+  ``a_i = mu_i / (mu_i + excitation_ref)``: only directions that the current input
+  excites are forgotten. The eigenvalues of P_gamma- are then clipped to
+  [pw_min, pw_max] (the covariance cap).
 
-State filter, time update with the model at w-:
+State filter, time update with the model at gamma- (Algorithm 2):
 
-    A    = df/dx (x_{k-1}, u(k-1), w-),  [phi, G_w] = ZOH of (A, df/dgamma) over Ts
-    x-   = F(x_{k-1}, u(k-1), w-),       P- = (phi P phi^T + Q_d) / lambda_x
+    A    = df/dx (x_{k-1}, u(k-1), gamma-),  [phi, G_gamma] = ZOH of (A, df/dgamma) over Ts
+    x-   = F(x_{k-1}, u(k-1), gamma-),       P- = (phi P phi^T + Q_d) / lambda_x
 
 Sensitivities (eq. 4.5, the real-time-recurrent-learning derivative):
 
-    dx-_k/dw = phi dx_{k-1}/dw + G_w
+    dx-_k/dgamma = phi dx_{k-1}/dgamma + G_gamma
 
-  with ``G_w = zoh(A, df/dgamma, Ts)[1]`` (dF/dw of the ZOH-discretised model, consistent
-  with F to first order; the thesis code used ``Ts df/dgamma``) — ``sensitivity = "zoh"``.
-  With ``sensitivity = "exact"`` phi and G_w in this recursion are replaced by the exact
-  Jacobians dF/dx, dF/dw of the RK4 step (forward-mode through its stages); the
-  recurrent derivative then equals the finite-difference derivative of the filter.
+  with ``G_gamma = zoh(A, df/dgamma, Ts)[1]`` (dF/dgamma of the ZOH-discretised model,
+  consistent with F to first order; the thesis code used ``Ts df/dgamma``) —
+  ``sensitivity = "zoh"``. With ``sensitivity = "exact"`` phi and G_gamma in this
+  recursion are replaced by the exact Jacobians dF/dx, dF/dgamma of the RK4 step
+  (forward-mode through its stages); the recurrent derivative then equals the
+  finite-difference derivative of the filter.
 
-Measurement updates (both on eps):
+Measurement updates (both on eps, Algorithm 2):
 
     Kx = P- C^T (C P- C^T + R)^-1,   x_k = x- + Kx eps,   P_k Joseph form
-    Cw = C dx-_k/dw,   Kw = Pw- Cw^T (Cw Pw- Cw^T + W)^-1,   w_k = clip(w- + Kw eps)
-    W  = Re ("Re", thesis)  or  Re + C P- C^T ("full": the whole innovation covariance)
+    C_gamma = C dx-_k/dgamma,
+    K_gamma = P_gamma- C_gamma^T (C_gamma P_gamma- C_gamma^T + R_gamma)^-1,
+    gamma_k = clip(gamma- + K_gamma eps),   P_gamma_k Joseph form
+    R_gamma = Re ("Re", thesis)  or  Re + C P- C^T ("full": the whole innovation
+              covariance; settings field ``weight_noise``)
 
 Posterior sensitivity (eq. 4.6–4.7, 4.11), "recurrent":
 
-    dA/dw_i   = T(x_{k-1}) . dx_{k-1}/dw_i          (eq. 4.11, T = d2f/dx2, the mixed
-                                                     d2f/dx dgamma vanishes)
-    dphi/dw_i = L_expm(Ts A, Ts dA/dw_i)            (Frechet derivative of expm)
-    dP-/dw_i  = [dphi P phi^T + phi dP_{k-1} phi^T + phi P dphi^T + dQ_d] / lambda_x
-    dKx/dw_i  = (I - Kx C) dP-/dw_i C^T S^-1         (eq. 4.7)
-    dx_k/dw   = (I - Kx C) dx-_k/dw + dKx/dw eps     (eq. 4.6)
-    dP_k/dw_i = (I - Kx C) dP-/dw_i (I - Kx C)^T
+    dA/dgamma_i   = T(x_{k-1}) . dx_{k-1}/dgamma_i     (eq. 4.11, T = d2f/dx2, the mixed
+                                                        d2f/dx dgamma vanishes)
+    dphi/dgamma_i = L_expm(Ts A, Ts dA/dgamma_i)       (Frechet derivative of expm)
+    dP-/dgamma_i  = [dphi P phi^T + phi dP_{k-1} phi^T + phi P dphi^T + dQ_d] / lambda_x
+    dKx/dgamma_i  = (I - Kx C) dP-/dgamma_i C^T S^-1     (eq. 4.7)
+    dx_k/dgamma   = (I - Kx C) dx-_k/dgamma + dKx/dgamma eps     (eq. 4.6)
+    dP_k/dgamma_i = (I - Kx C) dP-/dgamma_i (I - Kx C)^T
 
-"static" drops dKx/dw (``dx_k/dw = (I - Kx C) dx-_k/dw``).
+"static" drops dKx/dgamma (``dx_k/dgamma = (I - Kx C) dx-_k/dgamma``).
 
 Drift-aware variant (``drift_aware = true``, beyond the thesis): the state filter's state
 is augmented with the NED drift force ``d = [d_cx, d_cy]`` (SPEC §1, eq. 2.19–2.20), a
 random walk ``d_dot = omega_d`` with intensity ``drift_q`` [N^2/s]; F is then
-``F(x, u, w, d_c = [d, 0])``, A gains the columns ``M^-1 J(psi)^T [:, :2]`` and the
+``F(x, u, gamma, d_c = [d, 0])``, A gains the columns ``M^-1 J(psi)^T [:, :2]`` and the
 tensor T the mixed psi/d terms. C = [I6, 0]. gamma estimation is otherwise unchanged.
 
 Sample 0 (the first call after reset) updates the prior only: the prior does not depend
-on w, so dx-_0/dw = 0 and Kw = 0.
+on gamma, so dx-_0/dgamma = 0 and K_gamma = 0.
 """
 
 from __future__ import annotations
@@ -87,7 +102,13 @@ def _clip_eig(P: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 class DualEKF(Observer):
-    """Dual EKF (Algorithm 2) with the options of DualEKFSettings."""
+    """Dual EKF (Algorithm 2) with the options of DualEKFSettings.
+
+    Internal state (read by tests; the outputs are ``ObserverOutput``): ``x`` (n,),
+    ``P`` (n, n) the state filter's estimate and covariance; ``gamma`` (3,), ``P_gamma``
+    (3, 3) the parameter filter's; ``dx_dgamma`` (n, 3) = d x_k / d gamma and
+    ``dP_dgamma`` (3, n, n) = d P_k / d gamma_i the posterior sensitivities.
+    """
 
     settings_type = DualEKFSettings
     kind = "dual_ekf"
@@ -97,8 +118,10 @@ class DualEKF(Observer):
         self.aug = bool(st.drift_aware)
         n = 8 if self.aug else 6
         self.n = n
-        self.H = np.zeros((6, n))
-        self.H[:, :6] = np.eye(6)
+        # C: the measurement (output) matrix of y = C x + n, C = [I6, 0] (SPEC §1,
+        # Algorithm 2) -- not the Coriolis matrix C(nu) (dynamics.coriolis).
+        self.C = np.zeros((6, n))
+        self.C[:, :6] = np.eye(6)
         self.I_n = np.eye(n)
         Qc = np.zeros((n, n))
         Qc[:6, :6] = st.Q
@@ -124,10 +147,10 @@ class DualEKF(Observer):
             x[6:] = st.drift0
             P[6:, 6:] = st.drift_P0 * np.eye(2)
         self.x, self.P = x, P
-        self.w = np.array(st.gamma0, dtype=float)
-        self.Pw = np.array(st.Pw0, dtype=float)
-        self.dxdw = np.zeros((n, 3))        # d x_k / d w (posterior sensitivity)
-        self.dPdw = np.zeros((3, n, n))     # d P_k / d w_i (recurrent variant only)
+        self.gamma = np.array(st.gamma0, dtype=float)
+        self.P_gamma = np.array(st.Pw0, dtype=float)
+        self.dx_dgamma = np.zeros((n, 3))        # d x_k / d gamma (posterior sensitivity)
+        self.dP_dgamma = np.zeros((3, n, n))     # d P_k / d gamma_i (recurrent variant only)
         self.detector.reset()
         self.fault_detected = (False, False, False)
         self.detection_time = (-1.0, -1.0, -1.0)
@@ -136,11 +159,11 @@ class DualEKF(Observer):
     def _d_c(self, x: np.ndarray) -> np.ndarray:
         return np.array([x[6], x[7], 0.0]) if self.aug else np.zeros(3)
 
-    def _jacobian(self, x: np.ndarray, u: np.ndarray, w: np.ndarray
+    def _jacobian(self, x: np.ndarray, u: np.ndarray, gamma: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
         """Continuous A = df/dx (n, n) and Bg = df/dgamma (n, 3) of the (augmented) model."""
         n = self.n
-        A6, _B, Bg6 = jacobians(self.params, x[:6], u, w, self._d_c(x))
+        A6, _B, Bg6 = jacobians(self.params, x[:6], u, gamma, self._d_c(x))
         if not self.aug:
             return A6, Bg6
         A = np.zeros((n, n))
@@ -151,41 +174,42 @@ class DualEKF(Observer):
         Bg[:6] = Bg6
         return A, Bg
 
-    def _f(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    def _f(self, x: np.ndarray, u: np.ndarray, gamma: np.ndarray) -> np.ndarray:
         out = np.zeros(self.n)
-        out[:6] = f(self.params, x[:6], u, w, self._d_c(x))
+        out[:6] = f(self.params, x[:6], u, gamma, self._d_c(x))
         return out
 
-    def _flow_jacobians(self, x: np.ndarray, u: np.ndarray, w: np.ndarray
+    def _flow_jacobians(self, x: np.ndarray, u: np.ndarray, gamma: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray]:
-        """Exact (dF/dx (n, n), dF/dw (n, 3)) of the discrete model F (RK4 or Euler with
-        ``substeps``), by forward-mode differentiation through its stages."""
+        """Exact (dF/dx (n, n), dF/dgamma (n, 3)) of the discrete model F (RK4 or Euler
+        with ``substeps``), by forward-mode differentiation through its stages."""
         st, n = self.settings, self.n
         h = self.Ts / st.substeps
         X = np.array(x, dtype=float)
-        Sx, Sw = np.eye(n), np.zeros((n, 3))
+        S_x, S_gamma = np.eye(n), np.zeros((n, 3))
         for _ in range(st.substeps):
             if st.method == "euler":
-                A, Bg = self._jacobian(X, u, w)
-                k1 = self._f(X, u, w)
-                Sx, Sw = Sx + h * (A @ Sx), Sw + h * (A @ Sw + Bg)
+                A, Bg = self._jacobian(X, u, gamma)
+                k1 = self._f(X, u, gamma)
+                S_x, S_gamma = S_x + h * (A @ S_x), S_gamma + h * (A @ S_gamma + Bg)
                 X = X + h * k1
                 continue
-            ks, dxs, dws = [], [], []
-            Xi, Sxi, Swi = X, Sx, Sw
+            ks, dxs, dgs = [], [], []
+            Xi, S_xi, S_gammai = X, S_x, S_gamma
             for c in (0.5, 0.5, 1.0, None):
-                A, Bg = self._jacobian(Xi, u, w)
-                ki = self._f(Xi, u, w)
-                dxi, dwi = A @ Sxi, A @ Swi + Bg
+                A, Bg = self._jacobian(Xi, u, gamma)
+                ki = self._f(Xi, u, gamma)
+                dxi, dgi = A @ S_xi, A @ S_gammai + Bg
                 ks.append(ki)
                 dxs.append(dxi)
-                dws.append(dwi)
+                dgs.append(dgi)
                 if c is not None:
-                    Xi, Sxi, Swi = X + c * h * ki, Sx + c * h * dxi, Sw + c * h * dwi
+                    Xi, S_xi, S_gammai = (X + c * h * ki, S_x + c * h * dxi,
+                                          S_gamma + c * h * dgi)
             X = X + h / 6.0 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
-            Sx = Sx + h / 6.0 * (dxs[0] + 2 * dxs[1] + 2 * dxs[2] + dxs[3])
-            Sw = Sw + h / 6.0 * (dws[0] + 2 * dws[1] + 2 * dws[2] + dws[3])
-        return Sx, Sw
+            S_x = S_x + h / 6.0 * (dxs[0] + 2 * dxs[1] + 2 * dxs[2] + dxs[3])
+            S_gamma = S_gamma + h / 6.0 * (dgs[0] + 2 * dgs[1] + 2 * dgs[2] + dgs[3])
+        return S_x, S_gamma
 
     def _hessian(self, x: np.ndarray) -> np.ndarray:
         """T[i, j, l] = d2 f_i / dx_j dx_l (n, n, n) of the (augmented) model (eq. 4.11)."""
@@ -201,127 +225,197 @@ class DualEKF(Observer):
         T[3:6, 6:8, 2] = mixed
         return T
 
-    def _forget(self, Pw: np.ndarray, Cw: np.ndarray, W_inv: np.ndarray) -> np.ndarray:
+    # -- state filter, time update (Algorithm 2; eq. 4.5, 4.11) ------------------------
+    def _discretize(self, x: np.ndarray, u: np.ndarray, gamma_pred: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+        """(phi, G_gamma, dphi): ZOH of (A, df/dgamma) at (x_{k-1}, u(k-1), gamma-), and for
+        the recurrent derivative the three dphi/dgamma_i (eq. 4.11 through phi; else None).
+
+        SPEC §3: phi = expm(Ts A). One block exponential
+        expm([[Ts A, Ts dA_1, Ts dA_2, Ts dA_3, Ts Bg], [0, Ts A, ...], ..., [0, ..., 0]])
+        has [phi, dphi_1, dphi_2, dphi_3, G_gamma] as its first block row, with
+        dA_i = T . dx_{k-1}/dgamma_i (eq. 4.11) and dphi_i = L_expm(Ts A, Ts dA_i).
+        """
+        Ts, n = self.Ts, self.n
+        A, Bg = self._jacobian(x, u, gamma_pred)
+        At = A * Ts
+        if not self.recurrent:
+            Z = self._Z
+            Z[:n, :n] = At
+            Z[:n, n:] = Bg * Ts
+            E = expm_small(Z)
+            return E[:n, :n], E[:n, n:], None
+        T = self._hessian(x)
+        dA = (T.reshape(n * n, n) @ self.dx_dgamma).reshape(n, n, 3)  # T . dx/dgamma
+        Zb = self._Zb
+        for j in range(4):
+            Zb[j * n:(j + 1) * n, j * n:(j + 1) * n] = At
+        for i in range(3):
+            Zb[:n, (i + 1) * n:(i + 2) * n] = dA[:, :, i] * Ts
+        Zb[:n, 4 * n:] = Bg * Ts
+        Eb = expm_small(Zb)
+        dphi = tuple(Eb[:n, (i + 1) * n:(i + 2) * n] for i in range(3))
+        return Eb[:n, :n], Eb[:n, 4 * n:], dphi
+
+    def _predict_state(self, u: np.ndarray, gamma_pred: np.ndarray, phi: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """(x-, P-): x- = F(x_{k-1}, u(k-1), gamma-), Q_d = (phi Q_c phi^T + Q_c) Ts/2,
+        P- = (phi P phi^T + Q_d) / lambda_x (Algorithm 2 state time update, eq. 4.3a;
+        SPEC §3). The drift states of the augmented variant are a random walk."""
+        st, Ts, n, x = self.settings, self.Ts, self.n, self.x
+        Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
+        x_pred = np.empty(n)
+        x_pred[:6] = F(self.params, x[:6], u, Ts, gamma=gamma_pred, d_c=self._d_c(x),
+                       substeps=st.substeps, method=st.method)
+        if self.aug:
+            x_pred[6:] = x[6:]
+        P_pred = symmetrize(phi @ self.P @ phi.T + Qd) * (1.0 / st.lambda_x)
+        return x_pred, P_pred
+
+    def _predict_sensitivity(self, u: np.ndarray, gamma_pred: np.ndarray, phi: np.ndarray,
+                             G_gamma: np.ndarray) -> np.ndarray:
+        """dx-_k/dgamma = dF/dx dx_{k-1}/dgamma + dF/dgamma (eq. 4.5; SPEC §3), with
+        (phi, G_gamma) ("zoh") or the exact Jacobians of the RK4 step ("exact")."""
+        if self.exact:
+            Jx, J_gamma = self._flow_jacobians(self.x, u, gamma_pred)
+            return Jx @ self.dx_dgamma + J_gamma
+        return phi @ self.dx_dgamma + G_gamma
+
+    def _predict_covariance_sensitivity(self, phi: np.ndarray, dphi: tuple) -> np.ndarray:
+        """dP-/dgamma_i = [dphi P phi^T + phi dP_{k-1} phi^T + phi P dphi^T + dQ_d]
+        / lambda_x (3, n, n), the derivative of the state time update that eq. 4.7 needs
+        (dphi from eq. 4.11; SPEC §3, recurrent derivative)."""
+        Ts, n = self.Ts, self.n
+        inv_lx = 1.0 / self.settings.lambda_x
+        dP_pred_dgamma = np.empty((3, n, n))
+        PphiT = self.P @ phi.T
+        QphiT = self.Qc @ phi.T
+        for i in range(3):
+            a = dphi[i] @ PphiT
+            q = dphi[i] @ QphiT
+            dP_pred_dgamma[i] = (a + a.T + phi @ self.dP_dgamma[i] @ phi.T
+                                 + (q + q.T) * (0.5 * Ts)) * inv_lx
+        return dP_pred_dgamma
+
+    # -- measurement updates (Algorithm 2) ---------------------------------------------
+    def _update_state(self, x_pred: np.ndarray, P_pred: np.ndarray, eps: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """State filter measurement update (Algorithm 2; SPEC §3, Joseph form):
+        Kx = P- C^T S^-1, S = C P- C^T + R, x_k = x- + Kx eps. Returns
+        (x_k, P_k, Kx, S, S^-1)."""
+        Kx, Sx, Sx_inv = gain(P_pred, self.C, self.R)
+        x_new = x_pred + Kx @ eps
+        P_new = joseph_update(P_pred, Kx, self.C, self.R)
+        return x_new, P_new, Kx, Sx, Sx_inv
+
+    def _parameter_noise(self, Sx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(R_gamma, R_gamma^-1): the parameter filter's innovation noise, Re (the thesis's
+        R^e, Algorithm 2) or Re + C P- C^T ("full"); SPEC §3."""
+        st = self.settings
+        R_gamma = symmetrize(self.Re + (Sx - self.R if st.weight_noise == "full" else 0.0))
+        try:
+            L_inv = np.linalg.inv(np.linalg.cholesky(R_gamma))
+        except np.linalg.LinAlgError as exc:  # pragma: no cover - PD by construction
+            raise NumericalError(f"weight innovation noise not positive definite: {exc}")
+        return R_gamma, L_inv.T @ L_inv
+
+    def _forget(self, P_gamma: np.ndarray, C_gamma: np.ndarray, R_gamma_inv: np.ndarray
+                ) -> np.ndarray:
+        """Parameter filter time update P_gamma- (forgetting; Algorithm 2 with
+        R^r = (1/lambda_w - 1) P_gamma, SPEC §3): "uniform" P_gamma / lambda_w, or
+        "directional" (module docstring); eigenvalues then clipped to [pw_min, pw_max]."""
         st = self.settings
         lam = st.lambda_w
         if lam < 1.0:
             if st.forgetting == "uniform":
-                Pw = Pw / lam
+                P_gamma = P_gamma / lam
             else:
-                ev, V = np.linalg.eigh(symmetrize(Pw))              # Pw = L L'
+                ev, V = np.linalg.eigh(symmetrize(P_gamma))       # P_gamma = L L'
                 L = V * np.sqrt(np.maximum(ev, st.pw_min))
-                G = Cw @ L                                     # (6, 3)
-                Mx = G.T @ W_inv @ G
+                G = C_gamma @ L                                # (6, 3)
+                Mx = G.T @ R_gamma_inv @ G
                 mu, U = np.linalg.eigh(symmetrize(Mx))
                 mu = np.maximum(mu, 0.0)
                 a = mu / (mu + st.excitation_ref)
                 LU = L @ U
-                Pw = (LU * (1.0 + (1.0 / lam - 1.0) * a)) @ LU.T
-        return _clip_eig(Pw, st.pw_min, st.pw_max)
+                P_gamma = (LU * (1.0 + (1.0 / lam - 1.0) * a)) @ LU.T
+        return _clip_eig(P_gamma, st.pw_min, st.pw_max)
+
+    def _update_parameters(self, gamma_pred: np.ndarray, P_gamma_pred: np.ndarray,
+                           C_gamma: np.ndarray, R_gamma: np.ndarray, eps: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Parameter filter measurement update (Algorithm 2; SPEC §3):
+        K_gamma = P_gamma- C_gamma^T (C_gamma P_gamma- C_gamma^T + R_gamma)^-1,
+        gamma_k = clip(gamma- + K_gamma eps, gamma_min, gamma_max), P_gamma_k Joseph form
+        with its eigenvalues clipped to [pw_min, pw_max]."""
+        st = self.settings
+        K_gamma, _S_gamma, _ = gain(P_gamma_pred, C_gamma, R_gamma)
+        gamma_new = np.clip(gamma_pred + K_gamma @ eps, st.gamma_min, st.gamma_max)
+        P_gamma_new = _clip_eig(joseph_update(P_gamma_pred, K_gamma, C_gamma, R_gamma),
+                                st.pw_min, st.pw_max)
+        return gamma_new, P_gamma_new
+
+    def _posterior_sensitivity(self, Kx: np.ndarray, Sx_inv: np.ndarray, eps: np.ndarray,
+                               dx_pred_dgamma: np.ndarray, dP_pred_dgamma: np.ndarray | None,
+                               first: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(dx_k/dgamma, dP_k/dgamma): "recurrent" dx_k/dgamma = (I - Kx C) dx-_k/dgamma
+        + dKx/dgamma eps (eq. 4.6) with dKx/dgamma_i = (I - Kx C) dP-/dgamma_i C^T S^-1
+        (eq. 4.7), dP_k/dgamma_i = (I - Kx C) dP-/dgamma_i (I - Kx C)^T; "static" drops
+        dKx/dgamma (SPEC §3)."""
+        IKC = self.I_n - Kx @ self.C
+        dx_dgamma = IKC @ dx_pred_dgamma
+        if not (self.recurrent and not first):
+            return dx_dgamma, self.dP_dgamma
+        Sx_inv_eps = Sx_inv @ eps
+        dP_dgamma = np.empty((3, self.n, self.n))
+        for i in range(3):
+            IKC_dP = IKC @ dP_pred_dgamma[i]
+            dx_dgamma[:, i] += IKC_dP @ (self.C.T @ Sx_inv_eps)      # dKx/dgamma_i eps, eq. 4.7
+            dP_dgamma[i] = symmetrize(IKC_dP @ IKC.T)
+        return dx_dgamma, dP_dgamma
 
     # -- one sample -------------------------------------------------------------------
     def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
-        st, Ts, n, H = self.settings, self.Ts, self.n, self.H
-        w_pred = self.w
-        if first:
+        """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
+        innovation eps = y - C x-, measurement updates of both filters, sensitivities."""
+        gamma_pred = self.gamma                        # parameter time update: gamma- = gamma
+        if first:                                      # sample 0: update of the prior only
             x_pred, P_pred = self.x, self.P
-            S_pred = np.zeros((n, 3))
-            dP_pred = np.zeros((3, n, n))
+            dx_pred_dgamma = np.zeros((self.n, 3))
+            dP_pred_dgamma = None
         else:
-            x = self.x
-            A, Bg = self._jacobian(x, u, w_pred)
-            At = A * Ts
-            if self.recurrent:
-                # one block exponential gives phi, G_w and the Frechet derivatives
-                # L(Ts A, Ts dA_i) of expm (eq. 4.11 through phi):
-                # expm([[X, E1, E2, E3, Ts Bg], [0, X, ...], ..., [0, ..., 0]]) has
-                # [phi, dphi_1, dphi_2, dphi_3, G_w] as its first block row.
-                T = self._hessian(x)
-                dA = (T.reshape(n * n, n) @ self.dxdw).reshape(n, n, 3)  # T . dx/dw
-                Zb = self._Zb
-                for j in range(4):
-                    Zb[j * n:(j + 1) * n, j * n:(j + 1) * n] = At
-                for i in range(3):
-                    Zb[:n, (i + 1) * n:(i + 2) * n] = dA[:, :, i] * Ts
-                Zb[:n, 4 * n:] = Bg * Ts
-                Eb = expm_small(Zb)
-                phi, Gw = Eb[:n, :n], Eb[:n, 4 * n:]
-            else:
-                Z = self._Z
-                Z[:n, :n] = At
-                Z[:n, n:] = Bg * Ts
-                E = expm_small(Z)
-                phi, Gw = E[:n, :n], E[:n, n:]
-            Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
-            x_pred = np.empty(n)
-            x_pred[:6] = F(self.params, x[:6], u, Ts, gamma=w_pred, d_c=self._d_c(x),
-                           substeps=st.substeps, method=st.method)
-            if self.aug:
-                x_pred[6:] = x[6:]
-            inv_lx = 1.0 / st.lambda_x
-            P_pred = symmetrize(phi @ self.P @ phi.T + Qd) * inv_lx
-            if self.exact:
-                Jx, Jw = self._flow_jacobians(x, u, w_pred)
-                S_pred = Jx @ self.dxdw + Jw                            # eq. 4.5
-            else:
-                S_pred = phi @ self.dxdw + Gw                           # eq. 4.5
-            if self.recurrent:
-                dP_pred = np.empty((3, n, n))
-                PphiT = self.P @ phi.T
-                QphiT = self.Qc @ phi.T
-                for i in range(3):
-                    dphi = Eb[:n, (i + 1) * n:(i + 2) * n]
-                    a = dphi @ PphiT
-                    q = dphi @ QphiT
-                    dP_pred[i] = (a + a.T + phi @ self.dPdw[i] @ phi.T
-                                  + (q + q.T) * (0.5 * Ts)) * inv_lx
-            else:
-                dP_pred = self.dPdw
-        eps = self._innovation(y, H @ x_pred)
-        # state filter
-        Kx, Sx, Sx_inv = gain(P_pred, H, self.R)
-        x_new = x_pred + Kx @ eps
-        P_new = joseph_update(P_pred, Kx, H, self.R)
-        # weight filter
-        Cw = H @ S_pred
-        W = symmetrize(self.Re + (Sx - self.R if st.weight_noise == "full" else 0.0))
-        try:
-            L_inv = np.linalg.inv(np.linalg.cholesky(W))
-        except np.linalg.LinAlgError as exc:  # pragma: no cover - W is PD by construction
-            raise NumericalError(f"weight innovation noise not positive definite: {exc}")
-        W_inv = L_inv.T @ L_inv
-        Pw_pred = self.Pw if first else self._forget(self.Pw, Cw, W_inv)
-        Kw, _Sw, _ = gain(Pw_pred, Cw, W)
-        w_new = np.clip(w_pred + Kw @ eps, st.gamma_min, st.gamma_max)
-        Pw_new = _clip_eig(joseph_update(Pw_pred, Kw, Cw, W), st.pw_min, st.pw_max)
-        # posterior sensitivities
-        IKC = self.I_n - Kx @ H
-        if self.recurrent and not first:
-            Sx_inv_eps = Sx_inv @ eps
-            dxdw = IKC @ S_pred
-            dPdw = np.empty((3, n, n))
-            for i in range(3):
-                M = IKC @ dP_pred[i]
-                dxdw[:, i] += M @ (H.T @ Sx_inv_eps)                 # dKx/dw_i eps, eq. 4.7
-                dPdw[i] = symmetrize(M @ IKC.T)
-        else:
-            dxdw = IKC @ S_pred
-            dPdw = self.dPdw
-        return {"x": x_new, "P": P_new, "w": w_new, "Pw": Pw_new, "dxdw": dxdw,
-                "dPdw": dPdw, "innovation_norm": self._mahalanobis(eps, Sx_inv)}
+            phi, G_gamma, dphi = self._discretize(self.x, u, gamma_pred)
+            x_pred, P_pred = self._predict_state(u, gamma_pred, phi)
+            dx_pred_dgamma = self._predict_sensitivity(u, gamma_pred, phi, G_gamma)
+            dP_pred_dgamma = (self._predict_covariance_sensitivity(phi, dphi)
+                              if self.recurrent else None)
+        eps = self._innovation(y, self.C @ x_pred)
+        x_new, P_new, Kx, Sx, Sx_inv = self._update_state(x_pred, P_pred, eps)
+        C_gamma = self.C @ dx_pred_dgamma              # Algorithm 2: C^w_k = C dx-_k/dgamma
+        R_gamma, R_gamma_inv = self._parameter_noise(Sx)
+        P_gamma_pred = (self.P_gamma if first
+                        else self._forget(self.P_gamma, C_gamma, R_gamma_inv))
+        gamma_new, P_gamma_new = self._update_parameters(gamma_pred, P_gamma_pred, C_gamma,
+                                                         R_gamma, eps)
+        dx_dgamma, dP_dgamma = self._posterior_sensitivity(Kx, Sx_inv, eps, dx_pred_dgamma,
+                                                           dP_pred_dgamma, first)
+        return {"x": x_new, "P": P_new, "gamma": gamma_new, "P_gamma": P_gamma_new,
+                "dx_dgamma": dx_dgamma, "dP_dgamma": dP_dgamma,
+                "innovation_norm": self._mahalanobis(eps, Sx_inv)}
 
     def _commit(self, values: dict) -> None:
         super()._commit(values)
         self.fault_detected, self.detection_time = self.detector.step(
-            self.k * self.Ts, self.w, np.diag(self.Pw))
+            self.k * self.Ts, self.gamma, np.diag(self.P_gamma))
 
     def _output_fields(self) -> dict:
         def ro(a):
             a = np.array(a, dtype=float)
             a.setflags(write=False)
             return a
-        return {"x_hat": ro(self.x[:6]), "gamma_hat": ro(self.w),
-                "P_diag": ro(np.diag(self.P)[:6]), "Pw_diag": ro(np.diag(self.Pw)),
+        # output names are a contract (ObserverOutput, fmi/units.py): Pw_diag = diag(P_gamma)
+        return {"x_hat": ro(self.x[:6]), "gamma_hat": ro(self.gamma),
+                "P_diag": ro(np.diag(self.P)[:6]), "Pw_diag": ro(np.diag(self.P_gamma)),
                 "fault_detected": tuple(self.fault_detected),
                 "detection_time": tuple(self.detection_time),
                 "d_hat": ro(self._d_c(self.x))}

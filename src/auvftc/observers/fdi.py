@@ -1,7 +1,8 @@
 """Fault detection and isolation on the dual EKF's effectiveness estimate (docs/observers.md).
 
 Per actuator i the test statistic is the estimated loss ``l_i = 1 - gamma_hat_i`` and its
-standard deviation ``s_i = sqrt(Pw_ii)``. The condition
+standard deviation ``s_i = sqrt(P_gamma_ii)`` (P_gamma: the covariance of gamma_hat,
+output as ``Pw_diag``). The condition
 
     c_i(k) = (l_i > threshold)  and  (l_i > k_sigma * s_i)
 
@@ -10,7 +11,8 @@ actuator i to be flagged "fault detected"; the detection time ``t_d,i`` is the t
 the sample that completes the run (the moment a real system would know). The first term
 fixes the smallest loss that counts as a fault; the second makes the test ignore an
 estimate that is not yet (or no longer) backed by data — while the filter is converging
-from ``Pw0`` and while an actuator is not excited, Pw is large and nothing is flagged.
+from ``Pw0`` and while an actuator is not excited, P_gamma is large and nothing is
+flagged.
 With ``latch`` (default) a flag stays raised until ``reset()``; otherwise it is cleared
 after the condition has been false for ``hold`` samples (and ``t_d`` then is the time of
 the latest detection). Isolation is per channel by construction: each actuator has its
@@ -38,7 +40,7 @@ NOT_DETECTED = -1.0
 @dataclass(frozen=True)
 class FDISettings:
     """threshold: smallest loss 1 - gamma_hat that is a fault [-]; k_sigma: the loss must
-    exceed k_sigma standard deviations sqrt(Pw_ii); hold_time [s] the condition must
+    exceed k_sigma standard deviations sqrt(P_gamma_ii); hold_time [s] the condition must
     hold; latch: keep a flag raised once detected; enabled: run the test at all."""
 
     threshold: float = 0.1
@@ -47,7 +49,7 @@ class FDISettings:
     latch: bool = True
     enabled: bool = True
 
-    _name: ClassVar[str] = "fdi"
+    section: ClassVar[str] = "fdi"
 
     def __post_init__(self) -> None:
         as_float(self.threshold, "fdi.threshold", lo=0.0, hi=1.0, lo_open=True)
@@ -94,14 +96,15 @@ class FaultDetector:
         self.detected = [False, False, False]
         self.detection_time = [NOT_DETECTED] * 3
 
-    def step(self, t: float, gamma_hat: np.ndarray, Pw_diag: np.ndarray
+    def step(self, t: float, gamma_hat: np.ndarray, P_gamma_diag: np.ndarray
              ) -> tuple[tuple[bool, bool, bool], tuple[float, float, float]]:
-        """Update with the estimate at time t [s]; returns (detected, detection_time)."""
+        """Update with the estimate gamma_hat (3,) and the diagonal of its covariance
+        P_gamma (3,) at time t [s]; returns (detected, detection_time)."""
         st = self.settings
         if st.enabled:
             for i in range(3):
                 loss = 1.0 - float(gamma_hat[i])
-                sd = math.sqrt(max(float(Pw_diag[i]), 0.0))
+                sd = math.sqrt(max(float(P_gamma_diag[i]), 0.0))
                 if loss > st.threshold and loss > st.k_sigma * sd:
                     self._count[i] += 1
                     self._clear[i] = 0

@@ -71,11 +71,11 @@ _bool = as_bool
 class _SettingsMixin(SettingsMixin):
     """The shared settings behaviour (auvftc.settings), plus ``from_toml``."""
 
-    _name: ClassVar[str] = "observer"
+    section: ClassVar[str] = "observer"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
 
     def _check_common(self) -> None:
-        s, w = object.__setattr__, self._name
+        s, w = object.__setattr__, self.section
         s(self, "Ts", as_float(self.Ts, f"{w}.Ts", lo=0.0, lo_open=True))
         s(self, "x0", as_array(self.x0, f"{w}.x0", (6,)))
         s(self, "P0", _cov(self.P0, 6, f"{w}.P0", definite=True))
@@ -119,7 +119,7 @@ class EKFSettings(_SettingsMixin):
     method: str = "rk4"
     wrap_heading: bool = True
 
-    _name: ClassVar[str] = "ekf"
+    section: ClassVar[str] = "ekf"
 
     def __post_init__(self) -> None:
         self._check_common()
@@ -138,11 +138,11 @@ class KFSettings(EKFSettings):
     u0: Any = U0_THESIS
     q_mode: str = "continuous"
 
-    _name: ClassVar[str] = "kf"
+    section: ClassVar[str] = "kf"
 
     def __post_init__(self) -> None:
         self._check_common()
-        s, w = object.__setattr__, self._name
+        s, w = object.__setattr__, self.section
         s(self, "u0", as_array(self.u0, f"{w}.u0", (3,)))
         s(self, "q_mode", as_choice(self.q_mode, f"{w}.q_mode", Q_MODES))
 
@@ -162,17 +162,19 @@ class DualEKFSettings(_SettingsMixin):
     (forgetting of the state covariance, P- /= lambda_x), substeps, method,
     wrap_heading.
 
-    Weight (effectiveness) filter: gamma0 (3,) initial gamma, Pw0 its covariance, Re
-    the weight filter's innovation noise covariance, weight_noise "Re" (innovation
-    covariance Cw Pw Cw^T + Re, the thesis) or "full" (+ C P- C^T, the state part);
-    lambda_w the forgetting factor; forgetting "uniform" (Pw- = Pw / lambda_w, the
-    thesis) or "directional" (forget only in the directions the current step excites,
-    see docs/observers.md); excitation_ref: the per-step information ratio at which a
-    direction counts as half excited (directional forgetting only); pw_max, pw_min:
-    eigenvalue cap and floor of Pw (the no-excitation remedy); gamma_min, gamma_max:
-    range gamma_hat is kept in; derivative "recurrent" (eq. 4.6–4.7, 4.11) or "static"
-    (dK/dw dropped); sensitivity "zoh" (dx-/dw recursion with phi = expm(Ts A) and
-    dF/dw = zoh(A, df/dgamma, Ts)[1]) or "exact" (the exact Jacobians of the RK4 step F).
+    Weight (effectiveness) filter, the thesis's "weight" w being gamma here: gamma0 (3,)
+    initial gamma, Pw0 its covariance P_gamma, Re the weight filter's innovation noise
+    covariance, weight_noise "Re" (innovation covariance C_gamma P_gamma C_gamma^T + Re,
+    the thesis) or "full" (+ C P- C^T, the state part; C the measurement matrix);
+    lambda_w the forgetting factor; forgetting "uniform" (P_gamma- = P_gamma / lambda_w,
+    the thesis) or "directional" (forget only in the directions the current step
+    excites, see docs/observers.md); excitation_ref: the per-step information ratio at
+    which a direction counts as half excited (directional forgetting only); pw_max,
+    pw_min: eigenvalue cap and floor of P_gamma (the no-excitation remedy); gamma_min,
+    gamma_max: range gamma_hat is kept in; derivative "recurrent" (eq. 4.6–4.7, 4.11) or
+    "static" (dKx/dgamma dropped); sensitivity "zoh" (dx-/dgamma recursion with
+    phi = expm(Ts A) and dF/dgamma = zoh(A, df/dgamma, Ts)[1]) or "exact" (the exact
+    Jacobians of the RK4 step F).
 
     Drift-aware variant: drift_aware (augment the state with the NED drift force
     [d_cx, d_cy], random walk), drift_q its intensity [N^2/s], drift0 (2,) initial
@@ -209,7 +211,7 @@ class DualEKFSettings(_SettingsMixin):
     drift_P0: float = 10.0
     fdi: Any = field(default_factory=FDISettings)
 
-    _name: ClassVar[str] = "dual_ekf"
+    section: ClassVar[str] = "dual_ekf"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {
         "default": {},
         "thesis": _DUAL_THESIS,
@@ -219,7 +221,7 @@ class DualEKFSettings(_SettingsMixin):
 
     def __post_init__(self) -> None:
         self._check_common()
-        s, w = object.__setattr__, self._name
+        s, w = object.__setattr__, self.section
         s(self, "lambda_x", as_float(self.lambda_x, f"{w}.lambda_x", lo=0.0, hi=1.0,
                                      lo_open=True))
         s(self, "Pw0", _cov(self.Pw0, 3, f"{w}.Pw0", definite=True))

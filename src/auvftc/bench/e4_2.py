@@ -1,0 +1,80 @@
+"""E4.2 wall time (``e4_2``, ``e4_2_wall_s``, ``e4_2_steps`` in bench.json): one run
+(case G5, no drift, AFT MPC-RNN + dual EKF, 4 FMUs) through the fmpy master,
+:func:`auvftc.experiments.experiment.run_fmu` (FMUs from
+:func:`auvftc.fmi.build.ensure_built`; the build is not part of the wall time), its time
+split into setup, controller, observer and plant + faults + master, and the FMI calls
+the master makes per step."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+from .common import E42_CASE, E42_VARIANT, median, scenario_variant
+from .fmu import plant_step_ms
+
+__all__ = ["e4_2_fmus", "bench_e4_2"]
+
+
+def e4_2_fmus() -> list[str]:
+    """Names of the four FMUs of the E4.2 run (plant, faults, observer, controller)."""
+    from ..experiments.scenario import FAULTS_FMU, PLANT_FMU, load_scenario
+    v = scenario_variant(load_scenario("e4_2"), E42_VARIANT, "MPCRNN", "DualEKF")
+    return sorted({PLANT_FMU, FAULTS_FMU, v.observer, v.controller})
+
+
+def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
+               log: Callable[[str], None]) -> dict:
+    """One E4.2 run (G5, no drift, AFT MPC-RNN + dual EKF) through the fmpy master."""
+    from ..experiments.experiment import RunSpec, run_fmu
+    from ..experiments.scenario import load_scenario
+    scn = load_scenario("e4_2")
+    if steps is not None and steps != scn.steps:
+        scn = dataclasses.replace(scn, T=steps * scn.Ts)
+    v = scenario_variant(scn, E42_VARIANT, "MPCRNN", "DualEKF")
+    spec = RunSpec(E42_CASE, scn.cases[E42_CASE], 0.0, v, scn.seed)
+    stamps: list[float] = []
+    pc = time.perf_counter
+    t0 = pc()
+    cols = run_fmu(scn, spec, fmus, progress=lambda i: stamps.append(pc()))
+    wall = pc() - t0
+    ctrl = np.asarray(cols["controller.solve_time"])
+    obs = np.asarray(cols["observer.step_time"])
+    per_step = float(np.median(np.diff(stamps))) if len(stamps) > 1 else wall
+    setup = max(0.0, stamps[0] - t0 - per_step) if stamps else 0.0
+    stepping = stamps[-1] - stamps[0] + per_step if stamps else wall
+    fallbacks = int(np.sum(np.asarray(cols.get("controller.fallback", [0])) > 0.5))
+    calls = _fmi_calls_per_step(fmus, spec)
+    plant_ms = plant_step_ms(scn, min(200, scn.steps))
+    out = {"wall_s": wall, "steps": scn.steps, "case": E42_CASE, "variant": v.name,
+           "fmus": 4, "setup_s": setup, "stepping_s": stepping,
+           "teardown_s": max(0.0, wall - setup - stepping),
+           "per_step_ms_median": per_step * 1e3,
+           "controller_ms_median": median(ctrl * 1e3),
+           "observer_ms_median": median(obs * 1e3),
+           "controller_s_total": float(ctrl.sum()), "observer_s_total": float(obs.sum()),
+           "plant_faults_master_s_total": max(0.0, stepping - float(ctrl.sum())
+                                              - float(obs.sum())),
+           "controller_fallbacks": fallbacks,
+           "fmi_calls_per_step": calls,
+           "plant_step_ms_in_process": plant_ms}
+    log(f"E4.2 through the master: {scn.steps} steps, {wall:.2f} s wall")
+    return out
+
+
+def _fmi_calls_per_step(fmus: Mapping[str, Path], spec) -> int:
+    """FMI calls the master makes per communication step: per unit one setReal (if it
+    has inputs), one doStep, one getReal, one getInteger/getBoolean per such output."""
+    from fmpy import read_model_description
+    from ..experiments.scenario import FAULTS_FMU, PLANT_FMU
+    n = 0
+    for name in (PLANT_FMU, FAULTS_FMU, spec.variant.observer, spec.variant.controller):
+        md = read_model_description(str(fmus[name]))
+        ins = [v for v in md.modelVariables if v.causality == "input"]
+        outs = [v for v in md.modelVariables if v.causality == "output"]
+        n += (1 if ins else 0) + 2 + sum(v.type in ("Integer", "Boolean") for v in outs)
+    return n

@@ -1,0 +1,165 @@
+"""The orchestration: :func:`measure` runs every benchmark family in a fixed order and
+assembles the bench.json document; :func:`run_bench` writes it with the table and the
+figures into a results folder."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+from ..errors import ConfigError
+from .common import BenchConfig, limit_blas_threads, machine_info
+from .controllers import bench_controllers, bench_controllers_e4
+from .e4_2 import bench_e4_2, e4_2_fmus
+from .figures import write_figures
+from .fmu import bench_fmu_calls
+from .observers import bench_observers
+from .qp import Stream, bench_qp, bench_qp_stress
+from .tables import format_tables, targets, thesis_block
+
+__all__ = ["measure", "run_bench"]
+
+#: the "settings" entries that describe the setting (the rest is BenchConfig.to_dict())
+SETTING_NOTES = {
+    "grid_setting": "E3.2: E3.1 setpoint [2.4, 2, pi/4], Q = 1e4 I6, R = I3, healthy, "
+                    "true-state feedback, plant RK4 (4 substeps), no noise",
+    "e4_setting": "E4.2: cosine reference, Q = 5e4 I6, N = 20, Nu = 5, LOE G5 from "
+                  "k = 50 in plant and gamma_hat, true-state feedback",
+    "timing": "solve_time / step_time measured inside each component; gc disabled in "
+              "timed loops; medians",
+}
+
+
+def _stderr(msg: str) -> None:
+    sys.stderr.write(f"[bench] {msg}\n")
+    sys.stderr.flush()
+
+
+def measure(cfg: BenchConfig | None = None, *, fmus: Mapping[str, Path] | None = None,
+            log: Callable[[str], None] | None = None) -> tuple[dict, dict]:
+    """Run every measurement; returns (the bench.json document, the QP replays for the
+    figures). ``fmus``: name -> FMU path (default: :func:`auvftc.fmi.build.ensure_built`)."""
+    cfg = cfg or BenchConfig.preset()
+    log = log or _stderr
+    before = limit_blas_threads(None)
+    try:
+        return _measure(cfg, fmus, log)
+    finally:
+        limit_blas_threads(before)      # leave the process as it was (e.g. under pytest)
+
+
+def _available_fmus(fmus: Mapping[str, Path] | None) -> tuple[Mapping[str, Path], float]:
+    """The E4.2 FMUs (built if none are given) and the build time [s] (0 if given)."""
+    build_s = 0.0
+    if fmus is None:
+        from ..fmi.build import ensure_built
+        t0 = time.perf_counter()
+        fmus = ensure_built(e4_2_fmus())
+        build_s = time.perf_counter() - t0
+    missing = [n for n in e4_2_fmus() if n not in fmus or not Path(fmus[n]).is_file()]
+    if missing:
+        raise ConfigError(f"bench: FMU(s) {', '.join(missing)} not available "
+                          "(run 'auvftc build')")
+    return fmus, build_s
+
+
+def _convergence(cfg: BenchConfig, stream: Stream, reps: dict,
+                 log: Callable[[str], None]) -> dict | None:
+    """The thesis's Figure 3.2: the network converging on the first E4.2 QP (input
+    limits active), integrated as the literal constant-step network from z(0) = 0.
+    Stores (QP, trajectory) as ``reps["convergence"]`` for the figure."""
+    if not (cfg.figures and stream.qps):
+        return None
+    from ..experiments.report import network_trajectory
+    tr = network_trajectory(stream.qps[0])
+    reps["convergence"] = (stream.qps[0], tr)
+    log(f"network convergence (Figure 3.2): {tr['iterations']} Euler steps, "
+        f"{tr['converged_t'] * 1e3:.3g} ms neural time")
+    return {"qp": "first QP of the E4.2 stream", "euler_iterations": tr["iterations"],
+            "neural_time_s": tr["converged_t"], "sample_time_s": 0.2,
+            "max_abs_diff_osqp": float(np.max(np.abs(tr["x_rnn"] - tr["x_osqp"])))}
+
+
+def _finish_machine(mach: dict, t_start: float, cpu_start: float) -> None:
+    """Add the end load and the CPU-seconds per wall second to the machine block."""
+    load_end = [round(v, 2) for v in os.getloadavg()]
+    mach["loadavg_end"] = load_end
+    # the end value counts the benchmark's own busy process (about 1)
+    mach["shared_with_other_jobs"] = bool(mach["loadavg"][0] > 0.5
+                                          or load_end[0] - 1.0 > 0.5)
+    mach["cpu_time_over_wall"] = (time.process_time() - cpu_start) / max(
+        1e-9, time.perf_counter() - t_start)
+
+
+def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
+             log: Callable[[str], None]) -> tuple[dict, dict]:
+    t_start = time.perf_counter()
+    cpu_start = time.process_time()
+    threads = limit_blas_threads(1)
+    mach = machine_info()
+    mach["blas_threads"] = threads
+    log(f"machine: {mach['cpu_model']}, {mach['cores']} cores, load {mach['loadavg']}, "
+        f"BLAS threads {threads or mach['blas_threads_env']}")
+    fmus, build_s = _available_fmus(fmus)
+    qp_doc, streams, reps = bench_qp(cfg, log)
+    stress, reps["e4_2_du_limits"] = bench_qp_stress(cfg, log)
+    conv = _convergence(cfg, streams["e4_2"], reps, log)
+    controller = bench_controllers(cfg, log)
+    controller_e4, profile = bench_controllers_e4(cfg, log)
+    observers = bench_observers(streams["e4_2"], log)
+    fmu = bench_fmu_calls(Path(fmus["ActuatorFaults"]), cfg.fmu_rounds)
+    log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
+    e42 = bench_e4_2(fmus, cfg.e4_2_steps, log)
+    _finish_machine(mach, t_start, cpu_start)
+    doc = {
+        "machine": mach,
+        "settings": {**cfg.to_dict(), **SETTING_NOTES},
+        "qp": qp_doc,
+        "qp_stress": stress,
+        "rnn_convergence": conv,
+        "controller": controller,
+        "controller_e4_2": controller_e4,
+        "profile": profile,
+        "observer": observers,
+        "fmu_overhead_us_per_call": fmu["per_call_us"],
+        "fmu_overhead": fmu,
+        "e4_2_wall_s": e42["wall_s"],
+        "e4_2_steps": e42["steps"],
+        "e4_2": e42,
+        "fmu_build_s": build_s,
+        "thesis": thesis_block(),
+    }
+    doc["targets"] = targets(doc)
+    doc["total_s"] = time.perf_counter() - t_start
+    return doc, reps
+
+
+def run_bench(out: Path, *, quick: bool = False, force: bool = False,
+              config: BenchConfig | None = None, fmus: Mapping[str, Path] | None = None,
+              log: Callable[[str], None] | None = None) -> dict:
+    """Measure and write ``out`` (bench.json, growth.png, qp_times.png, table.txt);
+    never overwrites a non-empty ``out`` unless ``force``. Returns the document."""
+    from ..experiments.results import check_output_dir, prepare_output_dir
+    cfg = config or BenchConfig.preset(quick)
+    out = Path(out)
+    check_output_dir(out, force)
+    with prepare_output_dir(out, force) as tmp:
+        doc, reps = measure(cfg, fmus=fmus, log=log)
+        text = json.dumps(doc, indent=2, allow_nan=False)
+        (tmp / "bench.json").write_text(text + "\n")
+        (tmp / "table.txt").write_text(format_tables(doc) + "\n")
+        convergence = reps.pop("convergence", None)
+        if cfg.figures:
+            write_figures(doc, reps, tmp)
+            if convergence is not None:
+                from ..experiments.report import network_convergence_figure
+                network_convergence_figure(convergence[0], tmp / "rnn_convergence.png",
+                                           Ts=0.2, title="E4.2, first sample: projection "
+                                           "network (Figure 3.2)")
+    return doc

@@ -1,0 +1,231 @@
+"""The targets, the thesis's figures and the printed report (``targets``, ``thesis`` in
+bench.json and ``table.txt``: the thesis's Tables 3.5, 3.7 and 4.11 beside ours, the QP
+solvers, the observers, the FMU overhead, the E4.2 run, the targets). No timing is ever
+asserted in the tests; the targets are reported."""
+
+from __future__ import annotations
+
+__all__ = ["TARGETS", "targets", "thesis_block", "format_tables"]
+
+#: the issue's targets (reported, never asserted)
+TARGETS = {
+    "mpc_rnn_step_ms_N20_Nu5": 1.0,
+    "ratio_rnn_osqp": 1.0,
+    "e4_2_wall_s": 5.0,
+    "growth_N8_Nu1_to_N11_Nu5": 1.6,
+}
+
+
+def _row(rows: list[dict], controller: str, backend: str | None, N: int, Nu: int):
+    """The controller row at (N, Nu) (any backend if ``backend`` is None), or None."""
+    for r in rows:
+        if r["controller"] == controller and r["N"] == N and r["Nu"] == Nu and \
+                (backend is None or r["backend"] == backend):
+            return r
+    return None
+
+
+def _target(name: str, value: float | None, limit: float, unit: str, note: str = "",
+            evaluable: bool = True) -> dict:
+    met = None if value is None or not evaluable else bool(value <= limit)
+    return {"name": name, "target": f"<= {limit:g} {unit}".strip(), "value": value,
+            "met": met, "note": note}
+
+
+def targets(doc: dict) -> list[dict]:
+    """The TARGETS judged on the document (``met`` None: no value, or not evaluable)."""
+    rows, e4 = doc["controller"], doc.get("controller_e4_2", [])
+    g = _row(rows, "mpc-rnn", "rnn", 20, 5)
+    e = _row(e4, "mpc-rnn", "rnn", 20, 5)
+    a, b = _row(rows, "mpc-rnn", "rnn", 8, 1), _row(rows, "mpc-rnn", "rnn", 11, 5)
+    steps = doc.get("e4_2_steps")
+    out = [
+        _target("MPC-RNN step median, N=20 Nu=5 (grid, E3.2 setting)",
+                g["median_ms"] if g else None, TARGETS["mpc_rnn_step_ms_N20_Nu5"], "ms"),
+        _target("MPC-RNN step median, N=20 Nu=5 (E4.2 setting)",
+                e["median_ms"] if e else None, TARGETS["mpc_rnn_step_ms_N20_Nu5"], "ms"),
+        _target("RNN/OSQP per-solve time ratio (medians)", doc["qp"]["ratio_rnn_osqp"],
+                TARGETS["ratio_rnn_osqp"], ""),
+        _target("E4.2 run wall time (1000 steps, 4 FMUs)", doc.get("e4_2_wall_s"),
+                TARGETS["e4_2_wall_s"], "s",
+                "" if steps == 1000 else f"not evaluated: the run had {steps} steps",
+                evaluable=steps == 1000),
+        _target("MPC-RNN growth (N=8,Nu=1) -> (N=11,Nu=5)",
+                b["median_ms"] / a["median_ms"] if a and b else None,
+                TARGETS["growth_N8_Nu1_to_N11_Nu5"], "x"),
+    ]
+    return out
+
+
+def thesis_block() -> dict:
+    """The thesis's timing tables [ms] and its machine, for bench.json."""
+    from ..experiments.thesis import TABLE_3_5_MS, TABLE_3_7_MS, TABLE_3_7_N, TABLE_4_11_MS
+    return {"table_3_5_ms": dict(TABLE_3_5_MS),
+            "table_3_7_N": list(TABLE_3_7_N),
+            "table_3_7_ms": {f"{c} Nu={nu}": list(v) for (c, nu), v in TABLE_3_7_MS.items()},
+            "table_4_11_ms": {k: list(v) for k, v in TABLE_4_11_MS.items()},
+            "machine": "2.67 GHz quad-core, MATLAB (thesis; its MPC-RNN used quadprog)"}
+
+
+# ----------------------------------------------------------------------------------
+# The printed report, one function per table
+# ----------------------------------------------------------------------------------
+
+def _fmt_ms(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.3g}" if v < 100 else f"{v:.0f}"
+
+
+def _table(rows: list[list[str]]) -> str:
+    """Left-aligned columns, a dashed rule under the header row."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _cell(rows: list[dict], ctrl: str, backend: str | None, N: int, Nu: int) -> str:
+    r = _row(rows, ctrl, backend, N, Nu)
+    return _fmt_ms(r["median_ms"]) if r else "-"
+
+
+def _machine_line(doc: dict) -> str:
+    m = doc["machine"]
+    return (f"machine: {m['cpu_model']}, {m['cores']} cores, python {m['python']}, numpy "
+            f"{m['numpy']}, BLAS threads {m['blas_threads'] or m['blas_threads_env']}, "
+            f"load average {m['loadavg']} at start, {m.get('loadavg_end')} at end"
+            + ("; shared with other jobs" if m.get("shared_with_other_jobs") else "")
+            + (" (quick)" if doc["settings"]["quick"] else ""))
+
+
+def _table_3_5(doc: dict) -> list[str]:
+    from ..experiments.thesis import TABLE_3_5_MS
+    rows = doc["controller"]
+    t = [["controller", "ours", "thesis"],
+         ["LMPC", _cell(rows, "lmpc", None, 9, 1), f"[{TABLE_3_5_MS['LMPC']:g}]"],
+         ["NMPC", _cell(rows, "nmpc", None, 9, 1), f"[{TABLE_3_5_MS['NMPC']:g}]"],
+         ["MPC-RNN (rnn)", _cell(rows, "mpc-rnn", "rnn", 9, 1),
+          f"[{TABLE_3_5_MS['MPC-RNN']:g}]"],
+         ["MPC-RNN (osqp)", _cell(rows, "mpc-rnn", "osqp", 9, 1), "-"]]
+    return ["\nTable 3.5 (E3.1, N = 9, Nu = 1): controller time per step [ms], "
+            "median; thesis in brackets", _table(t)]
+
+
+def _table_3_7(doc: dict) -> list[str]:
+    from ..experiments.thesis import TABLE_3_7_MS, TABLE_3_7_N
+    rows = doc["controller"]
+    t = [["Nu", "controller"] + [f"N = {N}" for N in TABLE_3_7_N]]
+    for Nu in (1, 3, 5):
+        for label, ctrl, backend in (("MPC-RNN", "mpc-rnn", "rnn"), ("NMPC", "nmpc", None)):
+            th = TABLE_3_7_MS[(label, Nu)]
+            t.append([str(Nu), label] + [f"{_cell(rows, ctrl, backend, N, Nu)} [{v:g}]"
+                                         for N, v in zip(TABLE_3_7_N, th)])
+    return ["\nTable 3.7 (E3.2): median controller time per step [ms], thesis in "
+            "brackets", _table(t)]
+
+
+def _grid_table(doc: dict) -> list[str]:
+    rows = doc["controller"]
+    Ns = sorted({r["N"] for r in rows})
+    Nus = sorted({r["Nu"] for r in rows})
+    t = [["controller", "Nu"] + [f"N = {N}" for N in Ns]]
+    for case in dict.fromkeys((r["controller"], r["backend"]) for r in rows):
+        for Nu in Nus:
+            cells = []
+            for N in Ns:
+                r = _row(rows, case[0], case[1], N, Nu)
+                cells.append(f"{_fmt_ms(r['median_ms'])} [{_fmt_ms(r['p95_ms'])}]" if r
+                             else "-")
+            if any(c != "-" for c in cells):
+                t.append([f"{case[0]} ({case[1]})", str(Nu)] + cells)
+    return ["\nWhole grid (E3.2 setting): median [p95] controller time per step [ms]",
+            _table(t)]
+
+
+def _table_4_11(doc: dict) -> list[str]:
+    from ..experiments.thesis import TABLE_4_11_MS
+    rows, e4 = doc["controller"], doc.get("controller_e4_2", [])
+    ft, aft = TABLE_4_11_MS["FT-NMPC"], TABLE_4_11_MS["AFT MPC-RNN"]
+    e = doc.get("e4_2") or {}
+    t = [["controller", "ours (E4.2 setting)", "ours (grid)", "ours (FMU, E4.2 run)",
+          "thesis"],
+         ["FT-NMPC", _cell(e4, "nmpc", None, 20, 5), _cell(rows, "nmpc", None, 20, 5), "-",
+          f"[{ft[0]:g}-{ft[1]:g}]"],
+         ["AFT MPC-RNN (rnn)", _cell(e4, "mpc-rnn", "rnn", 20, 5),
+          _cell(rows, "mpc-rnn", "rnn", 20, 5), _fmt_ms(e.get("controller_ms_median")),
+          f"[{aft[0]:g}-{aft[1]:g}]"],
+         ["AFT MPC-RNN (osqp)", _cell(e4, "mpc-rnn", "osqp", 20, 5),
+          _cell(rows, "mpc-rnn", "osqp", 20, 5), "-", "-"],
+         ["LMPC", _cell(e4, "lmpc", None, 20, 5), _cell(rows, "lmpc", None, 20, 5), "-",
+          "-"]]
+    return ["\nTable 4.11 (E4.2, N = 20, Nu = 5): controller time per step [ms], "
+            "median; thesis range in brackets", _table(t)]
+
+
+def _qp_table(doc: dict) -> list[str]:
+    q = doc["qp"]
+    t = [["stream", "QPs", "constrained", "rnn ms", "osqp ms", "rnn/osqp", "rnn it",
+          "osqp it", "constrained: rnn ms", "osqp ms"]]
+    qs = doc.get("qp_stress")
+    extra = [("stress: du limits", qs)] if qs else []
+    for name, s in list(q["streams"].items()) + [("all", q)] + extra:
+        c = s["constrained"]
+        t.append([name, str(s.get("qps", s.get("n_qps"))), str(s["n_constrained"]),
+                  _fmt_ms(s["rnn_ms_median"]), _fmt_ms(s["osqp_ms_median"]),
+                  f"{s['ratio_rnn_osqp']:.2f}", f"{s['rnn_iterations_median']:g}",
+                  f"{s['osqp_iterations_median']:g}", _fmt_ms(c["rnn_ms_median"]),
+                  _fmt_ms(c["osqp_ms_median"])])
+    out = ["\nQP solvers on the recorded MPC QPs (per solve, median [ms]; "
+           "iterations median)", _table(t)]
+    if qs:
+        out.append(f"(stress stream, not in 'all': {qs['setting']}; p95 rnn "
+                   f"{_fmt_ms(qs['rnn_ms_p95'])} ms, osqp {_fmt_ms(qs['osqp_ms_p95'])} ms; "
+                   f"max rnn iterations {qs['rnn_iterations_max']:g})")
+    return out
+
+
+def _observer_table(doc: dict) -> list[str]:
+    return ["\nObservers (E4.2 stream replayed): step time, median [ms]",
+            _table([["observer", "median ms", "p95 ms"]] +
+                   [[r["observer"], _fmt_ms(r["median_ms"]), _fmt_ms(r["p95_ms"])]
+                    for r in doc["observer"]])]
+
+
+def _fmu_and_e4_2_lines(doc: dict) -> list[str]:
+    """The FMU call overhead and the E4.2 run's time split (plant and FMI calls
+    estimated from the in-process plant step and the per-call overhead)."""
+    f = doc["fmu_overhead"]
+    e = doc.get("e4_2") or {}
+    plant_s = e["plant_step_ms_in_process"] * e["steps"] / 1e3
+    fmi_s = e["fmi_calls_per_step"] * doc["fmu_overhead_us_per_call"] * e["steps"] / 1e6
+    return [f"\nFMU call overhead (ActuatorFaults via fmpy): "
+            f"{doc['fmu_overhead_us_per_call']:.1f} us per call (setReal "
+            f"{f['set_real_us']:.1f}, doStep {f['do_step_us']:.1f}, getReal "
+            f"{f['get_real_us']:.1f} us)",
+            f"E4.2 through the master ({doc['e4_2_steps']} steps, 4 FMUs): "
+            f"{doc['e4_2_wall_s']:.2f} s wall (setup {e['setup_s']:.2f} s; controller "
+            f"{e['controller_s_total']:.2f} s, observer {e['observer_s_total']:.2f} s, "
+            f"plant + faults + master {e['plant_faults_master_s_total']:.2f} s, of "
+            f"which plant ~{plant_s:.2f} s and {e['fmi_calls_per_step']} FMI calls per "
+            f"step ~{fmi_s:.2f} s)"]
+
+
+def _targets_table(doc: dict) -> list[str]:
+    t = [["target", "limit", "ours", "met"]]
+    for tg in doc["targets"]:
+        v = tg["value"]
+        t.append([tg["name"], tg["target"], "-" if v is None else f"{v:.3g}",
+                  {True: "yes", False: "NO", None: "n/a"}[tg["met"]]
+                  + (f" ({tg['note']})" if tg["note"] else "")])
+    return ["\nTargets (reported, not asserted)", _table(t)]
+
+
+def format_tables(doc: dict) -> str:
+    """The printed report: the thesis's Tables 3.5, 3.7, 4.11 beside ours, QP, observers,
+    FMU overhead, E4.2 wall, targets."""
+    out = [_machine_line(doc)]
+    for section in (_table_3_5, _table_3_7, _grid_table, _table_4_11, _qp_table,
+                    _observer_table, _fmu_and_e4_2_lines, _targets_table):
+        out += section(doc)
+    return "\n".join(out)
