@@ -4,13 +4,25 @@ import numpy as np
 
 from auvftc.model.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from auvftc.errors import ConfigError
-from auvftc.fmi.slave import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
+from auvftc.fmi.slave import (INPUT, INPUT_LABELS, NED_LABELS, OUTPUT, PARAM, STATE_LABELS,
+                              AuvftcSlave, check_choice, quote_variables, rename_keys)
 from auvftc.model.plant import INTEGRATORS, Plant, PlantConfig
 from auvftc.model.vehicle import DEFAULT_MODEL, VehicleParams, load_vehicle
 
 _M_ENTRIES = ((0, 0), (1, 1), (1, 2), (2, 2))
 _M_UNITS = ("kg", "kg", "kg.m", "kg.m2")
 _D_UNITS = ("kg/s", "kg/s", "kg.m/s", "kg/s", "kg/s", "kg.m/s", "kg.m/s", "kg.m/s", "kg.m2/s")
+_DOF = ("surge", "sway", "yaw")
+#: PlantConfig field -> the FMU variables that hold it (for parameter messages)
+_CONFIG_VARIABLES = {"x0": [f"x0.{n}" for n in STATE_NAMES],
+                     "meas_std": [f"meas_std.{n}" for n in STATE_NAMES],
+                     "drift0": ["drift0.x", "drift0.y"], "current": ["current.x", "current.y"],
+                     "process_std": [f"process_std.{n}" for n in INPUT_NAMES]}
+#: VehicleParams field -> the inline FMU variables that hold it
+_VEHICLE_VARIABLES = {
+    "M": quote_variables([f"vehicle.M[{i + 1},{j + 1}]" for i, j in _M_ENTRIES]),
+    "D_lin": quote_variables([f"vehicle.D[{i},{j}]" for i in (1, 3) for j in (1, 3)]),
+    "D_quad": quote_variables([f"vehicle.D_quad[{i}]" for i in (1, 3)])}
 
 
 class AUVPlant(AuvftcSlave):
@@ -51,45 +63,56 @@ class AUVPlant(AuvftcSlave):
                      "use the inline vehicle.* values instead of the model file",
                      lambda v: setattr(self, "inline_model", bool(v)))
         self.reals([f"vehicle.M[{i + 1},{j + 1}]" for i, j in _M_ENTRIES], self.M, PARAM,
-                   _M_UNITS, "inertia matrix entry M{name} incl. added mass (inline model)")
+                   _M_UNITS, [f"inertia matrix entry M[{i + 1},{j + 1}] ({_DOF[i]}-{_DOF[j]}) "
+                              "incl. added mass (inline model)" for i, j in _M_ENTRIES])
         self.reals([f"vehicle.D[{i},{j}]" for i in range(1, 4) for j in range(1, 4)], self.D,
-                   PARAM, _D_UNITS, "linear damping matrix entry D_lin{name} (inline model)")
+                   PARAM, _D_UNITS, [f"linear damping matrix entry D_lin[{i + 1},{j + 1}] "
+                                     f"({_DOF[i]}-{_DOF[j]}) (inline model)"
+                                     for i in range(3) for j in range(3)])
         self.reals([f"vehicle.D_quad[{i}]" for i in range(1, 4)], self.D_quad, PARAM,
                    ("kg/m", "kg/m", "kg.m2"),
-                   "quadratic damping magnitude {name} for |nu_i| nu_i (inline model)")
+                   [f"quadratic damping magnitude of the |{n}| {n} term ({dof}) (inline model)"
+                    for n, dof in zip(STATE_NAMES[3:], _DOF)])
         self.reals([f"x0.{n}" for n in STATE_NAMES], self.x0, PARAM, STATE_UNITS,
-                   "initial state {name}")
+                   [f"initial {c}" for c in STATE_LABELS])
         self.boolean("meas_noise", lambda: self.meas_noise, PARAM,
                      "add measurement noise n ~ N(0, diag(meas_std)^2) to y",
                      lambda v: setattr(self, "meas_noise", bool(v)))
         self.reals([f"meas_std.{n}" for n in STATE_NAMES], self.meas_std, PARAM, STATE_UNITS,
-                   "measurement noise standard deviation of {name}")
+                   [f"measurement noise standard deviation of the {c}" for c in STATE_LABELS])
         self.integer("seed", lambda: self.seed, PARAM,
                      "seed of every random stream (noise, drift, process force)",
                      lambda v: setattr(self, "seed", int(v)))
         self.reals(["drift_sigma", "drift_bound", "max_step", "rtol", "atol"], self.noise,
                    PARAM, ("N/s0.5", "N", "s", "1", "1"),
-                   "{name}: random-walk drift intensity [N/sqrt(s)], drift magnitude bound, "
-                   "RK4 step, solve_ivp relative/absolute tolerance")
+                   ["intensity of the random-walk drift force [N/sqrt(s)] (0: constant drift)",
+                    "bound on the magnitude of the random-walk drift force",
+                    "largest step of the fixed-step RK4 integrator (integrator = rk4)",
+                    "relative tolerance of solve_ivp (integrator = solve_ivp)",
+                    "absolute tolerance of solve_ivp (integrator = solve_ivp)"])
         self.reals(["drift0.x", "drift0.y"], self.drift0, PARAM, "N",
-                   "initial NED drift force component {name}")
+                   [f"initial {c} component of the NED drift force" for c in NED_LABELS])
         self.reals(["current.x", "current.y"], self.current, PARAM, "m/s",
-                   "constant NED current velocity component {name}")
+                   [f"{c} component of the constant NED current velocity" for c in NED_LABELS])
         self.reals([f"process_std.{n}" for n in INPUT_NAMES], self.process_std, PARAM,
-                   INPUT_UNITS, "std of the body-frame process force {name}, held per step")
+                   INPUT_UNITS, [f"standard deviation of the process {c} disturbance (body "
+                                 "frame, held per step)" for c in INPUT_LABELS])
         self.string("integrator", lambda: self.integrator,
                     "plant integrator: rk4 (fixed step max_step) or solve_ivp (DOP853)",
                     lambda v: setattr(self, "integrator", v))
         self.reals([f"tau.{n}" for n in INPUT_NAMES], self.tau, INPUT, INPUT_UNITS,
-                   "applied generalised force {name} (after actuator faults)")
+                   [f"applied {c} (after actuator faults)" for c in INPUT_LABELS])
         self.reals([f"eta.{n}" for n in STATE_NAMES[:3]], self.x[:3], OUTPUT, STATE_UNITS[:3],
-                   "true NED pose {name}")
+                   [f"true {c} (NED pose)" for c in STATE_LABELS[:3]])
         self.reals([f"nu.{n}" for n in STATE_NAMES[3:]], self.x[3:], OUTPUT, STATE_UNITS[3:],
-                   "true body velocity {name}")
+                   [f"true {c} (body frame)" for c in STATE_LABELS[3:]])
         self.reals([f"y.{n}" for n in STATE_NAMES], self.y, OUTPUT, STATE_UNITS,
-                   "measured state {name} (true state plus noise)")
+                   [f"measured {c} (true value plus noise)" for c in STATE_LABELS])
         self.reals(["d_c.x", "d_c.y"], self.d_c, OUTPUT, "N",
-                   "NED current drift force component {name} acting over the next step")
+                   [f"{c} component of the current drift force acting over the next step"
+                    for c in NED_LABELS])
+        self.register_max_substeps("integrator steps (RK4 steps of at most max_step, or "
+                                   "solve_ivp's DOP853 steps)")
 
     def _vehicle(self) -> VehicleParams:
         try:
@@ -108,18 +131,34 @@ class AUVPlant(AuvftcSlave):
             return base.replace(name="inline", M=M, D_lin=self.D.reshape(3, 3),
                                 D_quad=self.D_quad.copy())
         except ConfigError as exc:
-            raise ConfigError(f"inline vehicle parameters 'vehicle.M[i,j]', 'vehicle.D[i,j]', "
-                              f"'vehicle.D_quad[i]': {exc}") from exc
+            message = str(exc).removeprefix("vehicle 'inline': ")
+            raise ConfigError("inline vehicle (inline_model = true): "
+                              + rename_keys(message, _VEHICLE_VARIABLES.get)) from exc
+
+    def _config_variables(self, key: str) -> str | None:
+        """The FMU variables behind a PlantConfig key of a message: the entries that are
+        not finite (or negative, for a standard deviation), else all of them."""
+        names = _CONFIG_VARIABLES.get(key)
+        if names is None:
+            return None
+        values = getattr(self, key)
+        bad = ~np.isfinite(values) | ((values < 0) if key.endswith("_std") else False)
+        if bad.any():
+            return ", ".join(f"'{n}'" for n, b in zip(names, bad) if b)
+        return quote_variables(names)
 
     def configure(self):
         check_choice(self.integrator, "integrator", INTEGRATORS)
         drift_sigma, drift_bound, max_step, rtol, atol = self.noise
-        cfg = PlantConfig(x0=self.x0.copy(), meas_std=self.meas_std.copy(),
-                          meas_noise=self.meas_noise, drift_sigma=drift_sigma,
-                          drift_bound=drift_bound, drift0=self.drift0.copy(),
-                          current=self.current.copy(), process_std=self.process_std.copy(),
-                          seed=self.seed, integrator=self.integrator, max_step=max_step,
-                          rtol=rtol, atol=atol)
+        try:
+            cfg = PlantConfig(x0=self.x0.copy(), meas_std=self.meas_std.copy(),
+                              meas_noise=self.meas_noise, drift_sigma=drift_sigma,
+                              drift_bound=drift_bound, drift0=self.drift0.copy(),
+                              current=self.current.copy(), process_std=self.process_std.copy(),
+                              seed=self.seed, integrator=self.integrator, max_step=max_step,
+                              rtol=rtol, atol=atol, max_substeps=self.max_substeps)
+        except ConfigError as exc:
+            raise ConfigError(rename_keys(str(exc), self._config_variables)) from exc
         self.plant = Plant(self._vehicle(), cfg)
         self._publish()
 

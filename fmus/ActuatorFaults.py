@@ -5,7 +5,9 @@ import numpy as np
 from auvftc.model.dynamics import INPUT_NAMES, INPUT_UNITS
 from auvftc.model.faults import (FAULT_TYPES, HARDOVER_SIDES, ActuatorFault, apply_faults,
                                  check_fault_limits, effectiveness)
-from auvftc.fmi.slave import INPUT, OUTPUT, PARAM, AuvftcSlave, check_choice
+from auvftc.errors import ConfigError
+from auvftc.fmi.slave import (INPUT, INPUT_LABELS, OUTPUT, PARAM, AuvftcSlave, check_choice,
+                              rename_keys)
 from auvftc.model.vehicle import DEFAULT_MODEL, load_vehicle
 
 
@@ -33,7 +35,7 @@ class ActuatorFaults(AuvftcSlave):
         names = [f"fault[{i}]" for i in range(1, 4)]
         for i, name in enumerate(names):
             self.string(f"{name}.type", self._get(self.types, i),
-                        f"fault type of actuator {i + 1} ({INPUT_NAMES[i]}): "
+                        f"fault type of actuator {i + 1} ({INPUT_LABELS[i]}): "
                         + ", ".join(FAULT_TYPES), self._set(self.types, i))
             self.string(f"{name}.hardover", self._get(self.sides, i),
                         f"hard-over side of actuator {i + 1}: max or min",
@@ -41,19 +43,20 @@ class ActuatorFaults(AuvftcSlave):
         self.reals([f"{n}.gamma" for n in names], self.gamma, PARAM, "1",
                    "loss-of-effectiveness factor of actuator {i} (0 < gamma <= 1)")
         self.reals([f"{n}.lock_value" for n in names], self.lock_value, PARAM, INPUT_UNITS,
-                   "lock-in-place value of actuator {i}")
+                   [f"lock-in-place value of actuator {{i}} ({c}), within tau_min/tau_max"
+                    for c in INPUT_LABELS])
         self.reals([f"{n}.onset" for n in names], self.onset, PARAM, "s",
                    "fault onset time of actuator {i}")
         self.reals([f"{n}.ramp" for n in names], self.ramp, PARAM, "s",
                    "duration over which the fault of actuator {i} develops (0: abrupt)")
         self.reals([f"tau_min.{n}" for n in INPUT_NAMES], self.tau_min, PARAM, INPUT_UNITS,
-                   "lower actuator limit {name} (hard-over min)")
+                   [f"lower limit of the {c} actuator (hard-over min)" for c in INPUT_LABELS])
         self.reals([f"tau_max.{n}" for n in INPUT_NAMES], self.tau_max, PARAM, INPUT_UNITS,
-                   "upper actuator limit {name} (hard-over max)")
+                   [f"upper limit of the {c} actuator (hard-over max)" for c in INPUT_LABELS])
         self.reals([f"tau_cmd.{n}" for n in INPUT_NAMES], self.tau_cmd, INPUT, INPUT_UNITS,
-                   "commanded generalised force {name}")
+                   [f"commanded {c} (controller output)" for c in INPUT_LABELS])
         self.reals([f"tau.{n}" for n in INPUT_NAMES], self.tau, OUTPUT, INPUT_UNITS,
-                   "applied generalised force {name} over the step")
+                   [f"applied {c} over the step (after the fault)" for c in INPUT_LABELS])
         self.reals([f"gamma_true[{i}]" for i in range(1, 4)], self.gamma_true, OUTPUT, "1",
                    "true effectiveness of actuator {i} (1 healthy, gamma for LOE, 0 for "
                    "float/lock/hard-over)")
@@ -79,15 +82,28 @@ class ActuatorFaults(AuvftcSlave):
                                             lock_value=float(self.lock_value[i]),
                                             hardover=self.sides[i], onset=float(self.onset[i]),
                                             ramp=float(self.ramp[i])))
-            except ValueError as exc:
-                raise type(exc)(f"{where}: {exc}") from exc
-        if not (np.isfinite(self.tau_min).all() and np.isfinite(self.tau_max).all()
-                and (self.tau_min < self.tau_max).all()):
-            raise ValueError("'tau_min' < 'tau_max' (finite) required for every actuator")
-        check_fault_limits(faults, self.tau_min, self.tau_max)
+            except ValueError as exc:      # the key of ActuatorFault -> the FMU variable
+                raise type(exc)(rename_keys(str(exc), lambda k, w=where: f"'{w}.{k}'")) \
+                    from exc
+        for i, n in enumerate(INPUT_NAMES):
+            lo, hi = self.tau_min[i], self.tau_max[i]
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise ConfigError(f"'tau_min.{n}' < 'tau_max.{n}' (finite) required, got "
+                                  f"{lo} and {hi}")
+        for i, n in enumerate(INPUT_NAMES):   # one actuator at a time: name its variables
+            try:
+                check_fault_limits(faults[i:i + 1], self.tau_min[i:i + 1],
+                                   self.tau_max[i:i + 1])
+            except ConfigError as exc:
+                raise ConfigError(f"'fault[{i + 1}].lock_value' = {faults[i].lock_value} is "
+                                  f"outside ['tau_min.{n}', 'tau_max.{n}'] = "
+                                  f"[{self.tau_min[i]}, {self.tau_max[i]}]") from exc
         self.faults = tuple(faults)
         self.tau[:] = apply_faults(self.tau_cmd, 0.0, self.faults, self.tau_min, self.tau_max)
 
     def step(self, t, h):
+        # A static map, evaluated at the step's start t for any h (SPEC §10): the plant
+        # holds tau over its step, so a fault that sets in inside a step acts from the
+        # next communication point on; one evaluation per doStep, so no work bound needed.
         self.tau[:] = apply_faults(self.tau_cmd, t, self.faults, self.tau_min, self.tau_max)
         self.gamma_true[:] = effectiveness(t, self.faults)

@@ -1,15 +1,18 @@
 """auvftc build / validate / catalogue / run through the command line."""
 
 import csv
+import html
+import re
 import subprocess
 import sys
 import textwrap
+import zipfile
 from pathlib import Path
 
 import pytest
 
 from auvftc.fmi import catalogue
-from auvftc.fmi.build import validate_all
+from auvftc.fmi.build import fmu_scripts, validate_all
 from auvftc.paths import CATALOGUE_DOC, ROOT
 from auvftc.cli import main
 
@@ -37,13 +40,14 @@ def test_docs_catalogue_matches_built_model_descriptions(fmu_dir):
 
 
 def test_fmu_is_self_contained(fmu_dir, tmp_path):
-    """The FMU runs in a process where auvftc is importable only from its resources."""
+    """The FMU runs in a process where no ``auvftc`` is importable at all: it loads the
+    copy in its own resources, under its private name (never as ``auvftc``)."""
     script = textwrap.dedent(f"""
         import sys, importlib.abc
         class Block(importlib.abc.MetaPathFinder):
             def find_spec(self, name, path, target=None):
-                if name == 'auvftc' and not any('{tmp_path}' in p for p in sys.path):
-                    raise ImportError('auvftc must come from the FMU resources')
+                if name == 'auvftc' or name.startswith('auvftc.'):
+                    raise ImportError('no auvftc in this process')
                 return None
         sys.path = [p for p in sys.path if p.rstrip('/') not in ('{ROOT}', '{ROOT / "src"}')]
         sys.meta_path = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]
@@ -60,16 +64,18 @@ def test_fmu_is_self_contained(fmu_dir, tmp_path):
         s.enterInitializationMode(); s.exitInitializationMode()
         vr = {{v.name: v.valueReference for v in md.modelVariables}}
         s.setReal([vr['tau.X']], [100.0]); s.doStep(0.0, 0.2)
-        import auvftc
-        print(auvftc.__file__)
+        loaded = sorted(n for n in sys.modules if n.split('.')[0].startswith('auvftc'))
+        root = sys.modules[loaded[0].split('.')[0]]
+        print(root.__name__, root.__file__)
         print(s.getReal([vr['nu.u']])[0])
         s.terminate(); s.freeInstance()
     """)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    origin, speed = proc.stdout.split()
-    assert str(tmp_path / "x" / "resources") in origin
+    alias, origin, speed = proc.stdout.split()
+    assert alias.startswith("auvftc_") and len(alias) == len("auvftc_") + 16
+    assert origin == str(tmp_path / "x" / "resources" / "auvftc" / "__init__.py")
     # the bundled copy computes what the source tree does: one 0.2 s step from rest
     # under X = 100 N (0.0920 m/s; printed with repr, so compared exactly)
     from auvftc.model.plant import Plant, PlantConfig
@@ -95,3 +101,48 @@ def test_build_unknown_unit_is_a_usage_error(capsys):
     assert main(["build", "NoSuchUnit", "--out", "/tmp/never"]) == 2
     assert "NoSuchUnit" in capsys.readouterr().err
     assert not Path("/tmp/never/NoSuchUnit.fmu").exists()
+
+
+def test_two_builds_of_the_same_tree_are_byte_identical(tmp_path):
+    """Reproducible FMUs (issue 11): fixed timestamps, sorted entries, no generation
+    time, and a GUID that is a hash of the content."""
+    from auvftc.fmi.build import build_all
+    a = build_all(tmp_path / "a", ["ActuatorFaults"])[0]
+    b = build_all(tmp_path / "b", ["ActuatorFaults"])[0]
+    assert a.read_bytes() == b.read_bytes()
+    md = zipfile.ZipFile(a).read("modelDescription.xml").decode()
+    assert "generationDateAndTime" not in md
+    from auvftc.fmi import archive
+    entries = archive.read_entries(a)
+    guid = re.search(r'guid="([^"]+)"', md).group(1)
+    assert guid == archive.content_guid(entries)
+    entries["resources/models/thesis_code.toml"] += b"\n# changed\n"
+    assert archive.content_guid(entries) != guid               # new content, new GUID
+
+
+def test_every_fmu_documents_itself(fmu_dir):
+    for script in fmu_scripts():
+        with zipfile.ZipFile(fmu_dir / f"{script.stem}.fmu") as z:
+            page = z.read("documentation/index.html").decode()
+            md = z.read("modelDescription.xml").decode()
+        assert f"<h1>{script.stem}</h1>" in page
+        assert html.escape("auvftc's native binary") in page   # which Linux binary
+        for name in re.findall(r'<ScalarVariable name="([^"]+)"', md)[:50]:
+            assert f"<code>{html.escape(name)}</code>" in page
+
+
+def test_without_a_compiler_the_fmu_keeps_pythonfmu_binary(tmp_path, monkeypatch):
+    import pythonfmu
+    from auvftc.fmi import native
+    from auvftc.fmi.build import build_all
+    monkeypatch.setattr(native, "compiler", lambda: None)
+    said: list[str] = []
+    fmu = build_all(tmp_path, ["ActuatorFaults"], report=said.append)[0]
+    assert said == ["binaries/linux64: pythonfmu's binary: no C compiler found "
+                    "(install gcc, or set CC)"]
+    original = (Path(pythonfmu.__file__).parent / "resources" / "binaries" / "linux64"
+                / "libpythonfmu-export.so").read_bytes()
+    with zipfile.ZipFile(fmu) as z:
+        assert z.read("binaries/linux64/ActuatorFaults.so") == original
+        assert html.escape("pythonfmu's binary: no C compiler found") in \
+            z.read("documentation/index.html").decode()

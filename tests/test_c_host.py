@@ -1,21 +1,19 @@
-"""A non-Python host (issue 6): tests/c/fmi2_host.c, compiled with gcc, loads each FMU's
-shared library through the FMI 2.0 C API (dlopen/dlsym) and steps it. It must produce
-exactly the outputs fmpy gets, and roll back through a serialised FMU state.
-
-What such a host needs (README "Using an FMU in another tool"): libpython loaded with
-RTLD_GLOBAL (or LD_PRELOAD) before the FMU, PYTHONHOME = the prefix of that Python,
-PYTHONPATH = the site-packages holding numpy, scipy and osqp, and (pythonfmu 0.7) a way
-out of the process that does not run the FMU library's exit-time destructors (_exit).
+"""Native hosts (issue 12): tests/c/fmi2_host.c, compiled with gcc, does what any C/C++
+tool does — dlopen each FMU's binaries/linux64/<id>.so, dlsym the fmi2* functions, step,
+terminate, free, return from main — started with ``env -i`` (no PYTHONHOME, PYTHONPATH,
+LD_PRELOAD, nothing). Our native binary must need nothing else: it finds the Python the
+FMU was built with from resources/auvftc-python.txt. Outputs must be bitwise those fmpy
+gets, rollback through a serialised state exact, and every exit status 0.
 """
 
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import sysconfig
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -33,28 +31,14 @@ NAMES = [s.stem for s in fmu_scripts()]
 TS = 0.2
 STEPS = 15
 ROLLBACK = 5
-
-
-def libpython() -> Path:
-    libdir = Path(sysconfig.get_config_var("LIBDIR"))
-    for name in (sysconfig.get_config_var("LDLIBRARY"), sysconfig.get_config_var("INSTSONAME")):
-        if name and (libdir / name).is_file() and name.endswith((".so", ".so.1.0")):
-            return libdir / name
-    pytest.skip("this Python has no shared libpython (built without --enable-shared)")
-
-
-def host_env() -> dict:
-    """A clean environment with exactly what the README says a host needs."""
-    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
-    return {"PATH": "/usr/bin:/bin", "PYTHONHOME": sys.base_prefix,
-            "PYTHONPATH": os.pathsep.join(paths), "OPENBLAS_NUM_THREADS": "1"}
+RUNS = 20                   # exit statuses counted per configuration (issue 12)
 
 
 @pytest.fixture(scope="module")
 def host(tmp_path_factory):
     exe = tmp_path_factory.mktemp("chost") / "fmi2_host"
     result = subprocess.run(["gcc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
-                             str(SOURCE), "-ldl"], capture_output=True, text=True)
+                             str(SOURCE), "-ldl", "-lpthread"], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     return exe
 
@@ -69,6 +53,8 @@ def value(name: str, k: int, i: int) -> float:
 
 
 class Case:
+    """One FMU unzipped, its Real inputs and outputs, and its inputs over STEPS steps."""
+
     def __init__(self, fmu: Path, tmp: Path):
         from fmpy import read_model_description
         self.fmu = fmu
@@ -78,26 +64,19 @@ class Case:
         self.outs = [v for v in md.modelVariables if v.causality == "output"
                      and v.type == "Real" and not v.name.endswith(("solve_time", "step_time"))]
         self.inputs = np.array([[value(v.name, k, i) for i, v in enumerate(self.ins)]
-                                for k in range(STEPS)])
+                                for k in range(STEPS)]).reshape(STEPS, len(self.ins))
         self.dir = tmp / self.model_id
-        with zipfile.ZipFile(fmu) as zf:
-            zf.extractall(self.dir)
+        if not self.dir.exists():
+            with zipfile.ZipFile(fmu) as zf:
+                zf.extractall(self.dir)
 
-    def args(self, *, init_python=False, normal_exit=False, lib="default", rollback=ROLLBACK):
-        lib = str(libpython()) if lib == "default" else lib
-        return ([*(["--init-python"] if init_python else []),
-                 *(["--normal-exit"] if normal_exit else []), lib, str(self.dir),
-                 self.model_id, self.guid, repr(TS), str(STEPS), str(len(self.ins)),
+    def spec(self, rollback: int | None = ROLLBACK) -> list[str]:
+        return ([str(self.dir), self.model_id, self.guid, str(len(self.ins)),
                  *[str(v.valueReference) for v in self.ins], str(len(self.outs)),
                  *[str(v.valueReference) for v in self.outs]]
                 + ([str(rollback)] if rollback is not None else []))
 
-    def run(self, exe, env=None, **kw):
-        stdin = "\n".join(" ".join(repr(float(x)) for x in row) for row in self.inputs) + "\n"
-        return subprocess.run([str(exe), *self.args(**kw)], input=stdin, capture_output=True,
-                              text=True, env=env or host_env(), timeout=120)
-
-    def fmpy_outputs(self):
+    def fmpy_outputs(self) -> np.ndarray:
         inst = FMUInstance(self.fmu, "reference")
         try:
             assert inst.initialize() == OK
@@ -111,57 +90,138 @@ class Case:
             inst.terminate()
 
 
+def run_host(exe, cases, *, options=(), env=None, rollback=ROLLBACK):
+    """``env -i fmi2_host OPTIONS H STEPS UNIT -- UNIT ...`` with the cases' inputs."""
+    args = [*options, repr(TS), str(STEPS)]
+    for n, case in enumerate(cases):
+        args += (["--"] if n else []) + case.spec(rollback)
+    stdin = "\n".join(" ".join(repr(float(x)) for case in cases for x in case.inputs[k])
+                      for k in range(STEPS)) + "\n"
+    extra = [f"{k}={v}" for k, v in (env or {}).items()]
+    return subprocess.run(["env", "-i", *extra, str(exe), *args], input=stdin,
+                          capture_output=True, text=True, timeout=300)
+
+
 def parse(stdout: str) -> np.ndarray:
     return np.array([[float(x) for x in line.split()] for line in stdout.splitlines()])
 
 
+@pytest.fixture(scope="module")
+def cases(fmu_dir, tmp_path_factory):
+    """Every FMU unzipped once, with its fmpy reference outputs."""
+    tmp = tmp_path_factory.mktemp("chost_units")
+    out = {}
+    for name in NAMES:
+        case = Case(fmu_dir / f"{name}.fmu", tmp)
+        case.reference = case.fmpy_outputs()
+        out[name] = case
+    return out
+
+
 @pytest.mark.parametrize("name", NAMES)
-def test_c_host_steps_every_fmu_like_fmpy_and_rolls_back(host, fmu_path, tmp_path, name):
-    case = Case(fmu_path(name), tmp_path)
-    result = case.run(host)
+def test_env_i_host_steps_every_fmu_like_fmpy_and_rolls_back(host, cases, name):
+    case = cases[name]
+    result = run_host(host, [case])
     assert result.returncode == 0, result.stderr[-3000:]
-    assert "FMI version 2.0" in result.stderr
-    assert f"rollback from step {ROLLBACK}: identical" in result.stderr
+    assert f"{case.model_id}: FMI version 2.0" in result.stderr
+    assert f"rollback from step {ROLLBACK} identical" in result.stderr
     got = parse(result.stdout)
     assert got.shape == (STEPS, len(case.outs))
-    assert np.array_equal(got, case.fmpy_outputs())      # bitwise: %.17g round-trips
+    assert np.array_equal(got, case.reference)            # bitwise: %.17g round-trips
     assert np.isfinite(got).all()
 
 
-def test_host_that_starts_python_itself(host, fmu_path, tmp_path):
-    """A host that embeds Python anyway starts the interpreter before loading the FMU
-    (Py_InitializeEx, PyEval_SaveThread); pythonfmu then uses that interpreter."""
-    case = Case(fmu_path("DualEKF"), tmp_path)
-    result = case.run(host, init_python=True)
+def test_all_fmus_in_one_c_process(host, cases):
+    """Eight different FMUs (one library each) in one host process, stepped in turn."""
+    units = [cases[n] for n in NAMES]
+    result = run_host(host, units)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert np.array_equal(parse(result.stdout), case.fmpy_outputs())
+    got = parse(result.stdout)
+    assert np.array_equal(got, np.hstack([c.reference for c in units]))
 
 
-def test_libpython_by_ld_preload(host, fmu_path, tmp_path):
-    case = Case(fmu_path("AUVPlant"), tmp_path)
-    env = {**host_env(), "LD_PRELOAD": str(libpython())}
-    result = case.run(host, env=env, lib="-")
+def test_one_instance_per_thread(host, cases):
+    """Each FMU stepped in its own thread at the same time (the binary takes the GIL per
+    call): the same outputs as alone."""
+    units = [cases[n] for n in ("AUVPlant", "DualEKF", "MPCRNN", "NMPC")]
+    result = run_host(host, units, options=["--threads"])
     assert result.returncode == 0, result.stderr[-3000:]
-    assert np.array_equal(parse(result.stdout), case.fmpy_outputs())
+    assert np.array_equal(parse(result.stdout), np.hstack([c.reference for c in units]))
 
 
-def test_without_libpython_the_fmu_library_does_not_load(host, fmu_path, tmp_path):
-    case = Case(fmu_path("ActuatorFaults"), tmp_path)
-    result = case.run(host, lib="-", init_python=False, rollback=None)
-    assert result.returncode == 2
-    assert "undefined symbol" in result.stderr and "ActuatorFaults.so" in result.stderr
+def libpython() -> Path:
+    from auvftc.fmi import native
+    lib = native.libpython()
+    if lib is None:
+        pytest.skip("this Python has no shared libpython (built without --enable-shared)")
+    return lib
 
 
-def test_exit_time_destructors_of_pythonfmu_0_7(host, fmu_path, tmp_path):
-    """Known upstream problem (docs/interop.md): when the process leaves through exit()
-    with the FMU library still loaded (pythonfmu's library cannot be unloaded), the
-    library's destructor resets a std::shared_ptr that the C++ static destructors have
-    already destroyed, which corrupts the heap or crashes in Py_Finalize. Every FMI call
-    has completed by then and the outputs are right; only the exit status is lost. The
-    host above therefore leaves with _exit. This test pins the behaviour: if a pythonfmu
-    release fixes it, the returncode is simply 0."""
-    case = Case(fmu_path("DualEKF"), tmp_path)
-    result = case.run(host, normal_exit=True, rollback=None)
-    assert "terminated and freed" in result.stderr, result.stderr[-3000:]
-    assert np.array_equal(parse(result.stdout), case.fmpy_outputs())
-    assert result.returncode in (0, -signal.SIGSEGV, -signal.SIGABRT), result.returncode
+def test_host_that_starts_python_itself(host, cases):
+    """A host that embeds Python anyway (Py_InitializeEx, PyEval_SaveThread) before
+    loading the FMU: the FMU uses that interpreter and the results are the same."""
+    case = cases["DualEKF"]
+    result = run_host(host, [case], options=["--init-python", str(libpython())],
+                      env={"PYTHONHOME": sys.base_prefix,
+                           "PYTHONPATH": sysconfig.get_paths()["purelib"]})
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert np.array_equal(parse(result.stdout), case.reference)
+
+
+def test_a_missing_python_is_reported_with_what_to_do(host, cases):
+    case = cases["ActuatorFaults"]
+    result = run_host(host, [case], env={"AUVFTC_LIBPYTHON": "/nonexistent/libpython3.11.so"},
+                      rollback=None)
+    assert result.returncode == 4                          # fmi2Instantiate returned NULL
+    assert "cannot load the Python library '/nonexistent/libpython3.11.so'" in result.stderr
+    assert "AUVFTC_LIBPYTHON" in result.stderr and "logStatusError" in result.stderr
+
+
+def test_a_python_without_numpy_is_reported(host, cases, tmp_path):
+    """An interpreter that starts but cannot import numpy, scipy, osqp: said, NULL."""
+    case = cases["KalmanFilter"]
+    cfg = case.dir / "resources" / "auvftc-python.txt"
+    original = cfg.read_text()
+    try:
+        cfg.write_text("\n".join(line for line in original.splitlines()
+                                 if not line.startswith("site=")) + "\n")
+        result = run_host(host, [case], rollback=None)
+    finally:
+        cfg.write_text(original)
+    if result.returncode == 0:
+        pytest.skip("numpy is importable from the base interpreter itself")
+    assert result.returncode == 4
+    assert "cannot import" in result.stderr and "AUVFTC_PYTHONPATH" in result.stderr
+    assert any(f"cannot import {m}" in result.stderr for m in ("numpy", "scipy", "osqp"))
+
+
+def test_the_binary_links_no_python_symbol(cases):
+    """Every Python C-API function is looked up at run time: the library loads with
+    RTLD_NOW in a host that has no libpython (pythonfmu's did not: _Py_NoneStruct)."""
+    lib = cases["AUVPlant"].dir / "binaries" / "linux64" / "AUVPlant.so"
+    undefined = subprocess.run(["nm", "-D", "--undefined-only", str(lib)],
+                               capture_output=True, text=True, check=True).stdout
+    assert "Py" not in undefined and "fmi2Instantiate" not in undefined
+    defined = subprocess.run(["nm", "-D", "--defined-only", str(lib)],
+                             capture_output=True, text=True, check=True).stdout
+    assert all(f" {f}\n" in defined for f in ("fmi2Instantiate", "fmi2DoStep",
+                                               "fmi2SerializeFMUstate", "fmi2GetRealStatus"))
+
+
+def _exit_codes(exe, units, runs: int) -> list[int]:
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        return list(pool.map(lambda _: run_host(exe, units, rollback=None).returncode,
+                             range(runs)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_twenty_of_twenty_exits_are_clean(host, cases, name):
+    codes = _exit_codes(host, [cases[name]], RUNS)
+    assert codes == [0] * RUNS, f"{name}: exit statuses {codes}"
+
+
+@pytest.mark.slow
+def test_twenty_of_twenty_exits_with_two_fmus_in_one_process(host, cases):
+    codes = _exit_codes(host, [cases["AUVPlant"], cases["MPCRNN"]], RUNS)
+    assert codes == [0] * RUNS, f"exit statuses {codes}"

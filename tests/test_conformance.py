@@ -225,7 +225,7 @@ def test_bad_step_sizes_are_refused(instance, name):
     inst = instance(name)
     ins, outs = io(inst)
     inst.set(stimulus(ins, 0))
-    bad_steps = [0.0, -TS, math.nan] + ([0.1] if name in DISCRETE else [])
+    bad_steps = [0.0, -TS, math.nan, math.inf]   # any positive finite h is a valid step
     for h in bad_steps:
         before = inst.get(outs)
         assert inst.do_step(h, 0.0) in (DISCARD, ERROR), h

@@ -74,8 +74,8 @@ def test_observer_fmu_bad_inputs_and_parameters(fmu_path):
         assert all(math.isfinite(v) for v in fmu.get(["x_hat.psi", "gamma_hat[1]"]))
         fmu.set({"y.psi": 0.2})
         assert fmu.do_step(TS, 0.0) == OK
-        assert fmu.do_step(0.1, 0.2) in (DISCARD, ERROR)      # step != Ts
-        assert any("Ts" in m for m in fmu.messages())
+        assert fmu.do_step(0.1, 0.2) == OK       # any step: own sample clock (SPEC §10)
+        assert fmu.get(["sample_count"]) == [2]
     finally:
         fmu.terminate()
     for params, needle in [({"derivative": "sideways"}, "derivative"),

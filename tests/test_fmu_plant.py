@@ -164,3 +164,69 @@ def test_units_descriptions_and_no_feedthrough(fmu_path):
     assert by_name["eta.psi"].unit == "rad" and by_name["tau.N"].unit == "N.m"
     for out in md.outputs:
         assert out.dependencies == [], out.variable.name
+
+
+def test_huge_step_is_discarded_quickly_naming_max_substeps(plant):
+    """Bounded work (SPEC §10): h = 1e9 s would need 1e11 RK4 steps; refused at once."""
+    import time
+    from auvftc.model.plant import MAX_SUBSTEPS
+    fmu = plant({"meas_noise": False})
+    fmu.set(dict(zip(TAU, [50.0, 0.0, 0.0])))
+    before = fmu.get(TRUE + MEAS)
+    started = time.perf_counter()
+    status = fmu.do_step(1e9, 0.0)
+    elapsed = time.perf_counter() - started
+    assert status == DISCARD and elapsed < 1.0, (status, elapsed)
+    assert any("max_substeps" in m and str(MAX_SUBSTEPS) in m for m in fmu.messages())
+    assert fmu.get(TRUE + MEAS) == before
+    assert fmu.do_step(0.2, 0.0) == OK                    # the plant goes on
+
+
+def test_max_substeps_parameter_of_the_plant(plant):
+    fmu = plant({"max_substeps": 20}, "rk4")              # 20 RK4 steps of 0.01 s
+    assert fmu.status == OK and fmu.get(["max_substeps"]) == [20]
+    assert fmu.do_step(0.2, 0.0) == OK
+    assert fmu.do_step(0.25, 0.2) == DISCARD              # 25 steps > 20
+    assert any("'max_substeps' = 20" in m for m in fmu.messages())
+    # solve_ivp: its DOP853 steps are counted; a long step needing more is refused
+    ivp = plant({"integrator": "solve_ivp", "max_substeps": 3}, "ivp")
+    ivp.set(dict(zip(TAU, inputs(0))))
+    assert ivp.do_step(100.0, 0.0) == DISCARD
+    assert any("solve_ivp" in m and "'max_substeps' = 3" in m for m in ivp.messages())
+    assert all(math.isfinite(v) for v in ivp.get(TRUE + MEAS))
+    for bad in (0, -1):
+        fmu = plant({"max_substeps": bad}, f"bad{-bad}")
+        assert any("max_substeps" in m for m in fmu.messages()), bad
+        assert fmu.do_step(0.2, 0.0) in (DISCARD, ERROR)
+
+
+def test_solve_ivp_step_that_does_not_advance_is_discarded(plant):
+    """With tau = 1e300 scipy's step size underflows and solve_ivp hands back its start
+    value as if it had advanced: a plant step that does not reach t + h is never OK."""
+    fmu = plant({"integrator": "solve_ivp", "meas_noise": False})
+    fmu.set(dict(zip(TAU, [50.0, 0.0, 0.0])))
+    assert fmu.do_step(0.2, 0.0) == OK
+    before = fmu.get(TRUE + MEAS)
+    fmu.set({"tau.X": 1e300})
+    assert fmu.do_step(0.2, 0.2) == DISCARD
+    assert any("did not advance" in m and "solve_ivp" in m for m in fmu.messages())
+    after = fmu.get(TRUE + MEAS)
+    assert after == before and all(math.isfinite(v) for v in after)
+    fmu.set({"tau.X": 50.0})
+    assert fmu.do_step(0.2, 0.2) == OK and fmu.get(["eta.x"])[0] > before[0]
+
+
+def test_plant_solve_ivp_steps_as_scipy_solve_ivp(plant):
+    """Stepping DOP853 ourselves (to count its steps) gives solve_ivp's result exactly."""
+    from auvftc.model.dynamics import f_current
+    p = load_vehicle()
+    fmu = plant({"integrator": "solve_ivp", "meas_noise": False})
+    x_ref = np.array(fmu.get(TRUE))
+    for k in range(20):
+        tau = inputs(k, p)
+        fmu.set(dict(zip(TAU, tau)))
+        assert fmu.do_step(0.2, k * 0.2) == OK
+        x_ref = solve_ivp(lambda _t, z: f_current(p, z, np.array(tau), None, np.zeros(3),
+                                                  np.zeros(3), None),
+                          (0.0, 0.2), x_ref, method="DOP853", rtol=1e-10, atol=1e-12).y[:, -1]
+        assert fmu.get(TRUE) == x_ref.tolist(), k

@@ -8,6 +8,7 @@ import pickle
 
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 
 from auvftc.fmi.master import Master, UnitSpec, expand_connection
 from auvftc.fmi.binder import SettingsBinder
@@ -168,6 +169,15 @@ def test_state_holds_covariances_not_only_variables(unit):
     obs.slave.freeFMUstate(state)
 
 
+def _status(call, *args) -> int:
+    """The fmi2Status of an fmpy call (fmpy raises on anything worse than a warning)."""
+    try:
+        call(*args)
+    except FMICallException as exc:
+        return exc.status
+    return OK
+
+
 def test_foreign_corrupt_and_hostile_states_are_refused(unit, tmp_path):
     plant, obs = unit("AUVPlant"), unit("DualEKF")
     _drive(obs, 0, 3)
@@ -175,7 +185,7 @@ def test_foreign_corrupt_and_hostile_states_are_refused(unit, tmp_path):
     before = obs.get(["x_hat.x", "P_diag[1]"])
     # a state of another unit type
     plant_state = plant.slave.getFMUstate()
-    obs.slave.setFMUstate(plant_state)
+    assert _status(obs.slave.setFMUstate, plant_state) == ERROR     # refused at once
     assert obs.do_step(TS, 0.6) in (DISCARD, ERROR)
     assert any("belongs to unit 'AUVPlant'" in m for m in obs.messages())
     assert obs.get(["x_hat.x", "P_diag[1]"]) == before       # left as it was
@@ -190,10 +200,15 @@ def test_foreign_corrupt_and_hostile_states_are_refused(unit, tmp_path):
     old_version = b"AUVFTC-FMUSTATE-1\nDualEKF\n" + bytes(obs.slave.serializeFMUstate(good))[
         len(STATE_MAGIC) + len(b"DualEKF\n"):]
     assert STATE_MAGIC == b"AUVFTC-FMUSTATE-2\n"
-    for blob in (b"garbage", old_version, STATE_MAGIC + b"DualEKF\n" + b"\x80\x05junk",
+    # bytes without the current header are refused when deserialised ...
+    for blob in (b"garbage", old_version):
+        assert _status(obs.slave.deSerializeFMUstate, blob) == ERROR
+        assert "the bytes are not a serialised auvftc FMU state" in obs.messages()[-1]
+    # ... a pickle that cannot be used when it is set; the unit then discards its steps
+    for blob in (STATE_MAGIC + b"DualEKF\n" + b"\x80\x05junk",
                  STATE_MAGIC + b"DualEKF\n" + pickle.dumps(Evil())):
         state = obs.slave.deSerializeFMUstate(blob)
-        obs.slave.setFMUstate(state)
+        assert _status(obs.slave.setFMUstate, state) == ERROR
         obs.slave.freeFMUstate(state)
         assert obs.do_step(TS, 0.6) in (DISCARD, ERROR)
         assert any("fmi2SetFMUstate refused" in m for m in obs.messages())

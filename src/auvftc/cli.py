@@ -17,7 +17,8 @@ from .paths import BUILD_DIR, CATALOGUE_DOC, ROOT
 
 def _cmd_build(args) -> int:
     from .fmi.build import build_all
-    for path in build_all(Path(args.out), args.names or None):
+    for path in build_all(Path(args.out), args.names or None, binary=args.binary,
+                          report=print):
         print(f"built {path}")
     return 0
 
@@ -109,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build", help="build every FMU in fmus/ into fmus/build/")
     p.add_argument("names", nargs="*", help="only these units (default: all)")
     p.add_argument("--out", default=str(BUILD_DIR), help="destination folder")
+    p.add_argument("--binary", choices=("native", "pythonfmu"), default="native",
+                   help="Linux binary: auvftc's native layer (default; needs a C compiler "
+                        "and the Python headers) or pythonfmu's")
     p.set_defaults(func=_cmd_build)
     p = sub.add_parser("validate", help="run fmpy's validation on every built FMU")
     p.add_argument("--dir", default=str(BUILD_DIR), help="folder of the built FMUs")

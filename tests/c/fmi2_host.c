@@ -1,36 +1,35 @@
 /* A minimal non-Python FMI 2.0 co-simulation host (tests/test_c_host.py).
  *
- * It loads one FMU's shared library with dlopen, as any C/C++ tool does, and steps it:
+ * It does what any C/C++ tool does and nothing more: dlopen each FMU's
+ * binaries/linux64/<id>.so, dlsym the fmi2* functions, instantiate with
+ * file://<dir>/resources, step, terminate, free, and leave through a normal exit()
+ * (return from main). No libpython is loaded by the host, no environment is set.
  *
- *   fmi2_host [--init-python] [--normal-exit] LIBPYTHON UNZIPDIR MODEL_ID GUID H STEPS
- *             NIN VR... NOUT VR... [ROLLBACK]
+ *   fmi2_host [--init-python LIBPYTHON] [--threads] H STEPS UNIT [-- UNIT ...]
+ *   UNIT = UNZIPDIR MODEL_ID GUID NIN VR... NOUT VR... [ROLLBACK]
  *
- * LIBPYTHON: the libpython shared library, dlopen'ed with RTLD_GLOBAL before the FMU
- * (pythonfmu's binary does not link libpython: its Py* symbols and those of numpy's
- * extension modules must already be global), or "-" when it is preloaded (LD_PRELOAD)
- * or deliberately missing. --init-python: the host starts the interpreter itself
- * (Py_InitializeEx(0), then PyEval_SaveThread to release the GIL) before loading the FMU,
- * as a host that embeds Python anyway would; otherwise pythonfmu starts it.
- * --normal-exit: return from main (run the exit-time destructors) instead of _exit; see
- * the end of main for why that crashes with pythonfmu 0.7. UNZIPDIR: the extracted FMU. Inputs: STEPS lines of NIN
- * numbers on stdin (the Real inputs VR... at each step). Output: per step, the NOUT Real
- * outputs after fmi2DoStep, printed with 17 significant digits.
- * ROLLBACK (optional step index R): at the start of step R the FMU state is taken,
+ * --init-python: the host embeds Python itself (dlopen LIBPYTHON, Py_InitializeEx(0),
+ * PyEval_SaveThread) before loading the FMUs, as a host that uses Python anyway would;
+ * the FMUs must then use that interpreter. --threads: every unit is stepped in its own
+ * thread (one instance per thread, as FMI allows). Inputs on stdin: for each of STEPS
+ * steps, for each unit, its NIN numbers (the Real inputs VR...). Output: per step one
+ * line with every unit's NOUT Real outputs after fmi2DoStep, 17 significant digits.
+ * ROLLBACK (optional step index R): at the start of step R the unit's state is taken,
  * serialised and freed; after the run it is deserialised, set, and steps R.. are run
  * again with the same inputs: the outputs must be bitwise identical.
  *
- * Exit status: 0 ok, 2 loading failed, 3 rollback differs, 4 instantiation failed,
- * 5 an FMI call failed, 1 usage.
+ * Exit status: 0 ok, 1 usage, 2 loading failed, 3 rollback differs, 4 instantiation
+ * failed, 5 an FMI call failed.
  *
  * The FMI 2.0 types and prototypes are written out here (only what is used).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
 
 typedef void *fmi2Component;
 typedef void *fmi2ComponentEnvironment;
@@ -69,13 +68,39 @@ typedef fmi2Status (*fmi2SerializeFMUstateTYPE)(fmi2Component, fmi2FMUstate, fmi
 typedef fmi2Status (*fmi2DeSerializeFMUstateTYPE)(fmi2Component, const fmi2Byte *, size_t,
                                                   fmi2FMUstate *);
 
+typedef struct {
+    const char *dir, *model, *guid;
+    int nin, nout, rollback;
+    fmi2ValueReference *vin, *vout;
+    double *in, *out;                 /* steps x nin, steps x nout */
+    fmi2InstantiateTYPE instantiate;
+    fmi2SetupExperimentTYPE setup;
+    fmi2ComponentTYPE enterInit, exitInit, terminate;
+    fmi2FreeInstanceTYPE freeInstance;
+    fmi2RealIOTYPE setReal, getReal;
+    fmi2DoStepTYPE doStep;
+    fmi2GetFMUstateTYPE getState, freeState;
+    fmi2SetFMUstateTYPE setState;
+    fmi2SerializedFMUstateSizeTYPE stateSize;
+    fmi2SerializeFMUstateTYPE serialize;
+    fmi2DeSerializeFMUstateTYPE deserialize;
+    int status;                       /* the unit's result (exit status code) */
+} Unit;
+
+static double H;
+static int STEPS;
+
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
 {
     (void)env;
-    /* the message is printed as text, never used as a format */
+    char text[4096];
+    va_list ap;
+    va_start(ap, message);
+    vsnprintf(text, sizeof text, message ? message : "", ap);   /* the standard's rule */
+    va_end(ap);
     fprintf(stderr, "[%s] status %d %s: %s\n", name ? name : "?", (int)status,
-            category ? category : "", message ? message : "");
+            category ? category : "", text);
 }
 
 static void *sym(void *lib, const char *name)
@@ -92,150 +117,194 @@ static void *sym(void *lib, const char *name)
     do {                                                                     \
         fmi2Status s_ = (call);                                              \
         if (s_ > fmi2Warning) {                                              \
-            fprintf(stderr, "%s returned status %d\n", #call, (int)s_);      \
+            fprintf(stderr, "%s: %s returned status %d\n", u->model, #call, (int)s_); \
             return 5;                                                        \
         }                                                                    \
     } while (0)
 
-int main(int argc, char **argv)
+static int load(Unit *u)
 {
-    int init_python = 0, normal_exit = 0;
-    while (argc > 1 && strncmp(argv[1], "--", 2) == 0) {
-        if (strcmp(argv[1], "--init-python") == 0) init_python = 1;
-        else if (strcmp(argv[1], "--normal-exit") == 0) normal_exit = 1;
-        else {
-            fprintf(stderr, "unknown option %s\n", argv[1]);
-            return 1;
-        }
-        argv++;
-        argc--;
-    }
-    if (argc < 9) {
-        fprintf(stderr, "usage: %s LIBPYTHON UNZIPDIR MODEL_ID GUID H STEPS NIN VR... NOUT VR... "
-                        "[ROLLBACK]\n", argv[0]);
-        return 1;
-    }
-    const char *libpython = argv[1], *dir = argv[2], *model = argv[3], *guid = argv[4];
-    double h = atof(argv[5]);
-    int steps = atoi(argv[6]);
-    int a = 7;
-    int nin = atoi(argv[a++]);
-    fmi2ValueReference *vin = calloc(nin + 1, sizeof *vin);
-    for (int i = 0; i < nin; i++) vin[i] = (fmi2ValueReference)strtoul(argv[a++], NULL, 10);
-    int nout = atoi(argv[a++]);
-    fmi2ValueReference *vout = calloc(nout + 1, sizeof *vout);
-    for (int i = 0; i < nout; i++) vout[i] = (fmi2ValueReference)strtoul(argv[a++], NULL, 10);
-    int rollback = a < argc ? atoi(argv[a]) : -1;
-
-    void *py = NULL;
-    if (strcmp(libpython, "-") != 0 && !(py = dlopen(libpython, RTLD_NOW | RTLD_GLOBAL))) {
-        fprintf(stderr, "cannot load %s: %s\n", libpython, dlerror());
-        return 2;
-    }
-    if (init_python) {
-        void (*initialize)(int) = (void (*)(int))sym(py ? py : RTLD_DEFAULT, "Py_InitializeEx");
-        void *(*save_thread)(void) = (void *(*)(void))sym(py ? py : RTLD_DEFAULT,
-                                                          "PyEval_SaveThread");
-        initialize(0);      /* no signal handlers: the host keeps its own */
-        save_thread();      /* release the GIL: pythonfmu takes it per call */
-    }
-    char path[4096], resources[4096];
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, model);
-    snprintf(resources, sizeof resources, "file://%s/resources", dir);
+    char path[4096];
+    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", u->dir, u->model);
     void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!lib) {
         fprintf(stderr, "cannot load %s: %s\n", path, dlerror());
         return 2;
     }
-    fmi2GetVersionTYPE getVersion = (fmi2GetVersionTYPE)sym(lib, "fmi2GetVersion");
-    fmi2InstantiateTYPE instantiate = (fmi2InstantiateTYPE)sym(lib, "fmi2Instantiate");
-    fmi2SetupExperimentTYPE setup = (fmi2SetupExperimentTYPE)sym(lib, "fmi2SetupExperiment");
-    fmi2ComponentTYPE enterInit = (fmi2ComponentTYPE)sym(lib, "fmi2EnterInitializationMode");
-    fmi2ComponentTYPE exitInit = (fmi2ComponentTYPE)sym(lib, "fmi2ExitInitializationMode");
-    fmi2ComponentTYPE terminate = (fmi2ComponentTYPE)sym(lib, "fmi2Terminate");
-    fmi2FreeInstanceTYPE freeInstance = (fmi2FreeInstanceTYPE)sym(lib, "fmi2FreeInstance");
-    fmi2RealIOTYPE setReal = (fmi2RealIOTYPE)sym(lib, "fmi2SetReal");
-    fmi2RealIOTYPE getReal = (fmi2RealIOTYPE)sym(lib, "fmi2GetReal");
-    fmi2DoStepTYPE doStep = (fmi2DoStepTYPE)sym(lib, "fmi2DoStep");
-    fmi2GetFMUstateTYPE getState = (fmi2GetFMUstateTYPE)sym(lib, "fmi2GetFMUstate");
-    fmi2SetFMUstateTYPE setState = (fmi2SetFMUstateTYPE)sym(lib, "fmi2SetFMUstate");
-    fmi2GetFMUstateTYPE freeState = (fmi2GetFMUstateTYPE)sym(lib, "fmi2FreeFMUstate");
-    fmi2SerializedFMUstateSizeTYPE stateSize =
-        (fmi2SerializedFMUstateSizeTYPE)sym(lib, "fmi2SerializedFMUstateSize");
-    fmi2SerializeFMUstateTYPE serialize = (fmi2SerializeFMUstateTYPE)sym(lib, "fmi2SerializeFMUstate");
-    fmi2DeSerializeFMUstateTYPE deserialize =
-        (fmi2DeSerializeFMUstateTYPE)sym(lib, "fmi2DeSerializeFMUstate");
-    fprintf(stderr, "FMI version %s\n", getVersion());
+    fprintf(stderr, "%s: FMI version %s\n", u->model,
+            ((fmi2GetVersionTYPE)sym(lib, "fmi2GetVersion"))());
+    u->instantiate = (fmi2InstantiateTYPE)sym(lib, "fmi2Instantiate");
+    u->setup = (fmi2SetupExperimentTYPE)sym(lib, "fmi2SetupExperiment");
+    u->enterInit = (fmi2ComponentTYPE)sym(lib, "fmi2EnterInitializationMode");
+    u->exitInit = (fmi2ComponentTYPE)sym(lib, "fmi2ExitInitializationMode");
+    u->terminate = (fmi2ComponentTYPE)sym(lib, "fmi2Terminate");
+    u->freeInstance = (fmi2FreeInstanceTYPE)sym(lib, "fmi2FreeInstance");
+    u->setReal = (fmi2RealIOTYPE)sym(lib, "fmi2SetReal");
+    u->getReal = (fmi2RealIOTYPE)sym(lib, "fmi2GetReal");
+    u->doStep = (fmi2DoStepTYPE)sym(lib, "fmi2DoStep");
+    u->getState = (fmi2GetFMUstateTYPE)sym(lib, "fmi2GetFMUstate");
+    u->setState = (fmi2SetFMUstateTYPE)sym(lib, "fmi2SetFMUstate");
+    u->freeState = (fmi2GetFMUstateTYPE)sym(lib, "fmi2FreeFMUstate");
+    u->stateSize = (fmi2SerializedFMUstateSizeTYPE)sym(lib, "fmi2SerializedFMUstateSize");
+    u->serialize = (fmi2SerializeFMUstateTYPE)sym(lib, "fmi2SerializeFMUstate");
+    u->deserialize = (fmi2DeSerializeFMUstateTYPE)sym(lib, "fmi2DeSerializeFMUstate");
+    return 0;
+}
 
+/* One unit's whole run: instantiate, STEPS steps, optional rollback, terminate, free. */
+static int run(Unit *u)
+{
+    char resources[4200];
+    snprintf(resources, sizeof resources, "file://%s/resources", u->dir);
     fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = instantiate(model, fmi2CoSimulation, guid, resources, &callbacks, 0, 1);
+    fmi2Component c = u->instantiate(u->model, fmi2CoSimulation, u->guid, resources,
+                                     &callbacks, 0, 0);
     if (!c) {
-        fprintf(stderr, "fmi2Instantiate failed\n");
+        fprintf(stderr, "%s: fmi2Instantiate failed\n", u->model);
         return 4;
     }
-    CHECK(setup(c, 0, 0.0, 0.0, 0, 0.0));
-    CHECK(enterInit(c));
-    CHECK(exitInit(c));
-
-    double *in = calloc((size_t)steps * nin + 1, sizeof *in);
-    for (long i = 0; i < (long)steps * nin; i++) {
-        if (scanf("%lf", &in[i]) != 1) {
-            fprintf(stderr, "expected %d x %d input values on stdin\n", steps, nin);
-            return 1;
-        }
-    }
-    double *out = calloc((size_t)steps * nout + 1, sizeof *out);
+    CHECK(u->setup(c, 0, 0.0, 0.0, 0, 0.0));
+    CHECK(u->enterInit(c));
+    CHECK(u->exitInit(c));
     fmi2Byte *saved = NULL;
     size_t saved_size = 0;
-    for (int k = 0; k < steps; k++) {
-        if (k == rollback) {
+    for (int k = 0; k < STEPS; k++) {
+        if (k == u->rollback) {
             fmi2FMUstate state = NULL;
-            CHECK(getState(c, &state));
-            CHECK(stateSize(c, state, &saved_size));
+            CHECK(u->getState(c, &state));
+            CHECK(u->stateSize(c, state, &saved_size));
             saved = malloc(saved_size ? saved_size : 1);
-            CHECK(serialize(c, state, saved, saved_size));
-            CHECK(freeState(c, &state));
-            fprintf(stderr, "state at step %d: %zu bytes serialised\n", k, saved_size);
+            CHECK(u->serialize(c, state, saved, saved_size));
+            CHECK(u->freeState(c, &state));
         }
-        CHECK(setReal(c, vin, nin, in + (size_t)k * nin));
-        CHECK(doStep(c, k * h, h, 1));
-        CHECK(getReal(c, vout, nout, out + (size_t)k * nout));
-        for (int i = 0; i < nout; i++)
-            printf(i ? " %.17g" : "%.17g", out[(size_t)k * nout + i]);
-        printf("\n");
+        CHECK(u->setReal(c, u->vin, u->nin, u->in + (size_t)k * u->nin));
+        CHECK(u->doStep(c, k * H, H, 1));
+        CHECK(u->getReal(c, u->vout, u->nout, u->out + (size_t)k * u->nout));
     }
     int status = 0;
     if (saved) {
         fmi2FMUstate state = NULL;
-        CHECK(deserialize(c, saved, saved_size, &state));
-        CHECK(setState(c, state));
-        CHECK(freeState(c, &state));
-        double *again = calloc(nout + 1, sizeof *again);
-        for (int k = rollback; k < steps; k++) {
-            CHECK(setReal(c, vin, nin, in + (size_t)k * nin));
-            CHECK(doStep(c, k * h, h, 0));
-            CHECK(getReal(c, vout, nout, again));
-            if (memcmp(again, out + (size_t)k * nout, nout * sizeof *again) != 0) {
-                fprintf(stderr, "rollback: step %d differs\n", k);
+        CHECK(u->deserialize(c, saved, saved_size, &state));
+        CHECK(u->setState(c, state));
+        CHECK(u->freeState(c, &state));
+        double *again = calloc(u->nout + 1, sizeof *again);
+        for (int k = u->rollback; k < STEPS && !status; k++) {
+            CHECK(u->setReal(c, u->vin, u->nin, u->in + (size_t)k * u->nin));
+            CHECK(u->doStep(c, k * H, H, 0));
+            CHECK(u->getReal(c, u->vout, u->nout, again));
+            if (memcmp(again, u->out + (size_t)k * u->nout, u->nout * sizeof *again) != 0) {
+                fprintf(stderr, "%s: rollback: step %d differs\n", u->model, k);
                 status = 3;
-                break;
             }
         }
-        if (!status) fprintf(stderr, "rollback from step %d: identical\n", rollback);
+        if (!status) fprintf(stderr, "%s: rollback from step %d identical\n", u->model, u->rollback);
         free(again);
         free(saved);
     }
-    CHECK(terminate(c));
-    freeInstance(c);
-    fprintf(stderr, "terminated and freed\n");
-    fflush(stdout);
-    fflush(stderr);
-    if (normal_exit) return status;
-    /* Leave without running exit-time destructors. pythonfmu 0.7's library cannot be
-     * unloaded (it has GNU unique symbols, so dlclose keeps it) and its
-     * __attribute__((destructor)) function resets a global std::shared_ptr that the C++
-     * static destructors have already destroyed: at exit() that corrupts the heap
-     * (free(): corrupted unsorted chunks) or, when pythonfmu started the interpreter,
-     * Py_Finalize crashes in scipy. All FMI work is done by now; _exit keeps the status. */
-    _exit(status);
+    CHECK(u->terminate(c));
+    u->freeInstance(c);
+    return status;
+}
+
+static void *run_thread(void *arg)
+{
+    Unit *u = (Unit *)arg;
+    u->status = run(u);
+    return NULL;
+}
+
+/* UNZIPDIR MODEL_ID GUID NIN VR... NOUT VR... [ROLLBACK], up to "--" or the end. */
+static int parse_unit(Unit *u, int argc, char **argv, int a)
+{
+    if (a + 5 > argc) return -1;
+    u->dir = argv[a++];
+    u->model = argv[a++];
+    u->guid = argv[a++];
+    u->nin = atoi(argv[a++]);
+    u->vin = calloc(u->nin + 1, sizeof *u->vin);
+    for (int i = 0; i < u->nin && a < argc; i++) u->vin[i] = (fmi2ValueReference)strtoul(argv[a++], NULL, 10);
+    if (a >= argc) return -1;
+    u->nout = atoi(argv[a++]);
+    u->vout = calloc(u->nout + 1, sizeof *u->vout);
+    for (int i = 0; i < u->nout && a < argc; i++) u->vout[i] = (fmi2ValueReference)strtoul(argv[a++], NULL, 10);
+    u->rollback = -1;
+    if (a < argc && strcmp(argv[a], "--") != 0) u->rollback = atoi(argv[a++]);
+    if (a < argc && strcmp(argv[a], "--") == 0) a++;
+    return a;
+}
+
+int main(int argc, char **argv)
+{
+    const char *libpython = NULL;
+    int threads = 0, a = 1;
+    while (a < argc && strncmp(argv[a], "--", 2) == 0 && argv[a][2]) {
+        if (strcmp(argv[a], "--init-python") == 0 && a + 1 < argc) libpython = argv[++a];
+        else if (strcmp(argv[a], "--threads") == 0) threads = 1;
+        else {
+            fprintf(stderr, "unknown option %s\n", argv[a]);
+            return 1;
+        }
+        a++;
+    }
+    if (a + 2 > argc) {
+        fprintf(stderr, "usage: %s [--init-python LIBPYTHON] [--threads] H STEPS UNIT [-- UNIT ...]\n",
+                argv[0]);
+        return 1;
+    }
+    H = atof(argv[a++]);
+    STEPS = atoi(argv[a++]);
+    Unit units[16];
+    int n = 0;
+    while (a < argc && n < 16) {
+        memset(&units[n], 0, sizeof units[n]);
+        a = parse_unit(&units[n], argc, argv, a);
+        if (a < 0) {
+            fprintf(stderr, "incomplete unit specification\n");
+            return 1;
+        }
+        n++;
+    }
+    if (libpython) {
+        void *py = dlopen(libpython, RTLD_NOW | RTLD_GLOBAL);
+        if (!py) {
+            fprintf(stderr, "cannot load %s: %s\n", libpython, dlerror());
+            return 2;
+        }
+        ((void (*)(int))sym(py, "Py_InitializeEx"))(0);   /* no signal handlers */
+        ((void *(*)(void))sym(py, "PyEval_SaveThread"))();  /* the FMUs take the GIL */
+    }
+    for (int u = 0; u < n; u++) {
+        int rc = load(&units[u]);
+        if (rc) return rc;
+        units[u].in = calloc((size_t)STEPS * units[u].nin + 1, sizeof(double));
+        units[u].out = calloc((size_t)STEPS * units[u].nout + 1, sizeof(double));
+    }
+    for (int k = 0; k < STEPS; k++)
+        for (int u = 0; u < n; u++)
+            for (int i = 0; i < units[u].nin; i++)
+                if (scanf("%lf", &units[u].in[(size_t)k * units[u].nin + i]) != 1) {
+                    fprintf(stderr, "expected %d steps of inputs on stdin\n", STEPS);
+                    return 1;
+                }
+    if (threads) {
+        pthread_t tid[16];
+        for (int u = 0; u < n; u++) pthread_create(&tid[u], NULL, run_thread, &units[u]);
+        for (int u = 0; u < n; u++) pthread_join(tid[u], NULL);
+    } else {
+        for (int u = 0; u < n; u++) units[u].status = run(&units[u]);
+    }
+    int status = 0;
+    for (int u = 0; u < n; u++)
+        if (units[u].status && !status) status = units[u].status;
+    for (int k = 0; k < STEPS; k++) {
+        int first = 1;
+        for (int u = 0; u < n; u++)
+            for (int i = 0; i < units[u].nout; i++) {
+                printf(first ? "%.17g" : " %.17g", units[u].out[(size_t)k * units[u].nout + i]);
+                first = 0;
+            }
+        printf("\n");
+    }
+    fprintf(stderr, "all units terminated and freed\n");
+    return status;                  /* a normal exit: exit-time destructors run */
 }

@@ -11,6 +11,7 @@ All are constructed as ``Controller(params, settings)`` and stepped with
 """
 
 from .base import Controller, ControllerOutput
+from .excitation import Excitation, ExcitationSettings
 from .lmpc import LinearMPC
 from .mpc import MPCNPL, MPCProblem, impulse_response_G, step_response_G
 from .nmpc import NMPC, LMResult
@@ -47,5 +48,5 @@ __all__ = [
     "LinearMPC", "MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS",
     "Setpoint", "Cosine", "Waypoints", "Reference", "reference_from_dict",
     "E31_SETPOINT", "CH4_COSINE", "step_response_G", "impulse_response_G", "CONTROLLERS",
-    "make_controller",
+    "make_controller", "Excitation", "ExcitationSettings",
 ]

@@ -31,6 +31,7 @@ import numpy as np
 from ..config import frozen
 from ..errors import ConfigError, InputError, NumericalError, SolverError
 from ..model.vehicle import VehicleParams
+from .excitation import Excitation, check_adapting
 
 __all__ = ["ControllerOutput", "Controller", "check_vector"]
 
@@ -102,6 +103,10 @@ class Controller(ABC):
         self._u_prev = np.array(settings.u0, dtype=float)
         #: NED drift-force estimate of the current sample (see step)
         self.d_hat = np.zeros(3)
+        #: information-gated excitation of the reference (None: off; see step)
+        exc = getattr(settings, "excitation", None)
+        self.excitation = Excitation(exc, settings.Ts) if exc is not None and exc.enabled \
+            else None
         #: diagnostics of the last step (dict; contents depend on the controller)
         self.last_info: dict[str, Any] = {}
 
@@ -119,22 +124,35 @@ class Controller(ABC):
         self._check_u0(u0, "u0", InputError)
         self._u_prev = u0
         self.last_info = {}
+        if self.excitation is not None:
+            self.excitation.reset()
         self._reset()
 
-    def step(self, x_hat: Any, gamma_hat: Any, t: float,
-             d_hat: Any = None) -> ControllerOutput:
+    def step(self, x_hat: Any, gamma_hat: Any, t: float, d_hat: Any = None,
+             Pw_diag: Any = None, adapting: Any = None) -> ControllerOutput:
         """One sample: the command u(k) from the estimate at time t = t_k [s].
 
         ``d_hat`` (3,): the observer's NED drift-force estimate [N, N, N·m] (zeros if
         None); only controllers with ``drift_feedforward`` use it in their prediction.
+        ``Pw_diag`` (3,): the diagonal of the observer's P_gamma (variances of gamma_hat,
+        >= 0; zeros if None) and ``adapting`` (bool; False if None): the observer is
+        re-adapting after a detected change. Only controllers with ``excitation.enabled``
+        use them (they gate the reference dither, docs/controllers.md).
         """
         x = check_vector(x_hat, 6, "x_hat")
         g = check_vector(gamma_hat, 3, "gamma_hat")
-        self.d_hat = np.zeros(3) if d_hat is None else check_vector(d_hat, 3, "d_hat")
+        d = np.zeros(3) if d_hat is None else check_vector(d_hat, 3, "d_hat")
+        pw = np.zeros(3) if Pw_diag is None else check_vector(Pw_diag, 3, "Pw_diag")
+        if (pw < 0).any():
+            raise InputError(f"'Pw_diag' must be >= 0 (variances), got {pw.tolist()}")
+        adapt = check_adapting(adapting)
         if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) \
                 or not math.isfinite(float(t)):
             raise InputError(f"'t' must be a finite number, got {t!r}")
         t = float(t)
+        self.d_hat = d
+        if self.excitation is not None:
+            self.excitation.update(pw, adapt)
         t0 = time.perf_counter()
         self.last_info = {}
         try:
@@ -154,6 +172,20 @@ class Controller(ABC):
         return ControllerOutput(tau_cmd=frozen(u), solve_time=time.perf_counter() - t0,
                                 iterations=int(iters), status=status,
                                 violation=float(viol), fallback=fallback)
+
+    @property
+    def excitation_level(self) -> np.ndarray:
+        """(heading, x/y) levels in [0, 1] of the reference dither at the last sample
+        (zeros when the excitation is off)."""
+        return np.zeros(2) if self.excitation is None else self.excitation.level.copy()
+
+    def reference_preview(self, times: Any) -> np.ndarray:
+        """(n, 6) output reference at ``times``: the nominal reference plus, with the
+        excitation on, the gated dither at the current levels (velocity rows included)."""
+        r = self.reference.preview(times)
+        if self.excitation is not None:
+            self.excitation.add(r, times)
+        return r
 
     # -- to implement --------------------------------------------------------------
     @abstractmethod

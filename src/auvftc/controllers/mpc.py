@@ -294,7 +294,7 @@ class MPCNPL(Controller):
                           "linearised model is not finite")
         # (G, H, f are then finite unless they overflow: checked on H and f below)
         G = step_response_G(Ad, Bd, N, self.Nu)
-        r_bar = self.reference.preview(t + self._lead)
+        r_bar = self.reference_preview(t + self._lead)
         if s.wrap_heading:
             align_heading(r_bar, float(x[2]))
         e = (r_bar - y0).ravel()

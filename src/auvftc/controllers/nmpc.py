@@ -190,7 +190,7 @@ class NMPC(Controller):
         """Projected LM from U0 (default: held u(k-1)); does not change the state."""
         s = self.settings
         u_prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
-        r_bar = self.reference.preview(t + self._lead)
+        r_bar = self.reference_preview(t + self._lead)
         if s.wrap_heading:
             align_heading(r_bar, float(x[2]))
         lo, hi = self._lo, self._hi

@@ -29,6 +29,7 @@ import numpy as np
 from ..config import as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix
 from ..errors import ConfigError
 from ..settings import SettingsMixin
+from .excitation import ExcitationSettings, excitation_from
 from .reference import CH4_COSINE, E31_SETPOINT, reference_from_dict
 
 __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",
@@ -112,6 +113,8 @@ class MPCSettings(_Common):
         qp_settings: solver settings passed through to the QP layer.
         accept_unconverged: apply an unconverged (max_iter) QP solution (saturated)
             instead of falling back to the last input. Default False.
+        excitation: information-gated excitation of the reference (ExcitationSettings
+            or a table; off by default; docs/controllers.md).
     """
 
     du_min: Any = (-math.inf, -math.inf, -math.inf)
@@ -122,6 +125,7 @@ class MPCSettings(_Common):
     qp_backend: str = "rnn"
     qp_settings: Any = field(default_factory=dict)
     accept_unconverged: bool = False
+    excitation: Any = field(default_factory=ExcitationSettings)
 
     section: ClassVar[str] = "mpc"
 
@@ -143,6 +147,7 @@ class MPCSettings(_Common):
         s(self, "qp_backend", as_choice(self.qp_backend, f"{w}.qp_backend", QP_BACKENDS))
         s(self, "qp_settings", _scalar_table(self.qp_settings, f"{w}.qp_settings"))
         s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
+        s(self, "excitation", excitation_from(self.excitation, f"{w}.excitation", self.Ts))
 
 
 @dataclass(frozen=True, eq=False)
@@ -159,6 +164,7 @@ class NMPCSettings(_Common):
             propagation) or "fd" (forward differences, for checking).
         accept_unconverged: apply the best LM iterate when max_iter is hit (it is feasible
             and has a lower cost than the warm start). Default True; False falls back.
+        excitation: information-gated excitation of the reference (as MPCSettings).
     """
 
     max_iter: int = 50
@@ -168,6 +174,7 @@ class NMPCSettings(_Common):
     mu0: float = 1e-3
     jacobian: str = "sensitivity"
     accept_unconverged: bool = True
+    excitation: Any = field(default_factory=ExcitationSettings)
 
     section: ClassVar[str] = "nmpc"
 
@@ -181,6 +188,7 @@ class NMPCSettings(_Common):
         s(self, "mu0", as_float(self.mu0, f"{w}.mu0", lo=0.0, lo_open=True))
         s(self, "jacobian", as_choice(self.jacobian, f"{w}.jacobian", NMPC_JACOBIANS))
         s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
+        s(self, "excitation", excitation_from(self.excitation, f"{w}.excitation", self.Ts))
 
 
 @dataclass(frozen=True, eq=False)

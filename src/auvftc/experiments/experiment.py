@@ -23,9 +23,9 @@ from ..model.faults import apply_faults, effectiveness, loe_faults
 from ..observers import make_observer
 from ..model.plant import Plant, PlantConfig
 from ..errors import ConfigError, NumericalError
-from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU,
-                       Scenario, Variant)
-from ..model.vehicle import load_vehicle
+from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, EXCITATION_CONNECTIONS,
+                       FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU, Scenario, Variant)
+from ..model.vehicle import VehicleParams, load_vehicle
 
 MODES = ("fmu", "in-process")
 
@@ -81,8 +81,13 @@ def _fault_parameters(scn: Scenario, gamma: tuple) -> dict:
     return params
 
 
+def plant_model(scn: Scenario, spec: RunSpec) -> str:
+    """The plant's vehicle of a run: the variant's ``plant_model``, else the scenario's."""
+    return spec.variant.plant_model or scn.plant_model
+
+
 def _plant_parameters(scn: Scenario, spec: RunSpec) -> dict:
-    params = {"model": scn.plant_model, "seed": spec.seed, "drift_sigma": spec.drift,
+    params = {"model": plant_model(scn, spec), "seed": spec.seed, "drift_sigma": spec.drift,
               "drift_bound": scn.drift_bound}
     params.update({f"x0.{n}": v for n, v in zip(STATE_NAMES, scn.x0)})
     params.update(scn.plant)
@@ -110,11 +115,33 @@ def fmu_names(scn: Scenario) -> list[str]:
     return sorted(names)
 
 
-def _connections(scn: Scenario, master_io: tuple[dict, dict]) -> list:
+def uses_excitation(scn: Scenario, spec: RunSpec) -> bool:
+    """The run's controller adds the information-gated excitation (its settings'
+    ``excitation.enabled``; MPC-RNN and NMPC only)."""
+    settings_cls = CONTROLLERS[CONTROLLER_FMUS[spec.variant.controller]][1]
+    exc = getattr(settings_cls.from_dict(controller_settings(scn, spec.variant)),
+                  "excitation", None)
+    return bool(exc is not None and exc.enabled)
+
+
+def _has(names, ref: str) -> bool:
+    var = ref.split(".", 1)[1]
+    return any(n == var or n.startswith(var + ".") or n.startswith(var + "[") for n in names)
+
+
+def loop_connections(scn: Scenario, spec: RunSpec, master_io: tuple[dict, dict]) -> list:
+    """The expanded connections of a run: the scenario's, and with the default loop and
+    a controller whose excitation is on, :data:`EXCITATION_CONNECTIONS` wherever the
+    observer has the output and the controller the input (else the controller's inputs
+    keep their defaults: Pw_diag 0, adapting false, i.e. no dither)."""
     outs, ins = master_io
     conns = []
     for src, dst, delayed in scn.connections:
         conns += expand_connection(src, dst, outs, ins, delayed)
+    if scn.connections == DEFAULT_CONNECTIONS and uses_excitation(scn, spec):
+        for src, dst, delayed in EXCITATION_CONNECTIONS:
+            if _has(outs["observer"], src) and _has(ins["controller"], dst):
+                conns += expand_connection(src, dst, outs, ins, delayed)
     return conns
 
 
@@ -141,10 +168,30 @@ def _reference_columns(scn: Scenario, spec: RunSpec, t: np.ndarray) -> dict:
     return {"ref.x": ref[:, 0], "ref.y": ref[:, 1], "ref.psi": ref[:, 2]}
 
 
+def gain_scale(plant: VehicleParams, model: VehicleParams) -> float | None:
+    """k if the plant's M, D_lin and D_quad are all k times the model's (then the plant
+    with effectiveness gamma is indistinguishable from the model with gamma / k), else
+    None."""
+    k = float(plant.M[0, 0] / model.M[0, 0])
+    same = all(np.allclose(getattr(plant, n), k * getattr(model, n), rtol=1e-12, atol=0.0)
+               for n in ("M", "D_lin", "D_quad"))
+    return k if same else None
+
+
+def _effective_gain_columns(scn: Scenario, spec: RunSpec, cols: Mapping) -> dict:
+    """``ref.gamma_eff[i]`` = gamma_true_i / k for a plant that is the model scaled by
+    k != 1 (uniform M, D mismatch; docs/controllers.md); none otherwise."""
+    k = gain_scale(load_vehicle(plant_model(scn, spec)), load_vehicle(scn.model))
+    if k is None or k == 1.0:
+        return {}
+    return {f"ref.gamma_eff[{i}]": np.asarray(cols[f"faults.gamma_true[{i}]"]) / k
+            for i in (1, 2, 3)}
+
+
 def run_fmu(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path],
             progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
     """One run through the fmpy master; columns ``unit.variable`` plus ``t``, ``ref.*``."""
-    conns = _connections(scn, model_io(fmus, spec))
+    conns = loop_connections(scn, spec, model_io(fmus, spec))
     with Master(unit_specs(scn, spec, fmus), conns, scn.Ts, algorithm=scn.algorithm,
                 loop_break="plant") as master:
         rec = master.run(scn.steps, progress)
@@ -153,6 +200,7 @@ def run_fmu(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path],
         if unit != "time":
             cols.update({f"{unit}.{name}": values for name, values in outputs.items()})
     cols.update(_reference_columns(scn, spec, cols["t"]))
+    cols.update(_effective_gain_columns(scn, spec, cols))
     return cols
 
 
@@ -163,7 +211,7 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
         raise ConfigError("the in-process cross-check runs the standard Gauss-Seidel loop "
                           "only (no custom connections or Jacobi)")
     v = spec.variant
-    plant_p, model_p = load_vehicle(scn.plant_model), load_vehicle(scn.model)
+    plant_p, model_p = load_vehicle(plant_model(scn, spec)), load_vehicle(scn.model)
     cfg = {"x0": list(scn.x0), "seed": spec.seed, "drift_sigma": spec.drift,
            "drift_bound": scn.drift_bound}
     extra = {k: v_ for k, v_ in scn.plant.items()}
@@ -172,6 +220,9 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
     obs = make_observer(OBSERVER_FMUS[v.observer], model_p, observer_settings(scn, v))
     ctrl_cls, ctrl_settings = CONTROLLERS[CONTROLLER_FMUS[v.controller]]
     ctrl = ctrl_cls(model_p, ctrl_settings.from_dict(controller_settings(scn, v)))
+    # the excitation's gate inputs, as the FMU loop connects them (loop_connections):
+    # Pw_diag (zeros for KF/EKF) and the dual EKF's adapting flag
+    has_exc = "excitation" in ctrl_settings.field_names()
     u = np.array(ctrl.settings.u0, dtype=float)
     rows: dict[str, list] = {}
 
@@ -186,7 +237,10 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
         for n, val in zip(STATE_NAMES, plant.y):
             put(f"plant.y.{n}", val)
         est = obs.step(plant.y, u)
-        out = ctrl.step(est.x_hat, est.gamma_hat, t, d_hat=(est.d_hat[0], est.d_hat[1], 0.0))
+        gate = ({"Pw_diag": est.Pw_diag, "adapting": bool(getattr(est, "adapting", False))}
+                if ctrl.excitation is not None else {})
+        out = ctrl.step(est.x_hat, est.gamma_hat, t, d_hat=(est.d_hat[0], est.d_hat[1], 0.0),
+                        **gate)
         u = np.array(out.tau_cmd)
         applied = apply_faults(u, t, faults, plant_p.tau_min, plant_p.tau_max)
         for n, val in zip(STATE_NAMES, est.x_hat):
@@ -194,10 +248,19 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
         for i, val in enumerate(est.gamma_hat, start=1):
             put(f"observer.gamma_hat[{i}]", val)
         put("observer.step_time", est.step_time)
+        if OBSERVER_FMUS[v.observer] == "dual_ekf":   # the DualEKF FMU's extra outputs
+            for i, val in enumerate(est.Pw_diag, start=1):
+                put(f"observer.Pw_diag[{i}]", val)
+            put("observer.adapting", est.adapting)
+            put("observer.change_stat", est.change_stat)
         for n, val in zip(INPUT_NAMES, u):
             put(f"controller.tau_cmd.{n}", val)
         put("controller.solve_time", out.solve_time)
         put("controller.fallback", out.fallback)
+        if has_exc:
+            lev = ctrl.excitation_level
+            put("controller.excitation_level.psi", lev[0])
+            put("controller.excitation_level.xy", lev[1])
         for n, val in zip(INPUT_NAMES, applied):
             put(f"faults.tau.{n}", val)
         for i, val in enumerate(effectiveness(t, faults), start=1):
@@ -205,6 +268,7 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
         plant.step(applied, scn.Ts)
     cols = {k: np.array(v_) for k, v_ in rows.items()}
     cols.update(_reference_columns(scn, spec, cols["t"]))
+    cols.update(_effective_gain_columns(scn, spec, cols))
     return cols
 
 

@@ -7,10 +7,17 @@ variant, fault case, drift level and seed of the scenario) with its four built F
   version 0.1, fixed-step algorithm with the scenario's ``Ts``) beside copies of the
   FMUs, parameters as ``InitialValues``;
 * ``ssp``: ``DIR/<scenario>.ssp``, an SSP 1.0 archive: ``SystemStructure.ssd`` (the
-  components with their connectors, inline parameter sets and the connections, the step
-  size as the OSP ``FixedStepAlgorithm`` annotation) and the FMUs in ``resources/``.
+  components with their connectors: every connected input, every Real, Integer and
+  Boolean output, every parameter; the inline parameter sets, all named
+  :data:`PARAMETER_SET`, so that the run's parameters are one named set over all
+  components; the connections; the step size as the OSP ``FixedStepAlgorithm``
+  annotation) and the FMUs in ``resources/``.
 
-Both load in libcosim (``libcosimpy``). Its fixed-step algorithm is a Jacobi scheme:
+Both load in libcosim (``libcosimpy``, :func:`run_libcosim`); the SSP archive also in
+ecos (``ecospy``, :func:`run_ecos`, and its ``ecos simulate`` CLI with
+``--parameterSet run``: :func:`ecos_command`). ``fmpy.ssp.simulate_ssp`` runs the
+archive but applies none of its parameters (docs/interop.md says why and what would be
+needed). libcosim's fixed-step algorithm is a Jacobi scheme:
 every unit steps from the outputs of the previous communication point, so every
 connection carries one step of delay. Our master's ``jacobi`` algorithm does the same and
 reproduces libcosim exactly; against the ``gauss-seidel`` default (no artificial delay)
@@ -26,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import shutil
 import tempfile
 import zipfile
@@ -33,10 +41,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
+from xml.sax.saxutils import escape as xml_escape
 
 import numpy as np
 
-from ..fmi.master import Connection, expand_connection
+from ..fmi.master import Connection
 from ..errors import ConfigError
 from .scenario import Scenario, load_scenario
 
@@ -48,6 +57,12 @@ SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP_ANNOTATION_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 #: unit name -> the FMU file it uses, in this order in every export
 UNIT_ORDER = ("plant", "faults", "observer", "controller")
+#: the name of every component's inline ssv:ParameterSet in an SSP export: tools that
+#: group parameter sets by name over the components (ecos: ``--parameterSet run``) apply
+#: the whole run as one set
+PARAMETER_SET = "run"
+#: output types declared as SSP connectors (every type fmpy.ssp can read)
+CONNECTOR_TYPES = ("Real", "Integer", "Boolean")
 
 
 @dataclass(frozen=True)
@@ -58,6 +73,7 @@ class ExportedUnit:
     fmu: Path                     # the FMU copied into the export
     parameters: Mapping[str, object]
     types: Mapping[str, str]      # variable -> Real | Integer | Boolean | String
+    outputs: tuple = ()           # the FMU's output variables, in model order
 
 
 @dataclass(frozen=True)
@@ -110,11 +126,9 @@ def _system(scn: Scenario, spec, fmus: Mapping[str, Path]):
     """Units with parameters and types, and the expanded connections of one run."""
     from fmpy import read_model_description
 
-    from .experiment import model_io, unit_specs
+    from .experiment import loop_connections, model_io, unit_specs
     outs, ins = model_io(fmus, spec)
-    connections: list[Connection] = []
-    for src, dst, delayed in scn.connections:
-        connections += expand_connection(src, dst, outs, ins, delayed)
+    connections: list[Connection] = loop_connections(scn, spec, (outs, ins))
     units = []
     for u in unit_specs(scn, spec, fmus):
         md = read_model_description(str(u.fmu))
@@ -123,7 +137,8 @@ def _system(scn: Scenario, spec, fmus: Mapping[str, Path]):
         if unknown:
             raise ConfigError(f"unit '{u.name}': unknown parameter(s) {', '.join(unknown)} "
                               f"of {Path(u.fmu).name}")
-        units.append(ExportedUnit(u.name, Path(u.fmu), dict(u.parameters), types))
+        outputs = tuple(v.name for v in md.modelVariables if v.causality == "output")
+        units.append(ExportedUnit(u.name, Path(u.fmu), dict(u.parameters), types, outputs))
     return units, connections
 
 
@@ -195,6 +210,10 @@ def system_structure_description(scn: Scenario, units: Sequence[ExportedUnit],
     for c in connections:
         used[c.src_unit][c.src_var] = "output"
         used[c.dst_unit][c.dst_var] = "input"
+    for u in units:                     # unconnected outputs too: tools record connectors
+        for var in u.outputs:
+            if u.types[var] in CONNECTOR_TYPES:
+                used[u.name].setdefault(var, "output")
     for u in units:
         comp = SubElement(elements, "ssd:Component", {
             "name": u.name, "type": "application/x-fmu-sharedlibrary",
@@ -211,7 +230,7 @@ def system_structure_description(scn: Scenario, units: Sequence[ExportedUnit],
             binding = SubElement(bindings, "ssd:ParameterBinding")
             values = SubElement(binding, "ssd:ParameterValues")
             pset = SubElement(values, "ssv:ParameterSet", {"version": "1.0",
-                                                           "name": f"{u.name}-parameters"})
+                                                           "name": PARAMETER_SET})
             params = SubElement(pset, "ssv:Parameters")
             for var, value in u.parameters.items():
                 kind = u.types[var]
@@ -229,6 +248,35 @@ def system_structure_description(scn: Scenario, units: Sequence[ExportedUnit],
     algorithm = SubElement(annotation, "osp:Algorithm")
     SubElement(algorithm, "osp:FixedStepAlgorithm", {"baseStepSize": repr(float(scn.Ts))})
     return _pretty(root)
+
+
+#: characters an XML attribute value must not hold literally (newlines would be read back
+#: as spaces: attribute-value normalisation)
+_ATTRIBUTE_ENTITIES = {'"': "&quot;", "\n": "&#10;", "\r": "&#13;", "\t": "&#9;"}
+
+
+def with_start_values(src: Path, dst: Path, values: Mapping[str, object],
+                      types: Mapping[str, str]) -> None:
+    """A copy of the FMU ``src`` at ``dst`` whose modelDescription.xml declares
+    ``values`` (variable -> value) as start values, with a GUID for the new content.
+    Our FMUs apply declared start values when instantiated, so the copy starts there."""
+    from ..fmi import archive
+    entries = archive.read_entries(src)
+    md = entries["modelDescription.xml"].decode()
+    for name, value in values.items():
+        text = _text(value, types[name])
+        pattern = re.compile(r'(<ScalarVariable name="' + re.escape(name) +
+                             r'"[^>]*>\s*<\w+[^>]*?\sstart=")[^"]*(")')
+        md, n = pattern.subn(lambda m: m.group(1) + xml_escape(text, _ATTRIBUTE_ENTITIES)
+                             + m.group(2), md, count=1)
+        if n != 1:
+            raise ConfigError(f"cannot set the start value of '{name}' in {src.name}: the "
+                              "variable has no start attribute")
+    entries["modelDescription.xml"] = md.encode()
+    guid = archive.content_guid(entries)
+    entries["modelDescription.xml"] = archive.GUID_RE.sub(
+        f'guid="{guid}"'.encode(), entries["modelDescription.xml"], count=1)
+    archive.write_entries(dst, entries)
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -267,7 +315,12 @@ def export(scenario: Scenario | str | Path, fmt: str, out: str | Path, *,
         sources = {}
         for u in units:
             target = fmu_dir / Path(u.fmu).name
-            if not target.exists():
+            if fmt == "ssp":
+                # each component's copy starts from the run's parameters, for tools that
+                # apply no parameter set (fmpy.ssp); the inline sets stay for the others
+                target = fmu_dir / f"{u.name}-{Path(u.fmu).name}"
+                with_start_values(Path(u.fmu), target, u.parameters, u.types)
+            elif not target.exists():
                 shutil.copy2(u.fmu, target)
             sources[u.name] = target.name if fmt == "osp" else f"resources/{target.name}"
         if fmt == "osp":
@@ -355,8 +408,90 @@ def run_libcosim(system: ExportedSystem, steps: int | None = None
     return cols
 
 
-def run_fixed_step(system: ExportedSystem, steps: int | None = None
-                   ) -> dict[str, np.ndarray]:
+def run_ecos(system: ExportedSystem, steps: int | None = None) -> dict[str, np.ndarray]:
+    """Run an exported SSP archive in ecos (``pip install ecospy``; its library needs
+    ``libtbb.so.12``, Debian ``libtbb12``) with the parameter set :data:`PARAMETER_SET`;
+    columns as :func:`run_libcosim` (row k: the outputs at t_k, before the step from t_k;
+    row 0: after initialisation), ``t`` as ecos keeps it.
+
+    ecos's algorithm is libcosim's: parameters are applied in initialisation mode, the
+    connections are propagated once per unit before fmi2ExitInitializationMode and once
+    after it, and every step from t_k steps all units (in parallel) from the inputs set
+    after the previous step, so every connection carries one step of delay. It keeps time
+    as a sum of doubles (t_k = t_{k-1} + Ts, h = Ts exactly) where libcosim counts
+    integer nanoseconds; our units tolerate both (|h - Ts| <= 1e-9 s, a step that starts
+    within 1e-9 s of a fault onset counts as at the onset)."""
+    if system.format != "ssp":
+        raise ConfigError("ecos runs the SSP export (export with --format ssp)")
+    from ecospy import EcosLib, EcosSimulation
+
+    EcosLib.set_log_level("warn")
+    steps = system.steps if steps is None else int(steps)
+    sim = EcosSimulation(step_size=float(system.scenario.Ts), ssp_path=str(system.path))
+    try:
+        if not sim.init(0.0, parameter_set=PARAMETER_SET):
+            raise ConfigError(f"ecos failed to initialise {system.path}: "
+                              f"{EcosLib.get_last_error()}")
+        recorded = []
+        for u in system.units:
+            for var in u.outputs:
+                kind = u.types[var]
+                if kind in ("Real", "Integer"):
+                    get = sim.get_real if kind == "Real" else sim.get_integer
+                    recorded.append((f"{u.name}.{var}", f"{u.name}::{var}", get))
+        rows: dict[str, list[float]] = {name: [] for name, _, _ in recorded}
+        times = []
+        for _ in range(steps):
+            times.append(sim.get_time())
+            for name, ident, get in recorded:
+                rows[name].append(float(get(ident)))
+            sim.step(1)
+        sim.terminate()
+    finally:
+        sim.free()
+    cols = {"t": np.array(times)}
+    cols.update({name: np.array(values) for name, values in rows.items()})
+    return cols
+
+
+def ecos_command(system: ExportedSystem, ecos: str | Path = "ecos",
+                 steps: int | None = None, csv: bool = False) -> list[str]:
+    """The ``ecos simulate`` command line that runs ``steps`` steps of an SSP export with
+    its parameters (``ecos``: the CLI, ``ecospy/binaries/ecos`` in the ecospy wheel).
+
+    The CLI steps while t + h <= stopTime with t a sum of doubles: a stop time of
+    steps·h can lose the last step (60.0 s of 0.2 s: t_299 = 59.80000000000031, 299
+    steps), so the stop time is (steps + 1/2)·h."""
+    steps = system.steps if steps is None else int(steps)
+    h = float(system.scenario.Ts)
+    cmd = [str(ecos), "simulate", "--path", str(system.path), "--stepSize", repr(h),
+           "--stopTime", repr((steps + 0.5) * h), "--parameterSet", PARAMETER_SET]
+    return cmd if csv else cmd + ["--noCsv"]
+
+
+#: how a fixed-step master keeps time: libcosim counts integer nanoseconds
+#: (t_k = k·Ts[ns]/1e9, h = t_{k+1} - t_k), ecos adds doubles (t_{k+1} = t_k + Ts, h = Ts)
+CLOCKS = ("libcosim", "ecos")
+
+
+def clock(h: float, steps: int, kind: str = "libcosim") -> tuple[list[float], list[float]]:
+    """The communication points t_0..t_{steps-1} and step sizes of ``steps`` fixed steps
+    of ``h`` as the master ``kind`` (:data:`CLOCKS`) computes them."""
+    if kind == "libcosim":
+        step_ns = round(h * 1e9)
+        points = [k * step_ns / 1e9 for k in range(steps + 1)]
+        return points[:-1], [b - a for a, b in zip(points, points[1:])]
+    if kind == "ecos":
+        points, t = [], 0.0
+        for _ in range(steps):
+            points.append(t)
+            t += h
+        return points, [h] * steps
+    raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}; got {kind!r}")
+
+
+def run_fixed_step(system: ExportedSystem, steps: int | None = None,
+                   clock_kind: str = "libcosim") -> dict[str, np.ndarray]:
     """libcosim's fixed-step algorithm re-implemented over fmpy, as the reference that
     libcosim must reproduce exactly. Like libcosim: parameters are set in the
     instantiated state; in initialisation mode the connections are propagated (outputs
@@ -364,13 +499,13 @@ def run_fixed_step(system: ExportedSystem, steps: int | None = None
     feeds each input the source's output at t_k (the outputs of the previous step: one
     step of delay per connection) and then steps every unit. Our own master's ``jacobi``
     algorithm differs only in that it sets no input during initialisation. Columns as
-    :func:`run_libcosim`."""
+    :func:`run_libcosim`. ``clock_kind="ecos"``: the same with ecos's time keeping
+    (:func:`clock`), the reference that ecos must reproduce exactly."""
     from ..fmi.host import OK, STATUS_NAMES, FMUInstance
 
     steps = system.steps if steps is None else int(steps)
     h = system.scenario.Ts
-    step_ns = round(h * 1e9)
-    times = [k * step_ns / 1e9 for k in range(steps + 1)]
+    times, sizes = clock(h, steps, clock_kind)
     insts: dict[str, FMUInstance] = {}
     try:
         for u in system.units:
@@ -405,14 +540,14 @@ def run_fixed_step(system: ExportedSystem, steps: int | None = None
                 rows[name].append(float(get([v.valueReference])[0]))
             transfer()
             for name, inst in insts.items():
-                status = inst.do_step(times[k + 1] - times[k], times[k])
+                status = inst.do_step(sizes[k], times[k])
                 if status != OK:
                     raise ConfigError(f"unit '{name}' answered {STATUS_NAMES[status]} at "
                                       f"t = {k * h:g} s: " + "; ".join(inst.messages()[-3:]))
     finally:
         for inst in insts.values():
             inst.terminate()
-    cols = {"t": np.array(times[:steps])}
+    cols = {"t": np.array(times)}
     cols.update({name: np.array(values) for name, values in rows.items()})
     return cols
 

@@ -3,7 +3,9 @@
 A run is a mapping column name -> (K,) array with the names the runner writes:
 ``t``, ``ref.x|y|psi``, ``plant.eta.x|y|psi``, ``observer.x_hat.x|y|psi``,
 ``controller.tau_cmd.X|Y|N``, ``observer.gamma_hat[i]``, ``faults.gamma_true[i]``,
-``controller.solve_time``, ``observer.step_time`` (times in s).
+``controller.solve_time``, ``observer.step_time`` (times in s); from a dual EKF also
+``observer.Pw_diag[i]``, ``observer.adapting`` (0/1), ``observer.change_stat``, and
+``plant.nu.u|v|r`` for the Cramér–Rao bound.
 
 Definitions (per state s in x, y, psi; heading errors wrapped to (-pi, pi]):
 - ``mse``: mean over the K samples of the tracking error e = r - x_true, squared;
@@ -17,6 +19,18 @@ Definitions (per state s in x, y, psi; heading errors wrapped to (-pi, pi]):
 - ``gamma_error``: |gamma_hat_i(T) - gamma_i(T)| (None when the observer estimates no
   gamma); ``fdi_time_s``: time after the fault onset from which |gamma_hat_i - gamma_i|
   stays within 5 % of gamma_i (None if never, or no fault on that actuator);
+- per actuator ("1", "2", "3"), None without a dual EKF: ``gamma_error_max_after40``
+  the largest |gamma_hat_i - gamma_i| from onset + 40 s on (None if the run is
+  shorter); ``gamma_settle_time_s`` the time after onset from which it stays <= 0.02
+  (None if never); ``gamma_crlb`` the 1-sigma Cramér–Rao bound on gamma_i from the
+  run's own trajectory (true states, commanded inputs) over the 40 s after onset, with
+  the observer's noise model (:func:`auvftc.observers.crlb.gamma_crlb`; None if not
+  determined by the data); ``gamma_calibration`` the fraction of the samples from onset
+  on inside the filter's 2-sigma band |gamma_hat_i - gamma_i| <= 2 sqrt(Pw_ii);
+- ``change_detections``: the change test's detections, rising edges of
+  ``observer.adapting`` (the initial fast phase, adapting from t = 0, is not one);
+  ``change_false_detections``: those before onset, or all in a fault-free run (None
+  without a dual EKF);
 - ``controller_ms`` / ``observer_ms``: median, p95 and max of the per-step times
   measured inside the components.
 """
@@ -33,6 +47,10 @@ from ..model.dynamics import wrap_angle
 AXES = ("x", "y", "psi")
 INPUTS = ("X", "Y", "N")
 FDI_BAND = 0.05
+#: |gamma_hat - gamma| band of gamma_settle_time_s, window of gamma_crlb and of
+#: gamma_error_max_after40 [s]
+GAMMA_TOL = 0.02
+GAMMA_WINDOW_S = 40.0
 
 
 def tracking_errors(run: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -76,9 +94,69 @@ def settle_time(err: np.ndarray, band: np.ndarray | float, t: np.ndarray,
     return float(t[last_bad + 1] - onset)
 
 
+_GAMMA_KEYS = ("gamma_error_max_after40", "gamma_settle_time_s", "gamma_crlb",
+               "gamma_calibration", "change_detections", "change_false_detections")
+
+
+def gamma_metrics(run: Mapping[str, np.ndarray], Ts: float, onset: float,
+                  params=None, observer_settings=None) -> dict:
+    """The gamma-estimation metrics of a dual-EKF run (module docstring).
+
+    ``params``: the observer's VehicleParams (default: the bundled default model);
+    ``observer_settings``: its DualEKFSettings or settings table (default: the
+    defaults), whose ``R``, ``Q``, ``P0`` are the noise model of the bound."""
+    t = np.asarray(run["t"], dtype=float)
+    K = len(t)
+    after = t >= onset - 1e-9
+    late = t >= onset + GAMMA_WINDOW_S - 1e-9
+    g = np.column_stack([run[f"faults.gamma_true[{i}]"] for i in (1, 2, 3)])
+    g_hat = np.column_stack([run[f"observer.gamma_hat[{i}]"] for i in (1, 2, 3)])
+    err = np.abs(g_hat - g)
+    out: dict = {k: None for k in _GAMMA_KEYS}
+    out["gamma_error_max_after40"] = ({str(i + 1): float(err[late, i].max()) for i in range(3)}
+                                      if late.any() else None)
+    out["gamma_settle_time_s"] = {str(i + 1): settle_time(err[:, i], GAMMA_TOL, t, onset)
+                                  for i in range(3)}
+    if all(f"observer.Pw_diag[{i}]" in run for i in (1, 2, 3)) and after.any():
+        pw = np.column_stack([run[f"observer.Pw_diag[{i}]"] for i in (1, 2, 3)])
+        inside = err <= 2.0 * np.sqrt(np.maximum(pw, 0.0))
+        out["gamma_calibration"] = {str(i + 1): float(np.mean(inside[after, i]))
+                                    for i in range(3)}
+    if "observer.adapting" in run:
+        adapting = np.asarray(run["observer.adapting"]) > 0.5
+        edges = np.nonzero(adapting[1:] & ~adapting[:-1])[0] + 1
+        fault_free = bool(np.all(g == 1.0))
+        out["change_detections"] = int(edges.size)
+        out["change_false_detections"] = int(edges.size if fault_free
+                                             else np.sum(t[edges] < onset - 1e-9))
+    states = [f"plant.eta.{a}" for a in AXES] + [f"plant.nu.{n}" for n in ("u", "v", "r")]
+    if all(c in run for c in states) and after.any():
+        k0 = int(np.argmax(after))
+        k1 = min(k0 + int(round(GAMMA_WINDOW_S / Ts)), K - 1)
+        if k1 > k0:
+            from ..model.vehicle import load_vehicle
+            from ..observers.crlb import gamma_crlb
+            from ..observers.settings import DualEKFSettings
+            st = observer_settings
+            if st is None:
+                st = DualEKFSettings()
+            elif isinstance(st, Mapping):
+                st = DualEKFSettings.from_dict(st)
+            x = np.column_stack([run[c] for c in states])
+            u = np.column_stack([run[f"controller.tau_cmd.{n}"] for n in INPUTS])
+            bound = gamma_crlb(params if params is not None else load_vehicle(), x, u, Ts,
+                               st.R, st.Q, (k0, k1), gamma=g, P0=st.P0)
+            out["gamma_crlb"] = {str(i + 1): (float(b) if math.isfinite(b) else None)
+                                 for i, b in enumerate(bound)}
+    return out
+
+
 def run_metrics(run: Mapping[str, np.ndarray], Ts: float, u0: Sequence[float],
-                onset: float, estimates_gamma: bool) -> dict:
-    """Every metric of one run (see the module docstring)."""
+                onset: float, estimates_gamma: bool, params=None,
+                observer_settings=None) -> dict:
+    """Every metric of one run (see the module docstring). ``params`` and
+    ``observer_settings`` (the dual EKF's vehicle model and settings) give the noise model
+    of ``gamma_crlb`` (:func:`gamma_metrics`; defaults when None)."""
     e = tracking_errors(run)
     e_est = estimation_errors(run)
     K = len(run["t"])
@@ -98,6 +176,8 @@ def run_metrics(run: Mapping[str, np.ndarray], Ts: float, u0: Sequence[float],
             faulty = bool(np.any(g < 1.0))
             fdi[str(i)] = (settle_time(g_hat - g, FDI_BAND * g, run["t"], onset)
                            if faulty else None)
+    gamma = (gamma_metrics(run, Ts, onset, params, observer_settings) if estimates_gamma
+             else {k: None for k in _GAMMA_KEYS})
     return {
         "mse": _per_axis(e, lambda a: np.mean(a ** 2)),
         "mse_est": _per_axis(e_est, lambda a: np.mean(a ** 2)),
@@ -108,6 +188,7 @@ def run_metrics(run: Mapping[str, np.ndarray], Ts: float, u0: Sequence[float],
         "input_energy": energy,
         "gamma_error": gamma_error,
         "fdi_time_s": fdi,
+        **gamma,
         "controller_ms": timing_ms(run["controller.solve_time"]),
         "observer_ms": timing_ms(run["observer.step_time"]),
         "fallbacks": int(np.sum(run.get("controller.fallback", np.zeros(K)))),

@@ -96,9 +96,15 @@ def write_figures(scn: Scenario, specs: list[RunSpec], out: Path) -> list[Path]:
         for i, ax in enumerate(axes, start=1):
             ax.plot(t, runs[0][1][f"faults.gamma_true[{i}]"], "k--", label="true gamma")
             for name, c in runs:
-                ax.plot(t, c[f"observer.gamma_hat[{i}]"], label=name)
+                g_hat = c[f"observer.gamma_hat[{i}]"]
+                line, = ax.plot(t, g_hat, label=name)
+                if f"observer.Pw_diag[{i}]" in c:          # the filter's 2-sigma band
+                    sd2 = 2.0 * np.sqrt(np.maximum(c[f"observer.Pw_diag[{i}]"], 0.0))
+                    ax.fill_between(t, g_hat - sd2, g_hat + sd2, color=line.get_color(),
+                                    alpha=0.2, lw=0)
             ax.set_ylabel(f"gamma_{i}"); ax.grid(True); ax.set_ylim(-0.05, 1.25)
-        axes[0].legend(fontsize=7); axes[0].set_title(title + ": effectiveness estimate")
+        axes[0].legend(fontsize=7); axes[0].set_title(title + ": effectiveness estimate "
+                                                  "(band: 2 sqrt(Pw_diag))")
         axes[-1].set_xlabel("t [s]")
         written.append(_save(fig, out / figure_name(case, drift, "gamma"), plt))
 

@@ -24,6 +24,8 @@ Schema (all keys; `[]` marks optional ones, defaults in parentheses)::
     [faults] onset = 0.0, ramp = 0.0, cases = {NAME = [g1, g2, g3], ...}
     [sweep] N = [...], Nu = [...]       # optional grid over the controller horizons
     [[variants]] name, observer, controller, [observer_settings], [controller_settings],
+                 [plant_model] (the plant's vehicle for this variant, e.g. a model
+                 mismatch; default the scenario's plant_model),
                  [thesis] = {metric = value or {x=, y=, psi=}}
     [[connections]] from = "unit.var", to = "unit.var", [delayed] = false
 """
@@ -59,6 +61,13 @@ DEFAULT_CONNECTIONS = (
     ("controller.tau_cmd", "faults.tau_cmd", False),
     ("faults.tau", "plant.tau", False),
 )
+#: made in the default loop in addition, for a controller whose information-gated
+#: excitation is enabled, where the observer has the output (Pw_diag: the dual EKF;
+#: adapting: the dual EKF) and the controller the input (MPCRNN, NMPC)
+EXCITATION_CONNECTIONS = (
+    ("observer.Pw_diag", "controller.Pw_diag", False),
+    ("observer.adapting", "controller.adapting", False),
+)
 UNITS = ("plant", "faults", "observer", "controller")
 THESIS_KEYS = ("mse", "mse_est", "sse", "control_cost_total", "controller_ms", "gamma_error")
 
@@ -66,7 +75,7 @@ _TOP = ("name", "description", "Ts", "T", "runs", "seed", "algorithm", "plant_mo
         "model", "x0", "drift", "drift_bound", "plant", "reference", "faults", "sweep",
         "variants", "connections")
 _VARIANT = ("name", "observer", "controller", "observer_settings", "controller_settings",
-            "thesis")
+            "plant_model", "thesis")
 
 
 @dataclass(frozen=True)
@@ -79,6 +88,8 @@ class Variant:
     observer_settings: Mapping[str, Any] = field(default_factory=dict)
     controller_settings: Mapping[str, Any] = field(default_factory=dict)
     thesis: Mapping[str, Any] = field(default_factory=dict)
+    #: the plant's vehicle for this variant (None: the scenario's plant_model)
+    plant_model: str | None = None
 
     def thesis_for(self, case: str) -> dict:
         """The thesis's values for this method: common ones, then the case's own."""
@@ -161,6 +172,9 @@ def _variants(data: Mapping[str, Any], sweep: Mapping[str, Any] | None,
         ctrl_set = dict(_table(item.get("controller_settings", {}),
                                f"{where}.controller_settings"))
         thesis = dict(_table(item.get("thesis", {}), f"{where}.thesis"))
+        plant_model = item.get("plant_model")
+        if plant_model is not None:
+            plant_model = _string(plant_model, f"{where}.plant_model")
         for key, value in thesis.items():
             if key in THESIS_KEYS:
                 continue
@@ -176,9 +190,10 @@ def _variants(data: Mapping[str, Any], sweep: Mapping[str, Any] | None,
                     if Nu > N:
                         continue
                     out.append(Variant(f"N={N} Nu={Nu} {name}", obs, ctrl, obs_set,
-                                       {**ctrl_set, "N": N, "Nu": Nu}, thesis))
+                                       {**ctrl_set, "N": N, "Nu": Nu}, thesis,
+                                       plant_model))
         else:
-            out.append(Variant(name, obs, ctrl, obs_set, ctrl_set, thesis))
+            out.append(Variant(name, obs, ctrl, obs_set, ctrl_set, thesis, plant_model))
     names = [v.name for v in out]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -208,6 +223,17 @@ def _connections(data: Mapping[str, Any]) -> tuple:
             raise ConfigError(f"'{where}.delayed' must be true or false, got {delayed!r}")
         out.append((item["from"], item["to"], delayed))
     return tuple(out)
+
+
+def _check_controller_settings(variants: tuple, Ts: float, reference: Mapping) -> None:
+    """Every variant's controller settings table as the run will build it (scenario Ts
+    and reference first), so that a bad key (e.g. in ``excitation``) is named at load."""
+    from ..controllers import CONTROLLERS
+    for v in variants:
+        table: dict = {"Ts": Ts, **({"reference": dict(reference)} if reference else {})}
+        table.update(v.controller_settings)
+        settings_cls = CONTROLLERS[CONTROLLER_FMUS[v.controller]][1]
+        settings_cls.from_dict(table, where=f"variant '{v.name}'.controller_settings")
 
 
 def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
@@ -253,6 +279,8 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
             reference_from_dict(reference, where="reference")
         x0 = as_array(data.get("x0", list(X0_THESIS)), "x0", (6,))
         plant_extra = dict(_table(data.get("plant", {}), "plant"))
+        variants = _variants(data, sweep, cases)
+        _check_controller_settings(variants, Ts, reference)
         return Scenario(
             name=_string(data["name"], "name"),
             description=str(data.get("description", "")),
@@ -264,7 +292,7 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
             plant=plant_extra, reference=reference,
             onset=as_float(faults.get("onset", 0.0), "faults.onset", lo=0.0),
             ramp=as_float(faults.get("ramp", 0.0), "faults.ramp", lo=0.0),
-            cases=cases, variants=_variants(data, sweep, cases),
+            cases=cases, variants=variants,
             connections=_connections(data))
     except ConfigError as exc:
         raise ConfigError(f"scenario '{where}': {exc}") from exc

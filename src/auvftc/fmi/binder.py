@@ -3,6 +3,7 @@ controller settings), so that each slave script stays a thin map (SPEC §10)."""
 
 from __future__ import annotations
 
+import re
 import tomllib
 from typing import Sequence
 
@@ -11,7 +12,10 @@ from pythonfmu import Real
 from pythonfmu.enums import Fmi2Variability
 
 from ..errors import ConfigError
-from .slave import PARAM, AuvftcSlave
+from .slave import PARAM, AuvftcSlave, quote_variables, rename_keys
+
+#: how a message marks a key that only the String parameter ``settings`` holds
+IN_SETTINGS = " (in parameter 'settings')"
 
 class SettingsBinder:
     """FMU parameters for the fields of a frozen settings dataclass (observers,
@@ -25,13 +29,21 @@ class SettingsBinder:
     never evaluated), which may name a ``preset``. ``build()`` starts from ``settings``
     and overrides only the parameters the host actually set, so a preset's values are not
     masked by build-time start values.
+
+    ``descriptions``: field -> text; for a vector or matrix a template with ``{i}``
+    (1-based entry), ``{c}`` (what the entry is, from ``components[field]``) and
+    ``{name}`` (the field). An invalid value is reported by the FMU variable that holds
+    it (``'N'``, ``'R[2]'``); a key reachable only through ``settings``, or whose value
+    came from there, as ``'reference.kind' (in parameter 'settings')``; never by the
+    library's internal key (``'mpc.N'``).
     """
 
     #: restored in place by fmi2SetFMUstate (the registered getters close over it)
     _state_in_place = True
 
     def __init__(self, slave: AuvftcSlave, settings_type, units: dict[str, object],
-                 descriptions: dict[str, str], skip: Sequence[str] = ()) -> None:
+                 descriptions: dict[str, str], skip: Sequence[str] = (),
+                 components: dict[str, Sequence[str]] | None = None) -> None:
         self.slave = slave
         self.settings_type = settings_type
         self.default = settings_type()
@@ -39,6 +51,7 @@ class SettingsBinder:
         self.values: dict[str, object] = {}
         self.touched: dict[str, set[int] | bool] = {}
         self.kinds: dict[str, str] = {}
+        self.components = components or {}
         slave.string("settings", lambda: self.text,
                      "TOML text of the full settings table (optional; may set 'preset'); "
                      "parameters set explicitly override it", self._set_text)
@@ -61,7 +74,8 @@ class SettingsBinder:
             elif isinstance(value, np.ndarray) and value.ndim == 2 and \
                     value.shape[0] == value.shape[1]:
                 self._vector(name, np.array(np.diag(value), dtype=float), "diag",
-                             desc + " (diagonal entry {i}; full matrix via 'settings')", unit)
+                             desc + " (diagonal entry {i} of {name}; full matrix via "
+                             "'settings')", unit)
 
     def _set_text(self, text: str) -> None:
         self.text = text
@@ -93,10 +107,12 @@ class SettingsBinder:
         self.values[name] = arr
         self.kinds[name] = kind
         units = [unit] * len(arr) if isinstance(unit, str) else list(unit)
+        components = self.components.get(name, [f"entry {i + 1}" for i in range(len(arr))])
         for i in range(len(arr)):
             self.slave.add_variable(Real(
                 f"{name}[{i + 1}]", causality=PARAM, variability=Fmi2Variability.fixed,
-                description=desc.format(i=i + 1), getter=lambda a=arr, j=i: float(a[j]),
+                description=desc.format(i=i + 1, c=components[i], name=name),
+                getter=lambda a=arr, j=i: float(a[j]),
                 setter=self._mark(name, i)), units[i])
 
     def build(self, extra: dict[str, object] | None = None):
@@ -105,7 +121,11 @@ class SettingsBinder:
             table = tomllib.loads(self.text) if self.text.strip() else {}
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"parameter 'settings' is not valid TOML: {exc}") from exc
-        base = self.settings_type.from_dict(table, where="parameter 'settings'")
+        try:
+            base = self.settings_type.from_dict(table, where="parameter 'settings'")
+        except ConfigError as exc:
+            raise ConfigError(self.fmu_message(str(exc), "parameter 'settings'", None)) \
+                from exc
         overrides: dict[str, object] = {}
         for name, touched in self.touched.items():
             kind, value = self.kinds[name], self.values[name]
@@ -126,4 +146,52 @@ class SettingsBinder:
         merged.pop("preset", None)
         for k, v in overrides.items():
             merged[k] = v.tolist() if isinstance(v, np.ndarray) else v
-        return self.settings_type.from_dict(merged, where="parameters")
+        try:
+            return self.settings_type.from_dict(merged, where="parameters")
+        except ConfigError as exc:
+            from_text = {k for k in table if k not in self.touched}
+            raise ConfigError(self.fmu_message(str(exc), "parameters", from_text)) from exc
+
+    def fmu_message(self, message: str, where: str, from_text: set[str] | None) -> str:
+        """A settings class's message with its keys (``'mpc.N'``, ``'dual_ekf.R'``,
+        ``'fdi.threshold'``) turned into what the FMU user set: the FMU variable
+        (``'N'``; ``'R[2]'`` for the entries set, ``'R[1]'..'R[6]'`` if none was), or
+        ``'key' (in parameter 'settings')`` for a nested key, a field without an FMU
+        variable, or a value taken from ``settings`` (``from_text``: those fields; None:
+        every field, the message is about the ``settings`` text alone)."""
+        section = self.settings_type.section
+        fields = set(self.settings_type.field_names())
+        original, renamed = message, False
+        if f"'{where}.preset'" in message:       # the preset key of the settings table
+            message = message.replace(f"'{where}.preset'", "'preset'" + IN_SETTINGS)
+            renamed = True
+        if message.startswith(where + ": "):
+            message = message[len(where) + 2:]
+        nested = re.match(rf"{re.escape(section)}\.(\w+)( \([^)]*\))?: ", message)
+        if nested:                                 # 'dual_ekf.fdi: ...' (a nested table)
+            rest, field = message[nested.end():], nested.group(1)
+            message = (rest if f"'{field}." in rest
+                       else f"'{field}'{nested.group(2) or ''}: {rest}")
+
+        def rename(key: str) -> str | None:
+            nonlocal renamed
+            parts = key.split(".")
+            if parts[0] == section and len(parts) > 1:
+                parts = parts[1:]
+            field = parts[0]
+            if field not in fields:
+                return None
+            renamed = True
+            if (len(parts) > 1 or field not in self.kinds or from_text is None
+                    or field in from_text):
+                return f"'{'.'.join(parts)}'{IN_SETTINGS}"
+            if self.kinds[field] in ("vector", "diag"):
+                touched = self.touched.get(field)
+                if touched:
+                    return ", ".join(f"'{field}[{i + 1}]'" for i in sorted(touched))
+                return quote_variables([f"{field}[{i + 1}]"
+                                        for i in range(len(self.values[field]))])
+            return f"'{field}'"
+
+        message = rename_keys(message, rename)
+        return message if renamed else original

@@ -1,8 +1,12 @@
 """Build every FMU in ``fmus/`` with pythonfmu, and validate the built FMUs with fmpy.
 
 Each FMU is self-contained: the ``auvftc`` package and the ``models/`` folder travel in
-its ``resources/``, so a host needs only the Python packages auvftc depends on
-(numpy, scipy, osqp, pythonfmu's runtime is bundled by pythonfmu itself).
+its ``resources/``, so a host needs only a Python 3.11+ with numpy, scipy and osqp
+(pythonfmu's runtime is bundled by pythonfmu itself). pythonfmu writes the archive;
+:func:`auvftc.fmi.archive.finish` then puts in our native binary for Linux
+(:mod:`auvftc.fmi.native`, compiled once per build with the system C compiler; without
+one the FMU keeps pythonfmu's binary and the build says so), the Python location file,
+the documentation page, and makes the archive reproducible (GUID = content hash).
 
 Every FMU declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``: the state is the
 slave's whole internal state (:class:`auvftc.fmi.state.FMUState`).
@@ -17,9 +21,15 @@ from pathlib import Path
 
 from ..errors import ModelFileError
 from ..paths import BUILD_DIR, FMU_SOURCES, MODELS_DIR, PACKAGE_DIR
+from . import archive, native
 
-#: pythonfmu model options (CoSimulation attributes) every FMU is built with
-BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+#: pythonfmu model options (CoSimulation attributes) every FMU is built with. Every unit
+#: honours any communication step (SPEC §10: the discrete units keep their own sample
+#: clock), so canHandleVariableCommunicationStepSize is declared, not left to a default.
+BUILD_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True,
+                 "canHandleVariableCommunicationStepSize": True}
+#: the Linux binary an FMU carries: ours (``native``) or pythonfmu 0.7's
+BINARIES = ("native", "pythonfmu")
 
 
 def fmu_scripts(source_dir: Path = FMU_SOURCES) -> list[Path]:
@@ -29,19 +39,46 @@ def fmu_scripts(source_dir: Path = FMU_SOURCES) -> list[Path]:
     return sorted(p for p in source_dir.glob("*.py") if not p.name.startswith("_"))
 
 
-def build_fmu(script: Path, dest: Path = BUILD_DIR) -> Path:
-    """Build one FMU from its slave script into ``dest``; returns the .fmu path."""
+def native_library(dest: Path, binary: str = "native") -> tuple[Path | None, str]:
+    """Our compiled FMI binary (cached in ``dest/.native``), or None and why not."""
+    if binary not in BINARIES:
+        raise ModelFileError(f"'binary' must be one of {', '.join(BINARIES)}; got {binary!r}")
+    if binary == "pythonfmu":
+        return None, "pythonfmu's binary (asked for)"
+    lib, message = native.compile_library(dest / ".native")
+    if lib is None:
+        return None, f"pythonfmu's binary: {message}"
+    return lib, f"auvftc's native binary ({message})"
+
+
+def build_fmu(script: Path, dest: Path = BUILD_DIR, library: Path | None = None,
+              binary_note: str = "") -> Path:
+    """Build one FMU from its slave script into ``dest``; returns the .fmu path.
+
+    ``library``: the native binary for binaries/linux64 (None: pythonfmu's);
+    ``binary_note``: which binary it is, for the FMU's documentation page.
+    """
     from pythonfmu.builder import FmuBuilder
 
     dest.mkdir(parents=True, exist_ok=True)
     project_files = [PACKAGE_DIR, MODELS_DIR]
     with contextlib.redirect_stdout(io.StringIO()):
-        return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
+        path = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
                                          **BUILD_OPTIONS))
+    archive.finish(path, library, documentation_page(path, binary_note))
+    return path
 
 
-def build_all(dest: Path = BUILD_DIR, names: list[str] | None = None) -> list[Path]:
-    """Build the FMUs (all, or the named units) into ``dest``."""
+def documentation_page(path: Path, binary_note: str) -> str:
+    """``documentation/index.html`` of a freshly built FMU (its catalogue page)."""
+    from .catalogue import html_page
+    return html_page(path, binary_note)
+
+
+def build_all(dest: Path = BUILD_DIR, names: list[str] | None = None,
+              binary: str = "native", report=None) -> list[Path]:
+    """Build the FMUs (all, or the named units) into ``dest``; ``report(text)`` is told
+    which Linux binary they carry."""
     scripts = fmu_scripts()
     if names:
         known = {s.stem for s in scripts}
@@ -50,21 +87,25 @@ def build_all(dest: Path = BUILD_DIR, names: list[str] | None = None) -> list[Pa
             raise ModelFileError(f"unknown FMU(s) {', '.join(unknown)}; "
                                  f"available: {', '.join(sorted(known))}")
         scripts = [s for s in scripts if s.stem in names]
-    return [build_fmu(s, dest) for s in scripts]
+    library, note = native_library(dest, binary)
+    if report is not None:
+        report(f"binaries/linux64: {note}")
+    return [build_fmu(s, dest, library, note) for s in scripts]
 
 
 def ensure_built(names: list[str] | None = None, dest: Path = BUILD_DIR) -> dict[str, Path]:
     """Build the named FMUs if missing or older than any source; returns name -> path."""
     scripts = {s.stem: s for s in fmu_scripts()}
     names = names or sorted(scripts)
-    newest_src = max(p.stat().st_mtime for p in
-                     [*PACKAGE_DIR.rglob("*.py"), *MODELS_DIR.rglob("*.toml"),
-                      *scripts.values()])
+    sources = [*PACKAGE_DIR.rglob("*.py"), *PACKAGE_DIR.rglob("*.c"),
+               *MODELS_DIR.rglob("*.toml"), *scripts.values()]
+    newest_src = max(p.stat().st_mtime for p in sources)
     out = {}
     for name in names:
         target = dest / f"{name}.fmu"
         if not target.exists() or target.stat().st_mtime < newest_src:
-            build_all(dest, [name])
+            build_all(dest, [name], report=lambda text: print(f"building {name}.fmu: {text}",
+                                                              file=sys.stderr))
         out[name] = target
     return out
 

@@ -6,6 +6,8 @@ docs/fmus.md embeds it between markers and a test regenerates and compares it.
 
 from __future__ import annotations
 
+import html
+import re
 from pathlib import Path
 
 from fmpy import read_model_description
@@ -52,3 +54,46 @@ def write_into(doc: Path, text: str) -> None:
     head = content[:content.index(BEGIN) + len(BEGIN)]
     tail = content[content.index(END):]
     doc.write_text(head + "\n" + text.strip("\n") + "\n" + tail)
+
+
+def html_page(fmu: Path, binary_note: str = "") -> str:
+    """``documentation/index.html`` of one FMU: purpose, the specification sections it
+    implements, default experiment, what a host needs, and every variable with its unit."""
+    md = read_model_description(str(fmu))
+    esc = html.escape
+    cited = sorted(set(re.findall(r"SPEC §(\d+)", md.description or "")), key=int)
+    ex = md.defaultExperiment
+    experiment = ("none declared" if ex is None else
+                  f"start {ex.startTime} s, stop {ex.stopTime} s, step {ex.stepSize} s")
+    rows = []
+    variables = sorted(md.modelVariables, key=lambda v: (_ORDER.get(v.causality, 3),
+                                                          v.valueReference))
+    for v in variables:
+        start = "" if v.start is None else str(v.start)
+        rows.append(f"<tr><td><code>{esc(v.name)}</code></td><td>{esc(v.causality)}</td>"
+                    f"<td>{esc(v.type)}</td><td>{esc(v.unit or '')}</td>"
+                    f"<td>{esc(start)}</td><td>{esc(v.description or '')}</td></tr>")
+    spec = ", ".join(f"§{n}" for n in cited) or "—"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{esc(md.modelName)}</title>
+<style>body{{font-family:sans-serif;max-width:70em;margin:auto}}td,th{{border:1px solid #ccc;
+padding:2px 6px;text-align:left}}table{{border-collapse:collapse}}</style></head><body>
+<h1>{esc(md.modelName)}</h1>
+<p>{esc(md.description or "")}</p>
+<p>Part of auvftc {esc(md.version or "")}: fault-tolerant control of an autonomous
+underwater vehicle as FMI 2.0 co-simulation units. Equations: the project's
+specification, docs/spec.md {esc(spec)}.</p>
+<h2>Running it</h2>
+<ul><li>Default experiment: {esc(experiment)}.</li>
+<li>Linux binary: {esc(binary_note or "not recorded")}.</li>
+<li>A host needs a CPython 3.11+ with numpy, scipy and osqp. Python hosts (fmpy,
+libcosimpy, ecospy) run it in their own interpreter; other hosts need nothing else:
+the binary loads the Python recorded in <code>resources/auvftc-python.txt</code>
+(override with AUVFTC_LIBPYTHON, AUVFTC_PYTHONHOME, AUVFTC_PYTHONPATH).</li>
+<li>Errors are always logged through the FMI logger; a discarded step says why.</li></ul>
+<h2>Variables</h2>
+<table><tr><th>variable</th><th>causality</th><th>type</th><th>unit</th><th>start</th>
+<th>description</th></tr>
+{chr(10).join(rows)}
+</table></body></html>
+"""

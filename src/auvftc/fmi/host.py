@@ -75,11 +75,16 @@ class FMUInstance:
     # ---- life cycle --------------------------------------------------------------
     def initialize(self, parameters: Mapping[str, object] | None = None,
                    start_time: float = 0.0) -> int:
-        """setupExperiment, parameters, enter/exit initialisation; returns the status."""
-        self.slave.setupExperiment(startTime=start_time)
-        self.slave.enterInitializationMode()
-        status = self.set(parameters or {})
-        self.slave.exitInitializationMode()
+        """setupExperiment, parameters, enter/exit initialisation; returns the worst
+        status (the FMU has logged why)."""
+        status = OK
+        try:
+            self.slave.setupExperiment(startTime=start_time)
+            self.slave.enterInitializationMode()
+            status = self.set(parameters or {})
+            self.slave.exitInitializationMode()
+        except FMICallException as exc:           # e.g. invalid parameters: fmi2Error
+            status = max(status, exc.status)
         self.time = start_time
         return status
 

@@ -19,23 +19,32 @@ inside any FMI call into fmi2Fatal. This base class adds what the contract needs
 
 Slave scripts register variables through :meth:`AuvftcSlave.reals` and friends,
 implement ``configure()`` (build library objects from parameters) and
-``step(t, h)`` (one communication step).
+``step(t, h)`` (one communication step). Discrete-time units (observers, controllers)
+derive from :class:`SampledSlave` instead, which implements ``step`` with the unit's own
+sample clock and asks for ``sample(t_k)``.
+
+Every unit declares the same ``DefaultExperiment`` (:data:`DEFAULT_EXPERIMENT`) and accepts
+any communication step size (``canHandleVariableCommunicationStepSize``, SPEC §10).
 """
 
 from __future__ import annotations
 
 import math
+import re
 import traceback
 from pathlib import Path
 from typing import Callable, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability,
+                       Integer, Real, String)
 from pythonfmu.enums import Fmi2Status
 
 from .. import __version__
-from ..errors import AuvftcError, ConfigError
+from ..errors import AuvftcError, ConfigError, InputError
+from ..model.plant import MAX_SUBSTEPS
+from ..observers.settings import EKFSettings
 from ..paths import MODELS_DIR
 from .state import FMUState, capture, from_bytes, restore, to_bytes
 
@@ -82,6 +91,32 @@ PARAM = Fmi2Causality.parameter
 INPUT = Fmi2Causality.input
 OUTPUT = Fmi2Causality.output
 
+#: stopTime of the default experiment [s]: the length of the default scenario
+#: (``scenarios/default.toml``, T = 60 s)
+DEFAULT_STOP_TIME = 60.0
+#: stepSize of the default experiment [s]: the default sample time ``Ts`` of the observer
+#: settings (0.2 s), which the controller settings share (tests/test_fmu_step_sizes.py
+#: checks both). One value for every unit, the plant and the fault block too: it is the
+#: communication step of the closed loop, at which each discrete unit samples once.
+DEFAULT_STEP_SIZE = float(EKFSettings.__dataclass_fields__["Ts"].default)
+#: the DefaultExperiment every auvftc FMU declares
+DEFAULT_EXPERIMENT = DefaultExperiment(start_time=0.0, stop_time=DEFAULT_STOP_TIME,
+                                       step_size=DEFAULT_STEP_SIZE)
+#: floating-point tolerance of the sample clock, in sample periods: a sample instant
+#: closer than SAMPLE_TOLERANCE * Ts (0.2 ns at Ts = 0.2 s) to a communication point counts
+#: as at it, and so belongs to the step that starts there. Far above the rounding error
+#: of communication points summed step by step (about 1e-13 s after 10^4 steps of 60 s
+#: scale), far below any meaningful offset between a step grid and the sample grid.
+SAMPLE_TOLERANCE = 1e-9
+
+#: what each component of the state x = [x, y, psi, u, v, r] (dynamics.STATE_NAMES) and of
+#: the input tau = [X, Y, N] (dynamics.INPUT_NAMES) is, for variable descriptions
+STATE_LABELS = ("north position x", "east position y", "heading psi", "surge velocity u",
+                "sway velocity v", "yaw rate r")
+INPUT_LABELS = ("surge force X", "sway force Y", "yaw moment N")
+#: the two NED components of a drift force or current (x north, y east)
+NED_LABELS = ("north (x)", "east (y)")
+
 
 class AuvftcSlave(Fmi2Slave):
     """Base of every auvftc FMU. Subclasses implement ``configure`` and ``step``."""
@@ -89,14 +124,24 @@ class AuvftcSlave(Fmi2Slave):
     author = "auvftc"
     version = __version__
     license = "MIT"
+    default_experiment = DEFAULT_EXPERIMENT
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
+        # pythonfmu's __init__ shadows the class attribute with None
+        self.default_experiment = type(self).default_experiment
         self._units: dict[str, str] = {}
         self._bad_inputs: dict[str, str] = {}
         self._config_error: str | None = None
         self._configured = False
         self._state_error: str | None = None
+        #: startTime of fmi2SetupExperiment [s] (t0 of the discrete units' sample clock)
+        self.start_time = float(DEFAULT_EXPERIMENT.start_time)
+        #: time reached [s]: the end of the last successful doStep (fmi2LastSuccessfulTime)
+        self.time = self.start_time
+        #: most internal steps of one doStep (parameter 'max_substeps' of the units that
+        #: register it, see :meth:`register_max_substeps`; None: no such bound)
+        self.max_substeps: int | None = None
 
     # ---- variable registration -------------------------------------------------
     def add_variable(self, var, unit: str | None) -> None:
@@ -108,15 +153,19 @@ class AuvftcSlave(Fmi2Slave):
         self.register_variable(var, nested=False)
 
     def reals(self, names: Sequence[str], array: np.ndarray, causality, units: Sequence[str] | str,
-              description: str) -> None:
+              description: str | Sequence[str]) -> None:
         """Register one Real per element of ``array`` (read and written in place).
 
-        ``description`` may contain ``{name}``, ``{i}`` (1-based) and ``{unit}``.
+        ``description``: one template for every name, or one per name (each variable of
+        an FMU needs its own text, naming its component); a template may contain
+        ``{name}``, ``{i}`` (1-based) and ``{unit}``.
         Inputs get a finiteness check; parameters are validated in ``configure``.
         """
         units = [units] * len(names) if isinstance(units, str) else list(units)
-        for i, (name, unit) in enumerate(zip(names, units)):
-            desc = description.format(name=name.split(".")[-1], i=i + 1, unit=unit)
+        descriptions = ([description] * len(names) if isinstance(description, str)
+                        else list(description))
+        for i, (name, unit, template) in enumerate(zip(names, units, descriptions)):
+            desc = template.format(name=name.split(".")[-1], i=i + 1, unit=unit)
             setter = None
             if causality == INPUT:
                 setter = self._input_setter(name, array, i)
@@ -147,6 +196,16 @@ class AuvftcSlave(Fmi2Slave):
     def string(self, name: str, getter, description: str, setter) -> None:
         self.add_variable(String(name, causality=PARAM, variability=Fmi2Variability.fixed,
                               description=description, getter=getter, setter=setter), None)
+
+    def register_max_substeps(self, what: str) -> None:
+        """The Integer parameter ``max_substeps`` (default :data:`MAX_SUBSTEPS`): the most
+        internal steps (``what``) one doStep may take; a doStep that would need more is
+        discarded with a message, so no communication step makes the unit hang."""
+        self.max_substeps = MAX_SUBSTEPS
+        self.integer("max_substeps", lambda: self.max_substeps, PARAM,
+                     f"most {what} one doStep may take (>= 1); a doStep needing more is "
+                     "discarded with a message",
+                     lambda v: setattr(self, "max_substeps", int(v)))
 
     @staticmethod
     def _getter(array: np.ndarray, i: int) -> Callable[[], float]:
@@ -193,8 +252,16 @@ class AuvftcSlave(Fmi2Slave):
         """One communication step from t [s] to t + h [s]."""
         raise NotImplementedError
 
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        """fmi2SetupExperiment: startTime is t0 of the sample clock (SampledSlave)."""
+        self.start_time = float(start_time)
+        self.time = self.start_time
+
     def exit_initialization_mode(self):
         try:
+            if self.max_substeps is not None and not self.max_substeps >= 1:
+                raise ConfigError(f"parameter 'max_substeps' must be an integer >= 1, "
+                                  f"got {self.max_substeps}")
             self.configure()
             self._config_error = None
             self._configured = True
@@ -226,6 +293,7 @@ class AuvftcSlave(Fmi2Slave):
             return False
         try:
             self.step(current_time, step_size)
+            self.time = current_time + step_size
             return True
         except AuvftcError as exc:
             self.log(f"doStep discarded at t = {current_time}: {exc}", Fmi2Status.error)
@@ -268,14 +336,19 @@ class AuvftcSlave(Fmi2Slave):
     # ---- model description -------------------------------------------------------
     def to_xml(self, model_options=dict()) -> Element:
         root = super().to_xml(model_options)
+        by_name = {v.name: v for v in self.vars.values()}
         for sv in root.iter("ScalarVariable"):
             real = sv.find("Real")
             unit = self._units.get(sv.get("name"))
             if unit is not None:
                 real.set("unit", unit)
-            if real is not None and real.get("start") in ("inf", "-inf"):
+            if real is not None and real.get("start") is not None:
+                # the exact value (pythonfmu rounds to 16 digits): FMUs start from their
+                # declared start values (fmi/native/bridge.py), so they must round-trip;
                 # xs:double spells infinity INF (e.g. unbounded increment limits)
-                real.set("start", real.get("start").upper())
+                value = float(by_name[sv.get("name")].getter())
+                real.set("start", "INF" if value == math.inf else "-INF"
+                         if value == -math.inf else repr(value))
         definitions = Element("UnitDefinitions")
         for unit in sorted(set(self._units.values())):
             node = SubElement(definitions, "Unit", name=unit)
@@ -299,10 +372,100 @@ class AuvftcSlave(Fmi2Slave):
         return root
 
 
+class SampledSlave(AuvftcSlave):
+    """A discrete-time unit with its own sample clock (SPEC §10).
+
+    Samples are at the instants t_k = t0 + k Ts (t0 = startTime of fmi2SetupExperiment,
+    Ts = :meth:`sample_period`), whatever the communication steps. A doStep over
+    [t, t + h) takes every sample instant before t + h not taken yet, in order, each with
+    the inputs set before that doStep (held over the step), and publishes the outputs of
+    the last one; a step with no sample instant in it holds the outputs. An instant within
+    ``SAMPLE_TOLERANCE * Ts`` of a communication point counts as at it (it belongs to the
+    step that starts there). With h = Ts on the sample grid this is one sample per step,
+    as before; with h < Ts the outputs change at the first communication point after each
+    sample instant; with h > Ts only the last sample of a step is visible. Every instant
+    is taken exactly once: a host whose currentCommunicationPoint is not the end of the
+    previous step (FMI 2.0 asks for it, unless an FMU state was set) gets a warning, and
+    the clock neither repeats nor skips samples. More than ``max_substeps`` samples in one
+    doStep: discarded with a message, nothing taken.
+
+    Subclasses implement :meth:`sample_period` (Ts, known once configured) and
+    :meth:`sample` (one sample: read inputs, compute, publish outputs), and call
+    :meth:`register_clock` after their other variables (so existing value references stay).
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        #: samples taken since initialisation; the next one is sample k = samples
+        self.samples = 0
+
+    def register_clock(self) -> None:
+        """The output ``sample_count`` and the parameter ``max_substeps``."""
+        self.integer("sample_count", lambda: self.samples, OUTPUT,
+                     "samples taken since initialisation (sample k is at startTime + k Ts; "
+                     "the outputs are those of sample sample_count - 1)")
+        self.register_max_substeps("samples")
+
+    def sample_period(self) -> float:  # pragma: no cover - every unit overrides it
+        """Ts [s]."""
+        raise NotImplementedError
+
+    def sample(self, t_k: float) -> None:  # pragma: no cover - every unit overrides it
+        """One sample at t_k [s] from the current inputs; publishes its outputs."""
+        raise NotImplementedError
+
+    def sample_instants(self, t: float, h: float) -> range:
+        """Indices k of the samples a doStep over [t, t + h) takes (none taken yet)."""
+        Ts = self.sample_period()
+        end = (t + h - self.start_time) / Ts - SAMPLE_TOLERANCE
+        if not math.isfinite(end):
+            raise InputError(f"the end of the step t + h = {t + h} s is not a finite number "
+                             f"of sample periods Ts = {Ts} s after startTime")
+        if end - self.samples > self.max_substeps:   # before math.ceil of a huge number
+            n = math.ceil(end) - self.samples
+            raise InputError(
+                f"a step from t = {t} s over {h} s would take {n} samples of Ts = {Ts} s, "
+                f"more than 'max_substeps' = {self.max_substeps}: nothing taken (use "
+                "shorter communication steps, or raise 'max_substeps')")
+        return range(self.samples, max(self.samples, math.ceil(end)))
+
+    def step(self, t, h):
+        if abs(t - self.time) > SAMPLE_TOLERANCE * self.sample_period():
+            self.log(f"doStep from t = {t} s, but the previous step ended at {self.time} s "
+                     "(FMI 2.0: currentCommunicationPoint = previous one + step size); the "
+                     "sample clock neither repeats nor skips samples: it takes the sample "
+                     f"instants not taken yet before t + h = {t + h} s", Fmi2Status.warning)
+        Ts = self.sample_period()
+        for k in self.sample_instants(t, h):
+            self.sample(self.start_time + k * Ts)
+            self.samples = k + 1
+
+
 def check_choice(value: str, name: str, choices: Sequence[str]) -> str:
     """A string parameter's value must be one of ``choices`` (ConfigError otherwise)."""
     if value not in choices:
         raise ConfigError(f"parameter '{name}' must be one of {', '.join(choices)}; got {value!r}")
     return value
+
+
+#: a quoted key in a library message ('mpc.N', 'x0'); not a quoted value ("got 'x'")
+_QUOTED_KEY = re.compile(r"(?<!got )'([A-Za-z_][\w.\[\],]*)'")
+
+
+def quote_variables(names: Sequence[str]) -> str:
+    """FMU variable names as a message quotes them: ``'N'``, ``'d.x', 'd.y'``, or a run
+    ``'x0[1]'..'x0[6]'``."""
+    if len(names) <= 2:
+        return ", ".join(f"'{n}'" for n in names)
+    return f"'{names[0]}'..'{names[-1]}'"
+
+
+def rename_keys(message: str, rename: Callable[[str], str | None]) -> str:
+    """``message`` with each quoted key ``'k'`` (a library's settings key) replaced by
+    ``rename(k)`` (the FMU variables it is, already quoted), or kept if that is None."""
+    def sub(match: re.Match) -> str:
+        new = rename(match.group(1))
+        return match.group(0) if new is None else new
+    return _QUOTED_KEY.sub(sub, message)
 
 

@@ -23,6 +23,9 @@ import types
 
 import numpy as np
 
+#: the name this package is imported under: ``auvftc``, or inside an FMU run by our
+#: native binary its private ``auvftc_<hash>`` (classes in a state are named by it)
+PACKAGE = __name__.split(".")[0]
 #: header of a serialised state (fmi2SerializeFMUstate)
 STATE_MAGIC = b"AUVFTC-FMUSTATE-2\n"
 #: slave attributes that are not part of the state: pythonfmu's variable table (its
@@ -50,7 +53,7 @@ SAFE_GLOBALS = frozenset({
     ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"),
     ("numpy.random._generator", "Generator"), ("numpy.random.mtrand", "RandomState"),
     ("collections", "OrderedDict"), ("collections", "deque"),
-    ("copyreg", "_reconstructor"), ("auvftc.fmi.state", "_mappingproxy"),
+    ("copyreg", "_reconstructor"), (f"{PACKAGE}.fmi.state", "_mappingproxy"),
 })
 
 
@@ -121,7 +124,7 @@ class _StateUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str):
         if module == "builtins" and name in SAFE_BUILTINS or (module, name) in SAFE_GLOBALS:
             return super().find_class(module, name)
-        if module == "auvftc" or module.startswith("auvftc."):
+        if module == PACKAGE or module.startswith(PACKAGE + "."):
             obj = super().find_class(module, name)
             if isinstance(obj, type):
                 return obj

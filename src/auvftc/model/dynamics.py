@@ -26,6 +26,7 @@ per second on 6-vectors, where numpy's per-call overhead dominates; the private
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Sequence
 
 import numpy as np
@@ -76,15 +77,32 @@ class _Consts:
         self.dq = tuple(float(a) for a in p.D_quad)
 
 
-_CONSTS: dict[int, tuple[VehicleParams, _Consts]] = {}
+#: id(params) -> (weak reference to params, its _Consts). VehicleParams holds arrays, so
+#: it is unhashable (no WeakKeyDictionary) and cannot carry the cache itself (FMU states
+#: pickle it). The weak reference's callback drops the entry when the params object
+#: dies, so the table holds only live objects: it neither keeps dead params alive nor
+#: grows with every FMU instance's VehicleParams (issue 11).
+_CONSTS: dict[int, tuple[weakref.ref, _Consts]] = {}
 
 
 def _consts(p: VehicleParams) -> _Consts:
     entry = _CONSTS.get(id(p))
-    if entry is None or entry[0] is not p:
-        entry = (p, _Consts(p))
-        _CONSTS[id(p)] = entry
-    return entry[1]
+    if entry is not None and entry[0]() is p:
+        return entry[1]
+    return _new_consts(p)
+
+
+def _new_consts(p: VehicleParams, table: dict = _CONSTS) -> _Consts:
+    key = id(p)
+
+    def forget(ref: weakref.ref, key: int = key, table: dict = table) -> None:
+        # the table is bound, not looked up: callbacks may run at interpreter shutdown
+        if table.get(key, (None,))[0] is ref:
+            del table[key]
+
+    k = _Consts(p)
+    table[key] = (weakref.ref(p, forget), k)
+    return k
 
 
 def _xdot(k: _Consts, x: Sequence[float], f1: float, f2: float, f3: float) -> tuple:

@@ -4,6 +4,9 @@ A small class with a step API. The true state is integrated with the input held 
 each communication step (zero-order hold), by fixed-step RK4 with steps of at most
 ``max_step`` (default) or by scipy's adaptive ``solve_ivp`` (``integrator = "solve_ivp"``).
 The drift force and the process force are held over a step too and advanced after it.
+The work of one step is bounded: more than ``max_substeps`` integrator steps (RK4 steps,
+or DOP853 steps) is refused, and a step whose solution does not reach t + h finite is
+refused too (the plant then keeps its state).
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import DOP853
 
 from . import disturbances as dist
 from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
@@ -24,6 +27,12 @@ from .vehicle import VehicleParams
 #: SPEC §7 initial state [0, 0, pi/15, 0, 0, 0].
 X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
 INTEGRATORS = ("rk4", "solve_ivp")
+#: default bound of the internal steps of one step (``max_substeps``): RK4 or DOP853 steps
+#: of the plant, and samples of one doStep of a discrete FMU (SPEC §10). At 0.01 s per RK4
+#: step it allows communication steps up to 10^4 s; a step needing more RK4 steps (h = 1e9
+#: s) is refused before any work, and a crawling DOP853 run is stopped after 10^6 steps
+#: (measured: about 10 us per RK4 step, 160 us per DOP853 step; lower it for a tighter bound)
+MAX_SUBSTEPS = 10**6
 
 
 @dataclass(frozen=True)
@@ -35,7 +44,8 @@ class PlantConfig:
     drift force, drift0 (2,) its initial NED value [N]; current (2,) constant NED current
     velocity [m/s]; process_std (3,) body-frame process force std [N, N, N·m] (held per
     step); seed; integrator "rk4" | "solve_ivp"; max_step [s] of RK4; rtol/atol of
-    solve_ivp.
+    solve_ivp; max_substeps: the most integrator steps one ``step`` may take (RK4 steps
+    of at most max_step, or DOP853 steps), more is refused.
     """
 
     x0: np.ndarray = field(default_factory=lambda: frozen(X0_THESIS))
@@ -51,6 +61,7 @@ class PlantConfig:
     max_step: float = 0.01
     rtol: float = 1e-10
     atol: float = 1e-12
+    max_substeps: int = MAX_SUBSTEPS
 
     def __post_init__(self) -> None:
         for name, shape in (("x0", (6,)), ("meas_std", (6,)), ("drift0", (2,)),
@@ -68,6 +79,7 @@ class PlantConfig:
         as_float(self.max_step, "max_step", lo=0.0, lo_open=True)
         as_float(self.rtol, "rtol", lo=0.0, lo_open=True)
         as_float(self.atol, "atol", lo=0.0, lo_open=True)
+        as_int(self.max_substeps, "max_substeps", lo=1)
         if not isinstance(self.meas_noise, bool):
             raise ConfigError(f"'meas_noise' must be true or false, got {self.meas_noise!r}")
 
@@ -111,8 +123,10 @@ class Plant:
     def step(self, tau: np.ndarray, h: float) -> np.ndarray:
         """Advance by h [s] with the applied input tau (3,) [N, N, N·m] held; returns y.
 
-        Raises InputError for a non-finite tau or h <= 0, NumericalError if the state
-        became non-finite (the plant then keeps its previous state).
+        Raises InputError for a non-finite tau or h <= 0 or a step needing more than
+        ``max_substeps`` RK4 steps, NumericalError if the state became non-finite or
+        solve_ivp needed more than ``max_substeps`` steps or did not reach t + h (the
+        plant then keeps its previous state).
         """
         tau = np.asarray(tau, dtype=float)
         if tau.shape != (3,) or not np.isfinite(tau).all():
@@ -136,11 +150,15 @@ class Plant:
         cfg = self.config
         current = cfg.current if cfg.current.any() else None
         if cfg.integrator == "solve_ivp":
-            sol = solve_ivp(lambda _t, x: f_current(self.params, x, tau, None, self.d_c,
-                                                    self.w, current),
-                            (0.0, h), self.x, method="DOP853", rtol=cfg.rtol, atol=cfg.atol)
-            return sol.y[:, -1]
-        substeps = max(1, math.ceil(h / cfg.max_step - 1e-9))
+            return self._solve_ivp(tau, h, current)
+        n = h / cfg.max_step
+        if not n - 1e-9 <= cfg.max_substeps:   # also catches an overflow to inf
+            raise InputError(
+                f"a step of {h} s needs {math.ceil(n - 1e-9)} RK4 steps of at most "
+                f"'max_step' = {cfg.max_step} s, more than 'max_substeps' = "
+                f"{cfg.max_substeps}: refused (use shorter communication steps, or raise "
+                "'max_step' or 'max_substeps')")
+        substeps = max(1, math.ceil(n - 1e-9))
         if current is None:
             return integrate(self.params, self.x, tau, h, d_c=self.d_c, w=self.w,
                              substeps=substeps)
@@ -153,3 +171,30 @@ class Plant:
             k4 = f_current(self.params, x + hs * k3, tau, None, self.d_c, self.w, current)
             x = x + hs / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         return x
+
+    def _solve_ivp(self, tau: np.ndarray, h: float, current) -> np.ndarray:
+        """DOP853 over [0, h], stepped as ``solve_ivp`` steps it (the same result, bit for
+        bit) but at most ``max_substeps`` steps. A run that fails or stops short of h is
+        an error, never a result: with an absurd input (tau = 1e300) scipy's step size
+        underflows and ``solve_ivp`` returns its unadvanced start value."""
+        cfg = self.config
+
+        def fun(_t, x):
+            return f_current(self.params, x, tau, None, self.d_c, self.w, current)
+
+        where = f"solve_ivp (DOP853) from t = {self.t} s over {h} s"
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            solver = DOP853(fun, 0.0, self.x, h, rtol=cfg.rtol, atol=cfg.atol)
+            steps, message = 0, ""
+            while solver.status == "running":
+                if steps >= cfg.max_substeps:
+                    raise NumericalError(
+                        f"{where} took 'max_substeps' = {cfg.max_substeps} steps and "
+                        f"reached only t + {solver.t} s: refused (use shorter communication "
+                        "steps, or raise 'max_substeps', 'rtol' or 'atol')")
+                message = solver.step()
+                steps += 1
+        if solver.status != "finished" or solver.t != h:
+            raise NumericalError(f"{where} did not advance to t + h: {message} "
+                                 f"(tau = {tau.tolist()})")
+        return solver.y

@@ -60,7 +60,10 @@ class ObserverOutput:
     sample was rejected); status "ok" or a message; Pw_diag (3,) diagonal of P_gamma, the
     covariance of gamma_hat (zeros for KF/EKF); fault_detected (3,) bools and
     detection_time (3,) [s] (-1.0 when not detected); d_hat (3,) NED drift force estimate
-    [N, N, N·m] (zeros unless drift-aware); step_time [s] wall time of the step
+    [N, N, N·m] (zeros unless drift-aware); adapting: the dual EKF's change-triggered
+    forgetting is in a fast phase (False for KF/EKF and the other forgetting modes);
+    change_stat: its score-test statistic T = Z' V^+ Z (0.0 in a fast phase, for KF/EKF
+    and the other modes); step_time [s] wall time of the step
     (perf_counter); t [s] sample time t_k; k the sample index.
     """
 
@@ -73,6 +76,8 @@ class ObserverOutput:
     fault_detected: tuple = _FALSE3
     detection_time: tuple = _NOT3
     d_hat: np.ndarray = field(default_factory=lambda: _ro(_ZERO3))
+    adapting: bool = False
+    change_stat: float = 0.0
     step_time: float = 0.0
     t: float = 0.0
     k: int = 0

@@ -28,6 +28,20 @@ R^r_k = (1/lambda_w - 1) P_gamma as in the text after it):
   excites are forgotten. The eigenvalues of P_gamma- are then clipped to
   [pw_min, pw_max] (the covariance cap).
 
+  "change_triggered": directional forgetting with lambda_w = lambda_slow (1.0: none)
+  normally and lambda_fast (0.97) during a fast phase of change_hold_s. A fast phase
+  starts at t_0 and whenever the windowed score test on the gamma-filter innovations
+  fires (the test is suspended during a fast phase; docs/observers.md derives it):
+
+    s_k = C_gamma^T S_k^-1 eps_k,   J_k = C_gamma^T S_k^-1 C_gamma,
+    S_k = C_gamma P_gamma- C_gamma^T + R_gamma  (the innovation covariance),
+    Z_k = rho Z_{k-1} + s_k,   V_k = rho^2 V_{k-1} + J_k,   T_k = Z_k^T V_k^+ Z_k,
+
+  (rho = change_rho, Z = V = 0 at the first sample after a fast phase); a detection is
+  T_k > change_threshold (chi2(3) 0.999 quantile) from the second sample after a fast
+  phase on (so that every detection is a rising edge of ``adapting``). At a detection
+  change_reset_sd^2 I is added to P_gamma- of that sample and a fast phase starts.
+
 State filter, time update with the model at gamma- (Algorithm 2):
 
     A    = df/dx (x_{k-1}, u(k-1), gamma-),  [phi, G_gamma] = ZOH of (A, df/dgamma) over Ts
@@ -134,6 +148,10 @@ class DualEKF(Observer):
         self.recurrent = st.derivative == "recurrent"
         self.exact = st.sensitivity == "exact"
         self.detector = FaultDetector(st.fdi, self.Ts)
+        self.change = st.forgetting == "change_triggered"
+        # samples of a fast phase (change-triggered forgetting); at least one, so that a
+        # detection always shows in ``adapting``
+        self.hold = int(round(st.change_hold_s / self.Ts))
         self._Z = np.zeros((n + 3, n + 3))  # augmented matrix for the ZOH of (A, Bg)
         self._Zb = np.zeros((4 * n + 3, 4 * n + 3))  # block matrix, recurrent variant
 
@@ -154,6 +172,13 @@ class DualEKF(Observer):
         self.detector.reset()
         self.fault_detected = (False, False, False)
         self.detection_time = (-1.0, -1.0, -1.0)
+        # change-triggered forgetting: the score test's window sums, the first sample
+        # after the current fast phase (the initial one: samples 0 .. hold-1)
+        self.change_Z = np.zeros(3)
+        self.change_V = np.zeros((3, 3))
+        self.change_stat = 0.0
+        self.fast_end = self.hold if self.change else 0
+        self.adapting = self.change and self.hold > 0
 
     # -- model pieces -----------------------------------------------------------------
     def _d_c(self, x: np.ndarray) -> np.ndarray:
@@ -319,13 +344,14 @@ class DualEKF(Observer):
             raise NumericalError(f"weight innovation noise not positive definite: {exc}")
         return R_gamma, L_inv.T @ L_inv
 
-    def _forget(self, P_gamma: np.ndarray, C_gamma: np.ndarray, R_gamma_inv: np.ndarray
-                ) -> np.ndarray:
+    def _forget(self, P_gamma: np.ndarray, C_gamma: np.ndarray, R_gamma_inv: np.ndarray,
+                lam: float | None = None) -> np.ndarray:
         """Parameter filter time update P_gamma- (forgetting; Algorithm 2 with
         R^r = (1/lambda_w - 1) P_gamma, SPEC §3): "uniform" P_gamma / lambda_w, or
-        "directional" (module docstring); eigenvalues then clipped to [pw_min, pw_max]."""
+        "directional" (module docstring; also "change_triggered", with ``lam`` the
+        factor of the current phase); eigenvalues then clipped to [pw_min, pw_max]."""
         st = self.settings
-        lam = st.lambda_w
+        lam = st.lambda_w if lam is None else lam
         if lam < 1.0:
             if st.forgetting == "uniform":
                 P_gamma = P_gamma / lam
@@ -340,6 +366,48 @@ class DualEKF(Observer):
                 LU = L @ U
                 P_gamma = (LU * (1.0 + (1.0 / lam - 1.0) * a)) @ LU.T
         return _clip_eig(P_gamma, st.pw_min, st.pw_max)
+
+    def _forgetting_factor(self) -> float | None:
+        """lambda_w of this sample: lambda_fast in a fast phase, else lambda_slow
+        ("change_triggered"); None (the settings' lambda_w) for the other modes."""
+        if not self.change:
+            return None
+        st = self.settings
+        return st.lambda_fast if self.k < self.fast_end else st.lambda_slow
+
+    @staticmethod
+    def _score_statistic(Z: np.ndarray, V: np.ndarray) -> float:
+        """T = Z^T V^+ Z, V^+ the pseudo-inverse of the symmetric V (3, 3): eigenvalues
+        below 1e-10 of the largest (directions without information) are dropped."""
+        ev, U = np.linalg.eigh(V)
+        if not ev[-1] > 0.0:
+            return 0.0
+        keep = ev > 1e-10 * ev[-1]
+        z = U[:, keep].T @ Z
+        return float(np.sum(z * z / ev[keep]))
+
+    def _change_test(self, P_gamma_pred: np.ndarray, C_gamma: np.ndarray,
+                     R_gamma: np.ndarray, eps: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The windowed score test of change-triggered forgetting (module docstring,
+        docs/observers.md): (P_gamma- with the reset added on a detection, the new test
+        state). Suspended (Z = V = 0, T = 0) during a fast phase."""
+        st, k, fast_end = self.settings, self.k, self.fast_end
+        if k < fast_end:
+            return P_gamma_pred, {"change_Z": np.zeros(3), "change_V": np.zeros((3, 3)),
+                                  "change_stat": 0.0, "adapting": True}
+        _K, _S, S_inv = gain(P_gamma_pred, C_gamma, R_gamma)
+        CtS_inv = C_gamma.T @ S_inv
+        rho = st.change_rho
+        Z = rho * self.change_Z + CtS_inv @ eps                      # score s_k
+        V = symmetrize(rho * rho * self.change_V + CtS_inv @ C_gamma)  # information J_k
+        T = self._score_statistic(Z, V)
+        if k > fast_end and T > st.change_threshold:                 # detection
+            P_gamma_pred = _clip_eig(P_gamma_pred + st.change_reset_sd ** 2 * np.eye(3),
+                                     st.pw_min, st.pw_max)
+            fast_end = k + max(self.hold, 1)
+            Z, V = np.zeros(3), np.zeros((3, 3))
+        return P_gamma_pred, {"change_Z": Z, "change_V": V, "change_stat": T,
+                              "fast_end": fast_end, "adapting": k < fast_end}
 
     def _update_parameters(self, gamma_pred: np.ndarray, P_gamma_pred: np.ndarray,
                            C_gamma: np.ndarray, R_gamma: np.ndarray, eps: np.ndarray
@@ -394,14 +462,18 @@ class DualEKF(Observer):
         C_gamma = self.C @ dx_pred_dgamma              # Algorithm 2: C^w_k = C dx-_k/dgamma
         R_gamma, R_gamma_inv = self._parameter_noise(Sx)
         P_gamma_pred = (self.P_gamma if first
-                        else self._forget(self.P_gamma, C_gamma, R_gamma_inv))
+                        else self._forget(self.P_gamma, C_gamma, R_gamma_inv,
+                                          self._forgetting_factor()))
+        change = {}
+        if self.change:
+            P_gamma_pred, change = self._change_test(P_gamma_pred, C_gamma, R_gamma, eps)
         gamma_new, P_gamma_new = self._update_parameters(gamma_pred, P_gamma_pred, C_gamma,
                                                          R_gamma, eps)
         dx_dgamma, dP_dgamma = self._posterior_sensitivity(Kx, Sx_inv, eps, dx_pred_dgamma,
                                                            dP_pred_dgamma, first)
         return {"x": x_new, "P": P_new, "gamma": gamma_new, "P_gamma": P_gamma_new,
                 "dx_dgamma": dx_dgamma, "dP_dgamma": dP_dgamma,
-                "innovation_norm": self._mahalanobis(eps, Sx_inv)}
+                "innovation_norm": self._mahalanobis(eps, Sx_inv), **change}
 
     def _commit(self, values: dict) -> None:
         super()._commit(values)
@@ -418,7 +490,8 @@ class DualEKF(Observer):
                 "P_diag": ro(np.diag(self.P)[:6]), "Pw_diag": ro(np.diag(self.P_gamma)),
                 "fault_detected": tuple(self.fault_detected),
                 "detection_time": tuple(self.detection_time),
-                "d_hat": ro(self._d_c(self.x))}
+                "d_hat": ro(self._d_c(self.x)),
+                "adapting": bool(self.adapting), "change_stat": float(self.change_stat)}
 
 
 class DriftAwareDualEKF(DualEKF):

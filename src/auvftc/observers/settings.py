@@ -58,7 +58,7 @@ OBSERVER_SETTINGS_DIR = MODELS_DIR / "observers"
 
 DERIVATIVES = ("recurrent", "static")
 SENSITIVITIES = ("zoh", "exact")
-FORGETTING = ("uniform", "directional")
+FORGETTING = ("uniform", "directional", "change_triggered")
 WEIGHT_NOISE = ("Re", "full")
 Q_MODES = ("continuous", "discrete")
 METHODS = ("rk4", "euler")
@@ -167,9 +167,18 @@ class DualEKFSettings(_SettingsMixin):
     covariance, weight_noise "Re" (innovation covariance C_gamma P_gamma C_gamma^T + Re,
     the thesis) or "full" (+ C P- C^T, the state part; C the measurement matrix);
     lambda_w the forgetting factor; forgetting "uniform" (P_gamma- = P_gamma / lambda_w,
-    the thesis) or "directional" (forget only in the directions the current step
-    excites, see docs/observers.md); excitation_ref: the per-step information ratio at
-    which a direction counts as half excited (directional forgetting only); pw_max,
+    the thesis), "directional" (forget only in the directions the current step
+    excites, see docs/observers.md) or "change_triggered" (directional forgetting with
+    lambda_slow, switched to lambda_fast for change_hold_s [s] when a windowed score test
+    on the gamma-filter innovations detects a change; lambda_w is then unused);
+    excitation_ref: the per-step information ratio at which a direction counts as half
+    excited (directional and change-triggered forgetting); change-triggered forgetting:
+    lambda_slow, lambda_fast the forgetting factors outside / inside a fast phase,
+    change_rho the exponential window of the score test (effective length
+    1/(1 - change_rho) samples), change_threshold the test's threshold on
+    T = Z' V^+ Z (16.27: the 0.999 quantile of chi2(3)), change_hold_s [s] the length
+    of a fast phase (also the initial one, from t_0; the test is suspended in it),
+    change_reset_sd: at a detection change_reset_sd^2 I is added to P_gamma; pw_max,
     pw_min: eigenvalue cap and floor of P_gamma (the no-excitation remedy); gamma_min,
     gamma_max: range gamma_hat is kept in; derivative "recurrent" (eq. 4.6–4.7, 4.11) or
     "static" (dKx/dgamma dropped); sensitivity "zoh" (dx-/dgamma recursion with
@@ -199,6 +208,12 @@ class DualEKFSettings(_SettingsMixin):
     lambda_w: float = 0.97
     forgetting: str = "directional"
     excitation_ref: float = 1e-3
+    lambda_slow: float = 1.0
+    lambda_fast: float = 0.97
+    change_rho: float = 0.96
+    change_threshold: float = 16.27
+    change_hold_s: float = 20.0
+    change_reset_sd: float = 0.1
     pw_max: float = 1.0
     pw_min: float = 1e-12
     gamma_min: float = 0.01
@@ -233,6 +248,17 @@ class DualEKFSettings(_SettingsMixin):
         s(self, "forgetting", as_choice(self.forgetting, f"{w}.forgetting", FORGETTING))
         s(self, "excitation_ref", as_float(self.excitation_ref, f"{w}.excitation_ref",
                                            lo=0.0, lo_open=True))
+        s(self, "lambda_slow", as_float(self.lambda_slow, f"{w}.lambda_slow", lo=0.0, hi=1.0,
+                                        lo_open=True))
+        s(self, "lambda_fast", as_float(self.lambda_fast, f"{w}.lambda_fast", lo=0.0, hi=1.0,
+                                        lo_open=True))
+        s(self, "change_rho", as_float(self.change_rho, f"{w}.change_rho", lo=0.0, hi=1.0,
+                                       lo_open=True, hi_open=True))
+        s(self, "change_threshold", as_float(self.change_threshold, f"{w}.change_threshold",
+                                             lo=0.0, lo_open=True))
+        s(self, "change_hold_s", as_float(self.change_hold_s, f"{w}.change_hold_s", lo=0.0))
+        s(self, "change_reset_sd", as_float(self.change_reset_sd, f"{w}.change_reset_sd",
+                                            lo=0.0))
         s(self, "pw_min", as_float(self.pw_min, f"{w}.pw_min", lo=0.0, lo_open=True))
         s(self, "pw_max", as_float(self.pw_max, f"{w}.pw_max", lo=self.pw_min))
         s(self, "gamma_min", as_float(self.gamma_min, f"{w}.gamma_min"))
