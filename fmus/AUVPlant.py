@@ -80,9 +80,10 @@ class AUVPlant(AuvftcSlave):
                      lambda v: setattr(self, "meas_noise", bool(v)))
         self.reals([f"meas_std.{n}" for n in STATE_NAMES], self.meas_std, PARAM, STATE_UNITS,
                    [f"measurement noise standard deviation of the {c}" for c in STATE_LABELS])
-        self.integer("seed", lambda: self.seed, PARAM,
-                     "seed of every random stream (noise, drift, process force)",
-                     lambda v: setattr(self, "seed", int(v)))
+        # the seed is unsigned 32-bit; the fmi2Integer (signed 32-bit) carries its bits
+        self.integer("seed", lambda: self.seed - 2 ** 32 if self.seed >= 2 ** 31 else self.seed,
+                     PARAM, "seed of every random stream (noise, drift, process force)",
+                     lambda v: setattr(self, "seed", int(v) & 0xFFFFFFFF))
         self.reals(["drift_sigma", "drift_bound", "max_step", "rtol", "atol"], self.noise,
                    PARAM, ("N/s0.5", "N", "s", "1", "1"),
                    ["intensity of the random-walk drift force [N/sqrt(s)] (0: constant drift)",

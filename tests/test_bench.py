@@ -18,7 +18,8 @@ from auvftc.errors import ConfigError
 
 TINY = BenchConfig(grid_N=(8, 9), grid_Nu=(1, 5), warmup=1, steps=3, repeats=1,
                    e4_warmup=1, e4_steps=3, e3_1_qp_steps=8, e4_2_qp_steps=8,
-                   stress_qp_steps=4, fmu_rounds=30, e4_2_steps=6)
+                   stress_qp_steps=4, fmu_rounds=30, e4_2_steps=6, scale_runs=2,
+                   scale_steps=2, scale_executors=("processes",))
 
 CONTROLLER_KEYS = {"controller", "backend", "N", "Nu", "median_ms", "p95_ms"}
 QP_KEYS = {"rnn_ms_median", "osqp_ms_median", "ratio_rnn_osqp", "rnn_iterations_median"}
@@ -97,6 +98,18 @@ def test_schema_and_values(bench):
     # a 6-step master run is not the target's 1000 steps: reported, not judged
     wall = next(t for t in doc["targets"] if "wall" in t["name"])
     assert wall["met"] is None
+
+
+def test_scale_block(bench):
+    s = bench[0]["scale"]
+    assert s["runs"] == TINY.scale_runs and s["steps"] == TINY.scale_steps
+    assert [(r["executor"], r["workers"]) for r in s["rows"]] == [
+        ("inline", 1), ("processes", 1), ("processes", 2)]
+    for r in s["rows"]:
+        for key in ("runs_per_s", "wall_s", "cpu_s", "startup_s", "speedup"):
+            assert positive(r[key]), (key, r[key])
+    assert positive(s["overhead"]["processes"]["overhead_s_per_run"])
+    assert "Throughput of auvftc run" in format_tables(bench[0])
 
 
 def test_printed_tables(bench):

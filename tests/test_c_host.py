@@ -49,6 +49,8 @@ def value(name: str, k: int, i: int) -> float:
         return 80.0 * math.sin(0.3 * k + i)
     if name.startswith("gamma"):
         return 0.8 + 0.2 * math.cos(0.2 * k + i)
+    if name.startswith("Pw_diag"):                  # variances of gamma_hat: >= 0
+        return 1e-4 * (1.0 + math.sin(0.2 * k + i))
     return 0.5 * math.sin(0.1 * k + i)
 
 

@@ -92,7 +92,8 @@ def instance(fmu_path):
 
 def io(inst):
     md = inst.model_description
-    ins = [v.name for v in md.modelVariables if v.causality == "input"]
+    # Real inputs (the controllers' Boolean input 'adapting' keeps its default)
+    ins = [v.name for v in md.modelVariables if v.causality == "input" and v.type == "Real"]
     outs = [v.name for v in md.modelVariables if v.causality == "output"
             and not v.name.endswith(TIMING)]
     return ins, outs
@@ -106,6 +107,8 @@ def stimulus(names, k, offset=0.0):
             out[n] = 60.0 * math.sin(0.3 * k + i + offset)
         elif n.startswith("gamma"):
             out[n] = 0.9 + 0.1 * math.cos(0.2 * k + i + offset)
+        elif n.startswith("Pw_diag"):              # variances of gamma_hat: >= 0
+            out[n] = 1e-4 * (1.0 + math.sin(0.2 * k + i + offset))
         else:
             out[n] = 0.4 * math.sin(0.1 * k + i + offset)
     return out

@@ -262,7 +262,6 @@ def test_ecos_cli_runs_the_archive_with_its_parameter_set(tmp_path, fmus, ecospy
 
 
 def test_fmpy_ssp_reads_the_inline_parameter_sets(tmp_path, fmus):
-    from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssd
 
     system = export(short(T=12.0), "ssp", tmp_path / "ssp", variant=AFT, fmus=fmus)

@@ -6,7 +6,6 @@ logging is on; debug detail only when it is."""
 
 from __future__ import annotations
 
-from ctypes import byref
 
 import pytest
 from fmpy import extract, read_model_description

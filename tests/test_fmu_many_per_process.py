@@ -110,6 +110,10 @@ print(json.dumps(out))
 """
 
 
+# three passes over every FMU with fmpy's default experiment take 20-45 s
+pytestmark = pytest.mark.slow
+
+
 def run_child(code: str, fmu_dir: Path, out_dir: Path, arg) -> object:
     """Run ``code`` in a fresh Python; its last stdout line is JSON."""
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -85,6 +85,8 @@ def signal(names, j):
             out[n] = 60.0 * math.sin(0.7 * j + i)
         elif n.startswith("gamma"):
             out[n] = 0.9 + 0.1 * math.cos(0.5 * j + i)
+        elif n.startswith("Pw_diag"):              # variances of gamma_hat: >= 0
+            out[n] = 1e-4 * (1.0 + math.sin(0.5 * j + i))
         else:
             out[n] = 0.4 * math.sin(0.3 * j + i)
     return out

@@ -166,6 +166,6 @@ def test_dual_ekf_fmu_outputs_adapting_and_change_stat(fmu_path):
             got = fmu.get(["adapting", "change_stat", "Pw_diag[1]", "gamma_hat[3]"])
             assert got == [out.adapting, out.change_stat, out.Pw_diag[0],
                            out.gamma_hat[2]], k
-        assert got[0] is False and got[1] > 0.0     # after the initial fast phase
+        assert not got[0] and got[1] > 0.0          # after the initial fast phase
     finally:
         fmu.terminate()

@@ -12,7 +12,7 @@ from auvftc.cli import main
 from auvftc.config import load_toml
 from auvftc.errors import ConfigError
 from auvftc.experiments.experiment import run_fmu, run_in_process, run_specs
-from auvftc.experiments.results import read_csv, variant_dir
+from auvftc.experiments.results import read_series
 from auvftc.experiments.runner import run_scenario
 from auvftc.experiments.scenario import load_scenario, scenario_from_dict
 from auvftc.paths import SCENARIOS_DIR
@@ -67,7 +67,7 @@ def test_every_scenario_runs_to_completion_without_nan(tmp_path, monkeypatch, fm
         assert set(entry["control_cost"]) == {"X", "Y", "N", "total"}
         assert set(entry["controller_ms"]) == {"median", "p95", "max"}
         assert entry["runs"] == 1 and entry["wall_s"] > 0
-        cols = read_csv(tmp_path / name / variant_dir(group) / f"run{scn.seed}.csv")
+        cols = read_series(tmp_path / name, group, scn.seed)
         assert all(np.isfinite(v).all() for v in cols.values())
         assert len(cols["t"]) == scn.steps
     on_disk = json.loads((tmp_path / name / "metrics.json").read_text())
@@ -99,13 +99,14 @@ def test_same_seed_same_results_and_jobs_do_not_matter(tmp_path, monkeypatch, fm
     scn = dataclasses.replace(short("e3_1", 6.0), runs=2)
     run_scenario(scn, tmp_path / "a", quiet=True, figures=False)
     run_scenario(scn, tmp_path / "b", quiet=True, figures=False, jobs=2)
-    for csv_a in (tmp_path / "a").rglob("*.csv"):
-        a, b = read_csv(csv_a), read_csv(tmp_path / "b" / csv_a.relative_to(tmp_path / "a"))
+    for spec in run_specs(scn):
+        a = read_series(tmp_path / "a", spec.group, spec.seed)
+        b = read_series(tmp_path / "b", spec.group, spec.seed)
         for col in a:
             if not col.endswith(("solve_time", "step_time")):
                 assert np.array_equal(a[col], b[col]), col
-    seeds = {p.name for p in (tmp_path / "a").rglob("*.csv")}
-    assert seeds == {"run1.csv", "run2.csv"}
+    seeds = {s.seed for s in run_specs(scn)}
+    assert seeds == {1, 2}
 
 
 def _write(tmp_path, mutate):

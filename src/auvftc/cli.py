@@ -50,27 +50,45 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .experiments.results import check_output_dir, fresh_output_dir
     from .experiments.report import sweep_table, table
-    from .experiments.runner import run_scenario
+    from .experiments.runner import Interrupted, run_scenario
     from .experiments.scenario import load_scenario
     scn = load_scenario(args.scenario)
     if args.runs is not None:
         scn = scn.with_runs(args.runs)
-    out = Path(args.out) if args.out else fresh_output_dir(
-        Path("results") / scn.path.stem)
-    check_output_dir(out, args.force)
-    doc = run_scenario(scn, out, jobs=args.jobs, force=args.force, mode=args.mode)
+    out = Path(args.out) if args.out else None
+    try:
+        doc = run_scenario(scn, out, jobs=args.jobs, force=args.force, mode=args.mode,
+                           executor=args.executor, scheduler=args.scheduler,
+                           resume=args.resume)
+    except Interrupted as exc:
+        name = {2: "SIGINT", 15: "SIGTERM"}.get(exc.signum, f"signal {exc.signum}")
+        if exc.folder is not None:
+            again = f"auvftc run {args.scenario or scn.path} --out {exc.folder} --resume"
+            if exc.folder.name.endswith(".replacing"):
+                again = (f"auvftc run {args.scenario or scn.path} --out "
+                         f"{exc.folder.parent / exc.folder.name[1:-len('.replacing')]} "
+                         "--resume --force")
+            print(f"\nauvftc run: interrupted ({name}): {exc.done} of {exc.total} runs "
+                  f"finished, kept in {exc.folder / 'runs.parquet'}; no metrics.json was "
+                  f"written. Finish with: {again}", file=sys.stderr)
+        else:
+            print(f"\nauvftc run: interrupted ({name}) before any run finished; nothing "
+                  "was written", file=sys.stderr)
+        return exc.exit_code
+    out = Path(doc["folder"])
     print()
     print(f"{scn.name}: {scn.description}")
-    print(f"{scn.runs} run(s) per variant, {scn.steps} steps, mode {args.mode}; "
+    print(f"{scn.runs} run(s) per variant, {scn.steps} steps, mode {args.mode}, executor "
+          f"{args.executor} ({doc['workers']} worker(s)); mean ± 95 % CI of the mean, "
           "thesis values in brackets")
     print(table(doc))
     sweep = sweep_table(doc)
     if sweep:
         print()
         print(sweep)
-    print(f"\nwrote {out / 'metrics.json'}, {out / 'report.md'}, figures and per-run CSVs")
+    print(f"\nwrote {out / 'metrics.json'}, {out / 'runs.parquet'}, {out / 'series'}/, "
+          f"{out / 'report.md'} and figures")
     return 0
 
 
@@ -125,13 +143,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file or name in scenarios/ (default: default)")
     p.add_argument("--runs", type=int, default=None,
                    help="Monte Carlo runs per variant (default: the scenario's)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="worker processes, or Dask workers of the LocalCluster (default 1)")
+    p.add_argument("--executor", choices=("processes", "dask"), default="processes",
+                   help="processes: worker processes on this machine (default); dask: a "
+                        "Dask LocalCluster of --jobs workers, or --scheduler's cluster "
+                        "(pip install 'auvftc[dask]'; docs/scale.md)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="with --executor dask: the scheduler to use (e.g. tcp://host:8786)")
+    p.add_argument("--resume", action="store_true",
+                   help="finish an interrupted run in --out: only the missing runs, then "
+                        "every output")
     p.add_argument("--mode", choices=("fmu", "in-process"), default="fmu",
                    help="FMUs through the fmpy master (default) or the library objects")
     p.add_argument("--out", default=None,
                    help="results folder (default: results/<scenario>, or the first free "
                         "results/<scenario>-N: never overwritten)")
-    p.add_argument("--force", action="store_true", help="replace an existing results folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing results folder (when the new one is complete)")
     p.set_defaults(func=_cmd_run)
     p = sub.add_parser("demo", help="open-loop demo of the plant and fault FMUs")
     p.add_argument("--out", default=None, help="results folder (default: results/demo)")

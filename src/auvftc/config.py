@@ -29,6 +29,12 @@ def load_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"'{path}' is not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"'{path}' is not UTF-8 text (byte {exc.start}: "
+                          f"{exc.object[exc.start:exc.start + 1]!r}); TOML files must be "
+                          "UTF-8") from exc
+    except OSError as exc:
+        raise ConfigError(f"cannot read '{path}': {exc.strerror}") from exc
 
 
 def check_keys(table: Mapping[str, Any], allowed: Iterable[str], where: str,
@@ -66,6 +72,29 @@ def as_int(value: Any, key: str, *, lo: int | None = None, hi: int | None = None
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ConfigError(f"'{key}' must be in [{lo}, {hi}], got {value}")
     return value
+
+
+#: the largest seed: seeds are unsigned 32-bit integers (an FMU's Integer carries their
+#: 32 bits, :func:`seed_to_fmi`)
+SEED_MAX = 2 ** 32 - 1
+
+
+def as_seed(value: Any, key: str = "seed", runs: int = 1) -> int:
+    """A seed in [0, 2**32 - 1] such that the ``runs`` seeds value, value + 1, ...
+    all are (never wrapped)."""
+    seed = as_int(value, key, lo=0, hi=SEED_MAX)
+    if seed + runs - 1 > SEED_MAX:
+        raise ConfigError(f"'{key}' = {seed} with {runs} runs: the last run's seed "
+                          f"{seed + runs - 1} exceeds {SEED_MAX} (seeds are unsigned "
+                          "32-bit integers)")
+    return seed
+
+
+def seed_to_fmi(seed: int) -> int:
+    """An unsigned 32-bit seed as the signed 32-bit fmi2Integer with the same bits (the
+    plant FMU reads it back with ``& 0xFFFFFFFF``)."""
+    seed = as_seed(seed)
+    return seed - 2 ** 32 if seed >= 2 ** 31 else seed
 
 
 def as_choice(value: Any, key: str, choices: Iterable[str]) -> str:

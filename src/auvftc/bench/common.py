@@ -61,6 +61,8 @@ class BenchConfig:
     whole run); stress_qp_steps: length of the constrained stress stream (E4.2 with
     increment limits, reported apart as "qp_stress"); fmu_rounds: setReal/doStep/
     getReal rounds; e4_2_steps: steps of the master run (None: the scenario's 1000);
+    scale_runs, scale_steps, scale_executors: the throughput family (:mod:`.scale`:
+    runs of scale_steps steps through each executor with 1 and 2 workers);
     figures: write the PNGs.
     """
 
@@ -78,13 +80,17 @@ class BenchConfig:
     stress_qp_steps: int = 300
     fmu_rounds: int = 10000
     e4_2_steps: int | None = None
+    scale_runs: int = 16
+    scale_steps: int = 250
+    scale_executors: tuple = ("processes", "dask")
     figures: bool = True
 
     def __post_init__(self) -> None:
         for name in ("warmup", "e4_warmup"):
             if int(getattr(self, name)) < 0:
                 raise ConfigError(f"bench '{name}' must be >= 0")
-        for name in ("steps", "repeats", "e4_steps", "fmu_rounds", "stress_qp_steps"):
+        for name in ("steps", "repeats", "e4_steps", "fmu_rounds", "stress_qp_steps",
+                     "scale_runs", "scale_steps"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"bench '{name}' must be >= 1")
         for name in ("e3_1_qp_steps", "e4_2_qp_steps", "e4_2_steps"):
@@ -93,6 +99,10 @@ class BenchConfig:
                 raise ConfigError(f"bench '{name}' must be >= 2 or None")
         if not self.grid_N or not self.grid_Nu:
             raise ConfigError("bench 'grid_N' and 'grid_Nu' must not be empty")
+        for ex in self.scale_executors:
+            if ex not in ("processes", "dask"):
+                raise ConfigError(f"bench scale executor {ex!r} unknown; allowed: "
+                                  "processes, dask")
         known = set(CONTROLLER_CASES)
         for case in self.controllers:
             if tuple(case) not in known:
@@ -110,7 +120,7 @@ class BenchConfig:
             return cls()
         return cls(quick=True, grid_N=(8, 9, 11, 20), grid_Nu=(1, 5), warmup=3, steps=20,
                    repeats=1, e4_warmup=45, e4_steps=20, e4_2_qp_steps=300,
-                   stress_qp_steps=100, fmu_rounds=3000)
+                   stress_qp_steps=100, fmu_rounds=3000, scale_steps=50)
 
     def grid(self) -> list[tuple[int, int]]:
         return [(int(N), int(Nu)) for N in self.grid_N for Nu in self.grid_Nu if Nu <= N]
@@ -119,6 +129,7 @@ class BenchConfig:
         d = dataclasses.asdict(self)
         d["controllers"] = ["/".join(c) for c in self.controllers]
         d["grid_N"], d["grid_Nu"] = list(self.grid_N), list(self.grid_Nu)
+        d["scale_executors"] = list(self.scale_executors)
         return d
 
 

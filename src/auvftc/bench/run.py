@@ -21,6 +21,7 @@ from .figures import write_figures
 from .fmu import bench_fmu_calls
 from .observers import bench_observers
 from .qp import Stream, bench_qp, bench_qp_stress
+from .scale import bench_scale
 from .tables import format_tables, targets, thesis_block
 
 __all__ = ["measure", "run_bench"]
@@ -116,6 +117,8 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
     fmu = bench_fmu_calls(Path(fmus["ActuatorFaults"]), cfg.fmu_rounds)
     log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
     e42 = bench_e4_2(fmus, cfg.e4_2_steps, log)
+    scale = bench_scale(cfg.scale_runs, cfg.scale_steps, tuple(cfg.scale_executors), fmus,
+                        log)
     _finish_machine(mach, t_start, cpu_start)
     doc = {
         "machine": mach,
@@ -132,6 +135,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
         "e4_2_wall_s": e42["wall_s"],
         "e4_2_steps": e42["steps"],
         "e4_2": e42,
+        "scale": scale,
         "fmu_build_s": build_s,
         "thesis": thesis_block(),
     }

@@ -54,6 +54,20 @@ def targets(doc: dict) -> list[dict]:
                 b["median_ms"] / a["median_ms"] if a and b else None,
                 TARGETS["growth_N8_Nu1_to_N11_Nu5"], "x"),
     ]
+    from .scale import SCALE_TARGETS
+    s = doc.get("scale") or {}
+    for name, o in (s.get("overhead") or {}).items():
+        out.append(_target(f"auvftc run per-run overhead ({name}, one-step runs)",
+                           o["overhead_s_per_run"], SCALE_TARGETS["overhead_s_per_run"], "s"))
+    for r in s.get("rows", []):
+        if r["workers"] == 2:
+            v = r["speedup"]
+            out.append({"name": f"auvftc run 2-worker speedup ({r['executor']}, "
+                                f"{r['runs']} runs)",
+                        "target": f">= {SCALE_TARGETS['speedup_2_workers']:g} x", "value": v,
+                        "met": bool(v >= SCALE_TARGETS["speedup_2_workers"]),
+                        "note": "" if doc.get("machine", {}).get("cores", 2) >= 2
+                        else "fewer than 2 cores"})
     return out
 
 
@@ -225,7 +239,8 @@ def format_tables(doc: dict) -> str:
     """The printed report: the thesis's Tables 3.5, 3.7, 4.11 beside ours, QP, observers,
     FMU overhead, E4.2 wall, targets."""
     out = [_machine_line(doc)]
+    from .scale import scale_lines
     for section in (_table_3_5, _table_3_7, _grid_table, _table_4_11, _qp_table,
-                    _observer_table, _fmu_and_e4_2_lines, _targets_table):
+                    _observer_table, _fmu_and_e4_2_lines, scale_lines, _targets_table):
         out += section(doc)
     return "\n".join(out)

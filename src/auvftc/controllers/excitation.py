@@ -171,6 +171,9 @@ class Excitation:
         self.Ts = float(Ts)
         s = settings
         self._max_step = math.inf if s.ramp_s == 0 else self.Ts / s.ramp_s
+        # a step within rounding of the rate limit lands on the target (so that a full
+        # ramp takes ceil(ramp_s / Ts) samples, not one more for 0.1 + ... + 0.1 < 1)
+        self._snap = self._max_step * (1.0 + 1e-9)
         self._psi = (s.psi_rms * math.sqrt(2.0 / len(s.psi_omegas)),
                      np.array(s.psi_omegas), np.array(s.psi_phases))
         self._xy = (s.xy_rms * math.sqrt(2.0 / len(s.xy_omegas)),
@@ -188,12 +191,14 @@ class Excitation:
         s = self.settings
         if adapting:
             return np.ones(2)
-        sd = np.sqrt(np.maximum(Pw_diag, 0.0))
+        var = np.maximum(np.asarray(Pw_diag, dtype=float), 0.0)
         if s.gating == "max":
-            sig = np.full(2, float(np.max(sd)))
+            v = np.full(2, float(np.max(var)))
         else:
-            sig = np.array([sd[2], max(sd[0], sd[1])])
-        return np.clip((sig - s.sd_off) / (s.sd_on - s.sd_off), 0.0, 1.0)
+            v = np.array([var[2], max(var[0], var[1])])
+        ramp = np.clip((np.sqrt(v) - s.sd_off) / (s.sd_on - s.sd_off), 0.0, 1.0)
+        # the ends compared as variances, so that Pw_diag = sd_on^2 is exactly full on
+        return np.where(v >= s.sd_on ** 2, 1.0, np.where(v <= s.sd_off ** 2, 0.0, ramp))
 
     def update(self, Pw_diag: np.ndarray, adapting: bool) -> np.ndarray:
         """Advance the levels by one sample (rate-limited towards the targets)."""
@@ -201,7 +206,7 @@ class Excitation:
         level = self.level.copy()
         for i in range(2):
             diff = target[i] - level[i]
-            level[i] = target[i] if abs(diff) <= self._max_step \
+            level[i] = target[i] if abs(diff) <= self._snap \
                 else level[i] + math.copysign(self._max_step, diff)
         self.level, self.target = level, target
         return level

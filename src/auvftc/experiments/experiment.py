@@ -15,7 +15,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from ..config import toml_dumps
+from ..config import seed_to_fmi, toml_dumps
 from ..controllers import CONTROLLERS
 from ..fmi.master import Master, UnitSpec, expand_connection
 from ..model.dynamics import INPUT_NAMES, STATE_NAMES
@@ -39,16 +39,27 @@ class RunSpec:
     drift: float
     variant: Variant
     seed: int
+    #: a [sweep] scenario's point: ((key, value), ...) (empty without a sweep)
+    point: tuple = ()
 
     @property
     def group(self) -> str:
-        """The metrics.json variant NAME: fault case | method [| drift level]."""
+        """The metrics.json variant NAME: fault case | method [| drift level]
+        [| key=value, ... of the sweep point]."""
         name = f"{self.case} | {self.variant.name}"
-        return name if self.drift == 0 else f"{name} | drift {self.drift:g}"
+        name = name if self.drift == 0 else f"{name} | drift {self.drift:g}"
+        if self.point:
+            from .sweep import point_label
+            name += point_label(self.point)
+        return name
 
 
 def run_specs(scn: Scenario) -> list[RunSpec]:
-    """Every run of the scenario, grouped by (case, drift, variant), seeds innermost."""
+    """Every run of the scenario, grouped by (case, drift, variant), seeds innermost
+    (a [sweep]: by sweep point first, :func:`auvftc.experiments.sweep.sweep_specs`)."""
+    if getattr(scn, "sweep", None) is not None:
+        from .sweep import sweep_specs
+        return sweep_specs(scn, run_specs)
     return [RunSpec(case, gamma, drift, variant, scn.seed + i)
             for case, gamma in scn.cases.items() for drift in scn.drift
             for variant in scn.variants for i in range(scn.runs)]
@@ -87,7 +98,8 @@ def plant_model(scn: Scenario, spec: RunSpec) -> str:
 
 
 def _plant_parameters(scn: Scenario, spec: RunSpec) -> dict:
-    params = {"model": plant_model(scn, spec), "seed": spec.seed, "drift_sigma": spec.drift,
+    params = {"model": plant_model(scn, spec), "seed": seed_to_fmi(spec.seed),
+              "drift_sigma": spec.drift,
               "drift_bound": scn.drift_bound}
     params.update({f"x0.{n}": v for n, v in zip(STATE_NAMES, scn.x0)})
     params.update(scn.plant)
@@ -147,7 +159,7 @@ def loop_connections(scn: Scenario, spec: RunSpec, master_io: tuple[dict, dict])
 
 def model_io(fmus: Mapping[str, Path], spec: RunSpec) -> tuple[dict, dict]:
     """unit -> output names, unit -> input names, from the model descriptions."""
-    from fmpy import read_model_description
+    from ..fmi.host import cached_model_description as read_model_description
     outs, ins = {}, {}
     files = {"plant": fmus[PLANT_FMU], "faults": fmus[FAULTS_FMU],
              "observer": fmus[spec.variant.observer], "controller": fmus[spec.variant.controller]}
@@ -294,6 +306,9 @@ def plant_config_extra(extra: Mapping[str, object]) -> dict:
 def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode: str
             ) -> tuple[dict[str, np.ndarray], float]:
     """One run in the given mode; returns (columns, wall time [s])."""
+    if spec.point:                       # a [sweep] point: its own scenario
+        from .sweep import scenario_for
+        scn = scenario_for(scn, spec)
     t0 = time.perf_counter()
     cols = run_fmu(scn, spec, fmus) if mode == "fmu" else run_in_process(scn, spec)
     wall = time.perf_counter() - t0

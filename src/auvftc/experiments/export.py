@@ -119,6 +119,8 @@ def select_run(scn: Scenario, variant: str | None = None, case: str | None = Non
                           f"{', '.join(f'{d:g}' for d in scn.drift)}")
     if seed is None:
         seed = scn.seed
+    from ..config import as_seed
+    seed = as_seed(seed, "--seed")        # unsigned 32-bit, never wrapped
     return RunSpec(case, scn.cases[case], float(drift), chosen, int(seed))
 
 
@@ -510,14 +512,14 @@ def run_fixed_step(system: ExportedSystem, steps: int | None = None,
     try:
         for u in system.units:
             insts[u.name] = FMUInstance(u.fmu, u.name)
-        links = [(insts[c.src_unit], insts[c.src_unit].vr(c.src_var),
-                  insts[c.dst_unit], insts[c.dst_unit].vr(c.dst_var))
+        links = [(insts[c.src_unit], c.src_var, insts[c.dst_unit], c.dst_var)
                  for c in system.connections]
 
         def transfer() -> None:
-            values = [src.get_reals([ref])[0] for src, ref, _, _ in links]
-            for (_, _, dst, ref), value in zip(links, values):
-                dst.set_reals([ref], [value])
+            # by name: Real, or Boolean/Integer (the excitation gate's adapting flag)
+            values = [src.get([var])[0] for src, var, _, _ in links]
+            for (_, _, dst, var), value in zip(links, values):
+                dst.set({var: value})
 
         for u in system.units:
             insts[u.name].set(u.parameters)

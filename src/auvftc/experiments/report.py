@@ -15,7 +15,8 @@ from typing import Mapping
 import numpy as np
 
 from .experiment import RunSpec
-from .results import read_csv, variant_dir
+from .results import read_series
+from .statistics import half_width
 from .metrics import estimation_errors
 from .scenario import Scenario
 
@@ -41,8 +42,12 @@ def _first_runs(scn: Scenario, specs: list[RunSpec], out: Path) -> dict:
         if s.group in seen:
             continue
         seen.add(s.group)
-        path = out / variant_dir(s.group) / f"run{s.seed}.csv"
-        groups.setdefault((s.case, s.drift), []).append((s.variant.name, read_csv(path)))
+        label = s.variant.name
+        if s.point:
+            from .sweep import point_label
+            label += point_label(s.point)
+        groups.setdefault((s.case, s.drift), []).append((label, read_series(out, s.group,
+                                                                            s.seed)))
     return groups
 
 
@@ -182,14 +187,29 @@ def _thesis(entry: dict, key: str, sub: str | None = None):
     return None if isinstance(v, Mapping) else v
 
 
+def _ci(entry: dict, *path: str):
+    """The 95 % confidence half-width of the mean of a metric (None: one run, or a
+    document without ``stats``)."""
+    node = entry.get("stats")
+    for key in path:
+        if not isinstance(node, Mapping):
+            return None
+        node = node.get(key)
+    return half_width(node) if isinstance(node, Mapping) else None
+
+
 def table(doc: dict) -> str:
-    """The compact end-of-run table: ours, with the thesis's value in brackets."""
+    """The compact end-of-run table: ours (mean ± the 95 % confidence half-width of the
+    mean over the runs), with the thesis's value in brackets."""
     head = ["variant", "MSE x", "MSE y", "MSE psi", "MSE_est x", "SSE x", "SSE y",
             "SSE psi", "ctrl cost", "max|gamma err|", "ctrl ms (med)", "obs ms"]
     rows = [head]
     for name, e in doc["variants"].items():
-        def pair(value, thesis):
-            return _fmt(value) + (f" [{_fmt(thesis)}]" if thesis is not None else "")
+        def pair(value, thesis, *path):
+            # mean ± the 95 % confidence half-width of the mean (metrics.json stats)
+            hw = _ci(e, *path) if path else None
+            return (_fmt(value) + (f" ± {_fmt(hw)}" if hw is not None else "")
+                    + (f" [{_fmt(thesis)}]" if thesis is not None else ""))
         ge = e["gamma_error"]
         ge_max = max(ge.values()) if ge else None
         th_ge = _thesis(e, "gamma_error", None)
@@ -198,16 +218,18 @@ def table(doc: dict) -> str:
             th_ge = max(th_ge_tab.values())
         rows.append([
             name,
-            pair(e["mse"]["x"], _thesis(e, "mse", "x")),
-            pair(e["mse"]["y"], _thesis(e, "mse", "y")),
-            pair(e["mse"]["psi"], _thesis(e, "mse", "psi")),
+            pair(e["mse"]["x"], _thesis(e, "mse", "x"), "mse", "x"),
+            pair(e["mse"]["y"], _thesis(e, "mse", "y"), "mse", "y"),
+            pair(e["mse"]["psi"], _thesis(e, "mse", "psi"), "mse", "psi"),
             # the thesis's "MSE" matches the estimation error's magnitude (SPEC §8)
-            pair(e["mse_est"]["x"], _thesis(e, "mse_est", "x") or _thesis(e, "mse", "x")),
-            pair(e["sse"]["x"], _thesis(e, "sse", "x")),
-            pair(e["sse"]["y"], _thesis(e, "sse", "y")),
-            pair(e["sse"]["psi"], _thesis(e, "sse", "psi")),
-            pair(e["control_cost"]["total"], _thesis(e, "control_cost_total")),
-            pair(ge_max, th_ge),
+            pair(e["mse_est"]["x"], _thesis(e, "mse_est", "x") or _thesis(e, "mse", "x"),
+                 "mse_est", "x"),
+            pair(e["sse"]["x"], _thesis(e, "sse", "x"), "sse", "x"),
+            pair(e["sse"]["y"], _thesis(e, "sse", "y"), "sse", "y"),
+            pair(e["sse"]["psi"], _thesis(e, "sse", "psi"), "sse", "psi"),
+            pair(e["control_cost"]["total"], _thesis(e, "control_cost_total"),
+                 "control_cost", "total"),
+            pair(ge_max, th_ge, *(("gamma_error", max(ge, key=ge.get)) if ge else ())),
             pair(e["controller_ms"]["median"], _thesis(e, "controller_ms")),
             _fmt(e["observer_ms"]["median"]),
         ])

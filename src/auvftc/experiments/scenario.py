@@ -22,7 +22,9 @@ Schema (all keys; `[]` marks optional ones, defaults in parentheses)::
     [plant] = {}                        # further AUVPlant parameters (FMU names)
     [reference] = {kind = ..., ...}     # setpoint | cosine | waypoints (SPEC §7)
     [faults] onset = 0.0, ramp = 0.0, cases = {NAME = [g1, g2, g3], ...}
-    [sweep] N = [...], Nu = [...]       # optional grid over the controller horizons
+    [sweep] N = [...], Nu = [...]       # optional grid over the controller horizons, and/or
+            "KEY" = [...] | {from, to, steps}, [samples = K], [seed]: any scenario key
+            (auvftc.experiments.sweep: a grid, or K Latin-hypercube points)
     [[variants]] name, observer, controller, [observer_settings], [controller_settings],
                  [plant_model] (the plant's vehicle for this variant, e.g. a model
                  mismatch; default the scenario's plant_model),
@@ -32,11 +34,12 @@ Schema (all keys; `[]` marks optional ones, defaults in parentheses)::
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..config import as_array, as_choice, as_float, as_int, check_keys, load_toml
+from ..config import as_array, as_choice, as_float, as_int, as_seed, check_keys, load_toml
 from ..fmi.master import ALGORITHMS
 from ..errors import ConfigError
 from ..paths import SCENARIOS_DIR
@@ -69,6 +72,10 @@ EXCITATION_CONNECTIONS = (
     ("observer.adapting", "controller.adapting", False),
 )
 UNITS = ("plant", "faults", "observer", "controller")
+#: work bounds: Monte Carlo runs per table entry, steps of one run (T / Ts), runs of one
+#: scenario after the [sweep] (auvftc.experiments.sweep.MAX_RUNS_TOTAL)
+MAX_RUNS = 10_000
+MAX_STEPS = 100_000
 THESIS_KEYS = ("mse", "mse_est", "sse", "control_cost_total", "controller_ms", "gamma_error")
 
 _TOP = ("name", "description", "Ts", "T", "runs", "seed", "algorithm", "plant_model",
@@ -122,6 +129,10 @@ class Scenario:
     cases: Mapping[str, tuple]
     variants: tuple
     connections: tuple
+    #: the [sweep]'s general keys (auvftc.experiments.sweep.Sweep), None without
+    sweep: Any = None
+    #: the parsed file (a sweep point is this with the point's values, validated again)
+    source: Any = field(default=None, repr=False, compare=False)
 
     @property
     def steps(self) -> int:
@@ -129,7 +140,8 @@ class Scenario:
 
     def with_runs(self, runs: int) -> "Scenario":
         from dataclasses import replace
-        as_int(runs, "--runs", lo=1)
+        as_int(runs, "--runs", lo=1, hi=MAX_RUNS)
+        as_seed(self.seed, "seed", runs)
         return replace(self, runs=runs)
 
 
@@ -194,6 +206,9 @@ def _variants(data: Mapping[str, Any], sweep: Mapping[str, Any] | None,
                                        plant_model))
         else:
             out.append(Variant(name, obs, ctrl, obs_set, ctrl_set, thesis, plant_model))
+    if not out:
+        raise ConfigError(f"'sweep': every pair of N = {sweep['N']} and Nu = {sweep['Nu']} "
+                          "has Nu > N, so the sweep produces no run")
     names = [v.name for v in out]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -236,6 +251,36 @@ def _check_controller_settings(variants: tuple, Ts: float, reference: Mapping) -
         settings_cls.from_dict(table, where=f"variant '{v.name}'.controller_settings")
 
 
+def _check_plant(extra: Mapping[str, Any], Ts: float) -> None:
+    """The [plant] keys the plant's settings know (types, ranges, and the integrator
+    steps per communication step), named as in the file; FMU-only keys (the inline
+    vehicle) are checked by the plant FMU."""
+    from ..model.plant import PlantConfig
+    scalars = {}
+    for key, value in extra.items():
+        if not isinstance(value, (bool, int, float, str)):
+            raise ConfigError(f"'plant.{key}' must be a number, boolean or string, got "
+                              f"{type(value).__name__}")
+        base, _, sub = key.partition(".")
+        if base not in PlantConfig.__dataclass_fields__:
+            continue                        # FMU-only (the inline vehicle, the model)
+        if sub:
+            as_float(value, f"plant.{key}")  # an entry of a vector (meas_std.x, ...)
+        else:
+            scalars[key] = value
+    try:
+        cfg = PlantConfig(**scalars)
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace("'", "'plant.", 1)) from exc
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"'plant': {exc}") from exc
+    if cfg.integrator == "rk4" and Ts / cfg.max_step > cfg.max_substeps + 1e-9:
+        raise ConfigError(f"'plant.max_step' = {cfg.max_step:g} s needs "
+                          f"{math.ceil(Ts / cfg.max_step - 1e-9)} integrator steps per "
+                          f"communication step 'Ts' = {Ts:g} s, more than the bound "
+                          f"'max_substeps' = {cfg.max_substeps}")
+
+
 def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
     """Validate a parsed scenario file (see the module docstring for the schema)."""
     where = str(path)
@@ -243,10 +288,13 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
         check_keys(data, _TOP, "scenario", required=("name", "Ts", "T", "variants"))
         Ts = as_float(data["Ts"], "Ts", lo=0.0, lo_open=True, hi=10.0)
         T = as_float(data["T"], "T", lo=0.0, lo_open=True)
+        if T / Ts > MAX_STEPS:
+            raise ConfigError(f"'T' = {T:g} s is {T / Ts:.3g} steps of 'Ts' = {Ts:g} s, more "
+                              f"than the bound of {MAX_STEPS} steps per run (MAX_STEPS)")
         if abs(T / Ts - round(T / Ts)) > 1e-9:
             raise ConfigError(f"'T' = {T} must be a whole number of steps 'Ts' = {Ts}")
-        runs = as_int(data.get("runs", 20), "runs", lo=1, hi=10_000)
-        seed = as_int(data.get("seed", 1), "seed", lo=0)
+        runs = as_int(data.get("runs", 20), "runs", lo=1, hi=MAX_RUNS)
+        seed = as_seed(data.get("seed", 1), "seed", runs)
         algorithm = as_choice(data.get("algorithm", "gauss-seidel"), "algorithm", ALGORITHMS)
         drift = data.get("drift", [0.0])
         if not isinstance(drift, list) or not drift:
@@ -264,24 +312,20 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
                 raise ConfigError(f"'faults.cases.{name}' entries must be in (0, 1], got "
                                   f"{arr.tolist()}")
             cases[name] = tuple(float(g) for g in arr)
-        sweep = data.get("sweep")
-        if sweep is not None:
-            sweep = _table(sweep, "sweep")
-            check_keys(sweep, ("N", "Nu"), "sweep", required=("N", "Nu"))
-            for key in ("N", "Nu"):
-                if not isinstance(sweep[key], list) or not sweep[key]:
-                    raise ConfigError(f"'sweep.{key}' must be a non-empty list of integers")
-                for j, v in enumerate(sweep[key]):
-                    as_int(v, f"sweep.{key}[{j}]", lo=1, hi=200)
+        sweep = general = None
+        if data.get("sweep") is not None:
+            from .sweep import parse_sweep
+            sweep, general = parse_sweep(_table(data["sweep"], "sweep"), scenario_from_dict)
         reference = dict(_table(data.get("reference", {}), "reference"))
         if reference:
             from ..controllers import reference_from_dict
             reference_from_dict(reference, where="reference")
         x0 = as_array(data.get("x0", list(X0_THESIS)), "x0", (6,))
         plant_extra = dict(_table(data.get("plant", {}), "plant"))
+        _check_plant(plant_extra, Ts)
         variants = _variants(data, sweep, cases)
         _check_controller_settings(variants, Ts, reference)
-        return Scenario(
+        scn = Scenario(
             name=_string(data["name"], "name"),
             description=str(data.get("description", "")),
             path=path, Ts=Ts, T=T, runs=runs, seed=seed, algorithm=algorithm,
@@ -293,7 +337,10 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
             onset=as_float(faults.get("onset", 0.0), "faults.onset", lo=0.0),
             ramp=as_float(faults.get("ramp", 0.0), "faults.ramp", lo=0.0),
             cases=cases, variants=variants,
-            connections=_connections(data))
+            connections=_connections(data), sweep=general, source=data)
+        if general is not None:
+            general.check(scn)
+        return scn
     except ConfigError as exc:
         raise ConfigError(f"scenario '{where}': {exc}") from exc
 

@@ -7,6 +7,8 @@ a caller can tell fmi2OK from fmi2Discard or fmi2Error.
 
 from __future__ import annotations
 
+import itertools
+import os
 import shutil
 import tempfile
 from ctypes import byref
@@ -37,32 +39,92 @@ class LogRecord:
     message: str
 
 
+#: FMU file (resolved path) -> folder it is already extracted in: instances of these FMUs
+#: reuse the folder instead of extracting their own (:func:`register_extracted`)
+_EXTRACTED: dict[str, str] = {}
+#: (path, mtime, size) -> model description, read once per FMU file
+_DESCRIPTIONS: dict[tuple, object] = {}
+
+
+def register_extracted(fmu: str | Path, folder: str | Path) -> None:
+    """Declare that ``fmu`` is extracted in ``folder`` (which the caller keeps and
+    removes): every later :class:`FMUInstance` of that file loads from there (a
+    per-process FMU cache, :mod:`auvftc.experiments.fmustore`)."""
+    _EXTRACTED[str(Path(fmu).resolve())] = str(folder)
+
+
+def unregister_extracted(fmu: str | Path) -> None:
+    _EXTRACTED.pop(str(Path(fmu).resolve()), None)
+
+
+def cached_model_description(fmu: str | Path):
+    """fmpy's ``read_model_description``, read once per FMU file (keyed by path,
+    modification time and size; treat the result as read-only)."""
+    path = Path(fmu)
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    md = _DESCRIPTIONS.get(key)
+    if md is None:
+        if len(_DESCRIPTIONS) > 256:
+            _DESCRIPTIONS.clear()
+        md = _DESCRIPTIONS[key] = read_model_description(str(path))
+    return md
+
+
+#: componentEnvironment -> the log of that instance. fmpy's logger proxy (which formats
+#: the message's printf arguments) keeps one logger for the whole process, the one last
+#: registered, so every instance registers the same dispatching logger and is told
+#: apart by its componentEnvironment: each message lands in its own instance's log.
+_LOGS: dict[int, list] = {}
+_LOG_IDS = itertools.count(1)
+
+
+def _dispatch_log(env, _name, status, category, message):
+    log = _LOGS.get(env or 0)
+    if log is not None:
+        log.append(LogRecord(int(status), (category or b"").decode(errors="replace"),
+                             (message or b"").decode(errors="replace")))
+
+
+_DISPATCH_LOGGER = fmi2CallbackLoggerTYPE(_dispatch_log)
+
+
 class FMUInstance:
     """One instance of an FMU: ``set``/``get`` by name, ``do_step`` returns the status."""
 
     def __init__(self, fmu: str | Path, instance_name: str = "instance",
                  unzip_dir: str | Path | None = None, logging_on: bool = True) -> None:
         self.path = Path(fmu)
-        self.model_description = read_model_description(str(self.path))
-        self._own_dir = unzip_dir is None
+        self.model_description = cached_model_description(self.path)
+        if unzip_dir is None:
+            unzip_dir = _EXTRACTED.get(str(self.path.resolve()))
+            if unzip_dir is not None and not os.path.isdir(unzip_dir):
+                unzip_dir = None
+            self._own_dir = unzip_dir is None
+        else:
+            self._own_dir = False
         self.unzip_dir = str(unzip_dir) if unzip_dir else extract(
             str(self.path), tempfile.mkdtemp(prefix=f"auvftc_{self.path.stem}_"))
         self.variables = {v.name: v for v in self.model_description.modelVariables}
         self.log: list[LogRecord] = []
+        self._log_id = next(_LOG_IDS)
+        _LOGS[self._log_id] = self.log
         self._callbacks = self._make_callbacks()
         md = self.model_description
-        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=md.coSimulation.modelIdentifier,
-                               instanceName=instance_name)
-        self.slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        try:
+            self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self.unzip_dir,
+                                   modelIdentifier=md.coSimulation.modelIdentifier,
+                                   instanceName=instance_name)
+            self.slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        except BaseException:
+            _LOGS.pop(self._log_id, None)
+            raise
         self.time = 0.0
 
     def _make_callbacks(self):
-        def logger(_env, _name, status, category, message):
-            self.log.append(LogRecord(int(status), (category or b"").decode(errors="replace"),
-                                      (message or b"").decode(errors="replace")))
         callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.logger = _DISPATCH_LOGGER
+        callbacks.componentEnvironment = self._log_id
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:
@@ -111,6 +173,7 @@ class FMUInstance:
             self.slave.terminate()
         finally:
             self.slave.freeInstance()
+            _LOGS.pop(self._log_id, None)
             if self._own_dir:
                 shutil.rmtree(self.unzip_dir, ignore_errors=True)
 

@@ -30,6 +30,8 @@ from ..errors import ConfigError, SolverError
 from .host import OK, STATUS_NAMES, FMUInstance
 
 ALGORITHMS = ("gauss-seidel", "jacobi")
+#: variable types a connection may join (both ends of the same type)
+CONNECTABLE = ("Real", "Integer", "Boolean")
 
 
 @dataclass(frozen=True)
@@ -180,9 +182,16 @@ class Master:
             self._out_refs[n] = [v.valueReference for v in reals]
             self._other_outs[n] = [(v.type, v.valueReference) for v in others]
         self._in_by_unit: dict[str, list[tuple[Connection, int, int]]] = defaultdict(list)
+        # Integer / Boolean connections (e.g. the dual EKF's adapting flag): fed one by one
+        self._in_other: dict[str, list[tuple[Connection, str, int, int]]] = defaultdict(list)
         for c in self.connections:
-            self._in_by_unit[c.dst_unit].append(
-                (c, self.units[c.src_unit].vr(c.src_var), self.units[c.dst_unit].vr(c.dst_var)))
+            src = self.units[c.src_unit].vr(c.src_var)
+            dst = self.units[c.dst_unit].vr(c.dst_var)
+            kind = self.units[c.dst_unit].variables[c.dst_var].type
+            if kind == "Real":
+                self._in_by_unit[c.dst_unit].append((c, src, dst))
+            else:
+                self._in_other[c.dst_unit].append((c, kind, src, dst))
         self._latest: dict[str, dict[int, float]] = {}
         self._latest_all: dict[str, list[float]] = {}
         for name in self.units:
@@ -201,8 +210,14 @@ class Master:
                 v = inst.variables.get(var)
                 if v is None or v.causality != causality:
                     raise ConfigError(f"connection {c}: '{unit}.{var}' is not an {causality}")
-                if v.type != "Real":
-                    raise ConfigError(f"connection {c}: only Real variables can be connected")
+                if v.type not in CONNECTABLE:
+                    raise ConfigError(f"connection {c}: only Real, Integer and Boolean "
+                                      "variables can be connected")
+            src_type = self.units[c.src_unit].variables[c.src_var].type
+            dst_type = self.units[c.dst_unit].variables[c.dst_var].type
+            if src_type != dst_type:
+                raise ConfigError(f"connection {c}: a {src_type} output cannot feed a "
+                                  f"{dst_type} input")
             key = (c.dst_unit, c.dst_var)
             if key in seen:
                 raise ConfigError(f"input {c.dst_unit}.{c.dst_var} is connected twice "
@@ -210,14 +225,18 @@ class Master:
             seen[key] = c
 
     def _read(self, unit: str) -> list[float]:
-        """Read every output of the unit (Reals into the feed cache); returns them in
-        the order of ``self.outputs[unit]``."""
+        """Read every output of the unit into the feed cache (Reals by value reference,
+        Integers and Booleans by (type, value reference)); returns them in the order of
+        ``self.outputs[unit]``."""
         inst = self.units[unit]
         values = inst.get_reals(self._out_refs[unit])
-        self._latest[unit] = dict(zip(self._out_refs[unit], values))
+        latest = dict(zip(self._out_refs[unit], values))
         for kind, ref in self._other_outs[unit]:
-            values.append(float(inst.slave.getInteger([ref])[0] if kind == "Integer"
-                                else inst.slave.getBoolean([ref])[0]))
+            value = (inst.slave.getInteger([ref])[0] if kind == "Integer"
+                     else inst.slave.getBoolean([ref])[0])
+            latest[(kind, ref)] = value
+            values.append(float(value))
+        self._latest[unit] = latest
         self._latest_all[unit] = values
         return values
 
@@ -227,6 +246,13 @@ class Master:
         if links:
             self.units[unit].set_reals([dst for _, _, dst in links],
                                        [cache[c.src_unit][src] for c, src, _ in links])
+        for c, kind, src, dst in self._in_other.get(unit, ()):
+            value = cache[c.src_unit][(kind, src)]
+            slave = self.units[unit].slave
+            if kind == "Integer":
+                slave.setInteger([dst], [int(value)])
+            else:
+                slave.setBoolean([dst], [bool(value)])
 
     def _do_step(self, unit: str, t: float) -> None:
         inst = self.units[unit]

@@ -253,7 +253,9 @@ def _reference_variables(key: str) -> str | None:
 
 
 class ControllerSlave(SampledSlave):
-    """x_hat (6) and gamma_hat (3) in; tau_cmd (3) and telemetry out."""
+    """x_hat (6) and gamma_hat (3) in; tau_cmd (3) and telemetry out. MPC-RNN and NMPC
+    (settings with an ``excitation`` table) also take the gate inputs Pw_diag[1..3] and
+    adapting and output excitation_level.psi/.xy (docs/controllers.md)."""
 
     controller_kind: ClassVar[str] = "mpc"
     fixed_settings: ClassVar[dict] = {}

@@ -149,8 +149,8 @@ class DualEKF(Observer):
         self.exact = st.sensitivity == "exact"
         self.detector = FaultDetector(st.fdi, self.Ts)
         self.change = st.forgetting == "change_triggered"
-        # samples of a fast phase (change-triggered forgetting); at least one, so that a
-        # detection always shows in ``adapting``
+        # samples of a fast phase (change-triggered forgetting); the phase after a
+        # detection lasts at least one sample, so that it always shows in ``adapting``
         self.hold = int(round(st.change_hold_s / self.Ts))
         self._Z = np.zeros((n + 3, n + 3))  # augmented matrix for the ZOH of (A, Bg)
         self._Zb = np.zeros((4 * n + 3, 4 * n + 3))  # block matrix, recurrent variant

@@ -100,15 +100,12 @@ def missing_packages() -> list[str]:
 
 def load_package(alias: str, package_dir: str):
     """The FMU's ``auvftc`` as module ``alias``; reuses a loaded one with that name (the
-    same content), pointing its search paths at ``package_dir`` if theirs are gone."""
+    same content). Every live copy's folder is on the search paths of the package and its
+    subpackages, and deleted ones are dropped, so a module first imported lazily after
+    the copy that loaded the package has gone is found in another copy."""
     loaded = sys.modules.get(alias)
     if loaded is not None:
-        old = loaded.__path__[0] if getattr(loaded, "__path__", None) else None
-        if old and old != package_dir and not os.path.isdir(old):
-            for name, mod in list(sys.modules.items()):
-                if (name == alias or name.startswith(alias + ".")) and \
-                        getattr(mod, "__path__", None):
-                    mod.__path__[:] = [p.replace(old, package_dir, 1) for p in mod.__path__]
+        _add_search_root(alias, package_dir)
         return loaded
     spec = importlib.util.spec_from_file_location(
         alias, os.path.join(package_dir, "__init__.py"),
@@ -121,6 +118,22 @@ def load_package(alias: str, package_dir: str):
         del sys.modules[alias]
         raise
     return module
+
+
+def _add_search_root(alias: str, package_dir: str) -> None:
+    """``package_dir`` (a copy of the package) on the ``__path__`` of ``alias`` and of
+    each of its loaded subpackages; folders that no longer exist are removed."""
+    for name, mod in list(sys.modules.items()):
+        if not (name == alias or name.startswith(alias + ".")):
+            continue
+        paths = getattr(mod, "__path__", None)
+        if paths is None:
+            continue
+        sub = os.path.join(package_dir, *name.split(".")[1:])
+        live = [p for p in paths if os.path.isdir(p)]
+        if sub not in live and os.path.isdir(sub):
+            live.append(sub)
+        paths[:] = live
 
 
 class _Redirect(ast.NodeTransformer):
@@ -148,19 +161,24 @@ class _Redirect(ast.NodeTransformer):
 
 
 def load_slave_module(alias: str, resources: str):
-    """The slave script (``resources/<module>.py``) with its auvftc imports redirected."""
+    """The slave script (``resources/<module>.py``) with its auvftc imports redirected;
+    loaded once per process for each script content."""
+    import hashlib
     with open(os.path.join(resources, "slavemodule.txt"), encoding="utf-8") as fh:
         module_name = fh.readline().strip()
     path = os.path.join(resources, module_name + ".py")
     with open(path, encoding="utf-8") as fh:
-        tree = ast.parse(fh.read(), filename=path)
-    tree = ast.fix_missing_locations(_Redirect(alias).visit(tree))
-    full = f"{alias}._fmus.{module_name}"
+        source = fh.read()
+    digest = hashlib.sha256(source.encode()).hexdigest()[:12]
+    full = f"{alias}._fmus.{module_name}_{digest}"
+    if full in sys.modules:
+        return sys.modules[full]
+    tree = ast.fix_missing_locations(_Redirect(alias).visit(ast.parse(source, filename=path)))
     spec = importlib.util.spec_from_loader(full, loader=None, origin=path)
     module = importlib.util.module_from_spec(spec)
     module.__file__ = path
     exec(compile(tree, path, "exec"), module.__dict__)      # our own slave script
-    sys.modules.setdefault(full, module)
+    sys.modules[full] = module
     return module
 
 
