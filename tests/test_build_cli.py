@@ -146,3 +146,20 @@ def test_without_a_compiler_the_fmu_keeps_pythonfmu_binary(tmp_path, monkeypatch
         assert z.read("binaries/linux64/ActuatorFaults.so") == original
         assert html.escape("pythonfmu's binary: no C compiler found") in \
             z.read("documentation/index.html").decode()
+
+
+def test_concurrent_builds_of_one_unit_never_leave_a_broken_archive(tmp_path):
+    """Two processes building the same FMU into one folder (two runs starting at once):
+    each archive is finished elsewhere and moved into place whole."""
+    cmd = [sys.executable, "-m", "auvftc.cli", "build", "ActuatorFaults", "--out", str(tmp_path)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    fmu = tmp_path / "ActuatorFaults.fmu"
+    assert zipfile.ZipFile(fmu).testzip() is None
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".ActuatorFaults")]
+    from auvftc.fmi.build import build_all
+    alone = build_all(tmp_path / "alone", ["ActuatorFaults"])[0]
+    assert fmu.read_bytes() == alone.read_bytes()

@@ -118,4 +118,6 @@ def test_libcosimpy_twenty_of_twenty(tmp_path):
     """An exported E4.2 run (plant, faults, dual EKF, MPC-RNN) in libcosim, in a process
     of its own each time (the export builds the FMUs into fmus/build/ if needed)."""
     pytest.importorskip("libcosimpy")
+    from auvftc.fmi.build import ensure_built
+    ensure_built()                   # once here, not by the first runs at the same time
     _check(_repeat(LIBCOSIM, lambda i: [str(tmp_path / f"osp{i}")], RUNS))

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 from ..errors import ModelFileError
@@ -62,10 +64,16 @@ def build_fmu(script: Path, dest: Path = BUILD_DIR, library: Path | None = None,
 
     dest.mkdir(parents=True, exist_ok=True)
     project_files = [PACKAGE_DIR, MODELS_DIR]
-    with contextlib.redirect_stdout(io.StringIO()):
-        path = Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files,
-                                         **BUILD_OPTIONS))
-    archive.finish(path, library, documentation_page(path, binary_note))
+    # built and finished in a private folder, then moved into place in one step: a
+    # process that reads dest/<Unit>.fmu meanwhile (another run building the same unit)
+    # never sees a half-written archive
+    with tempfile.TemporaryDirectory(prefix=f".{script.stem}.", dir=dest) as tmp:
+        with contextlib.redirect_stdout(io.StringIO()):
+            built = Path(FmuBuilder.build_FMU(script, dest=Path(tmp),
+                                              project_files=project_files, **BUILD_OPTIONS))
+        archive.finish(built, library, documentation_page(built, binary_note))
+        path = dest / built.name
+        os.replace(built, path)
     return path
 
 
