@@ -71,6 +71,8 @@ class SettingsMixin:
             v = getattr(self, name)
             if isinstance(v, np.ndarray):
                 v = v.tolist()
+            elif isinstance(v, tuple):
+                v = list(v)
             elif isinstance(v, types.MappingProxyType):
                 v = dict(v)
             elif hasattr(v, "to_dict"):

@@ -41,8 +41,9 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from ..config import as_bool, as_choice, as_float, check_keys
+from ..config import as_bool, as_choice, as_float
 from ..errors import ConfigError, InputError
+from ..settings import SettingsMixin
 
 __all__ = ["ExcitationSettings", "Excitation", "excitation_from", "schroeder_phases",
            "GATINGS"]
@@ -69,7 +70,7 @@ def _list(value: Any, key: str, positive: bool) -> tuple[float, ...]:
 
 
 @dataclass(frozen=True, eq=False)
-class ExcitationSettings:
+class ExcitationSettings(SettingsMixin):
     """The ``excitation`` table of the MPC-RNN and NMPC settings (off by default).
 
     enabled: add the gated multisine at all. psi_rms [rad] at psi_omegas [rad/s] with
@@ -119,32 +120,6 @@ class ExcitationSettings:
             raise ConfigError(f"'{w}.sd_on' = {self.sd_on} must be greater than "
                               f"'{w}.sd_off' = {self.sd_off}")
         s(self, "ramp_s", as_float(self.ramp_s, f"{w}.ramp_s", lo=0.0))
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        import dataclasses
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str = "excitation"
-                  ) -> "ExcitationSettings":
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"'{where}' must be a table of excitation settings (keys: "
-                              f"{', '.join(cls.field_names())}), got {data!r}")
-        check_keys(data, cls.field_names(), where)
-        try:
-            return cls(**dict(data))
-        except ConfigError as exc:
-            raise ConfigError(f"{where}: {exc}") from exc
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: (list(v) if isinstance(v, tuple) else v)
-                for k, v in ((k, getattr(self, k)) for k in self.field_names())}
-
-    def __eq__(self, other: object) -> bool:
-        return type(self) is type(other) and self.to_dict() == other.to_dict()  # type: ignore
-
-    __hash__ = None  # type: ignore[assignment]
 
 
 def excitation_from(value: Any, where: str, Ts: float) -> ExcitationSettings:

@@ -21,15 +21,15 @@ own gamma.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Mapping
+from typing import ClassVar
 
 import numpy as np
 
-from ..config import as_float, check_keys
+from ..config import as_float
 from ..errors import ConfigError
+from ..settings import SettingsMixin
 
 __all__ = ["FDISettings", "FaultDetector", "NOT_DETECTED"]
 
@@ -38,7 +38,7 @@ NOT_DETECTED = -1.0
 
 
 @dataclass(frozen=True)
-class FDISettings:
+class FDISettings(SettingsMixin):
     """threshold: smallest loss 1 - gamma_hat that is a fault [-]; k_sigma: the loss must
     exceed k_sigma standard deviations sqrt(P_gamma_ii); hold_time [s] the condition must
     hold; latch: keep a flag raised once detected; enabled: run the test at all."""
@@ -62,23 +62,6 @@ class FDISettings:
         object.__setattr__(self, "threshold", float(self.threshold))
         object.__setattr__(self, "k_sigma", float(self.k_sigma))
         object.__setattr__(self, "hold_time", float(self.hold_time))
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], where: str = "fdi") -> "FDISettings":
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{where}: must be a table, got {data!r}")
-        check_keys(data, cls.field_names(), where)
-        try:
-            return cls(**dict(data))
-        except ConfigError as exc:
-            raise ConfigError(f"{where}: {exc}") from exc
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.field_names()}
 
 
 class FaultDetector:
