@@ -118,10 +118,10 @@ def _kill_group(p: subprocess.Popen) -> None:
         p.wait(5)
 
 
-@pytest.fixture
-def loopback_cluster(tmp_path):
+def _loopback_cluster(tmp_path, pythonpath=None):
     """`dask scheduler` and two `dask worker` processes on 127.0.0.1 (own folder, no
-    checkout as their working directory); torn down whatever happens."""
+    checkout as their working directory); torn down whatever happens. With
+    `pythonpath`, the workers import auvftc from there instead of the checkout."""
     pytest.importorskip("distributed")
     dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or shutil.which("dask")
     if dask is None:
@@ -131,6 +131,8 @@ def loopback_cluster(tmp_path):
     sched_file = work / "scheduler.json"
     procs = []
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST")}
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)
     try:
         procs.append(subprocess.Popen(
             [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
@@ -162,6 +164,23 @@ def loopback_cluster(tmp_path):
             _kill_group(p)
 
 
+@pytest.fixture
+def loopback_cluster(tmp_path):
+    yield from _loopback_cluster(tmp_path)
+
+
+@pytest.fixture
+def installed_cluster(tmp_path):
+    """The loopback cluster whose workers have the package alone, as `pip install
+    auvftc` leaves it: a copy of src/auvftc in a site folder with no models/,
+    scenarios/ or fmus/ beside it (PYTHONPATH comes before the editable install)."""
+    import auvftc
+    site = tmp_path / "site-packages"
+    shutil.copytree(Path(auvftc.__file__).parent, site / "auvftc",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    yield from _loopback_cluster(tmp_path, pythonpath=site)
+
+
 def test_loopback_scheduler_and_two_workers_give_the_same_results(
         small, built, reference, tmp_path, loopback_cluster):
     address, work = loopback_cluster
@@ -185,3 +204,25 @@ def test_loopback_scheduler_and_two_workers_give_the_same_results(
         # each FMU once, in the worker's own local directory, not the client's files
         assert sorted(Path(p).name for p in paths) == names
         assert all(str(work) in p for p in paths)
+
+
+def test_workers_without_a_checkout_give_the_same_results(
+        small, built, reference, tmp_path, installed_cluster):
+    """Issue 14, item 1: no checkout and no shared files on the workers. The vehicle
+    and observer-settings files then come from the plant FMU's resources."""
+    address, work = installed_cluster
+    from distributed import Client
+
+    def where():
+        import auvftc
+        from auvftc.paths import MODELS_DIR
+        return str(Path(auvftc.__file__).parent), MODELS_DIR.is_dir()
+    with Client(address, timeout=STARTUP_S) as client:
+        seen = client.run(where)
+    assert len(seen) == 2
+    for package, has_models in seen.values():
+        assert package == str(tmp_path / "site-packages" / "auvftc") and not has_models
+    doc = run_scenario(small, tmp_path / "nc", executor="dask", scheduler=address,
+                       quiet=True, figures=False)
+    assert doc["executor"] == "dask" and doc["workers"] == 2
+    _same(reference, tmp_path / "nc", small)
