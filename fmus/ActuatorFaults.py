@@ -34,12 +34,12 @@ class ActuatorFaults(AuvftcSlave):
         self.faults = None
         names = [f"fault[{i}]" for i in range(1, 4)]
         for i, name in enumerate(names):
-            self.string(f"{name}.type", self._get(self.types, i),
+            self.string(f"{name}.type", self._item_getter(self.types, i),
                         f"fault type of actuator {i + 1} ({INPUT_LABELS[i]}): "
-                        + ", ".join(FAULT_TYPES), self._set(self.types, i))
-            self.string(f"{name}.hardover", self._get(self.sides, i),
+                        + ", ".join(FAULT_TYPES), self._param_setter(self.types, i))
+            self.string(f"{name}.hardover", self._item_getter(self.sides, i),
                         f"hard-over side of actuator {i + 1}: max or min",
-                        self._set(self.sides, i))
+                        self._param_setter(self.sides, i))
         self.reals([f"{n}.gamma" for n in names], self.gamma, PARAM, "1",
                    "loss-of-effectiveness factor of actuator {i} (0 < gamma <= 1)")
         self.reals([f"{n}.lock_value" for n in names], self.lock_value, PARAM, INPUT_UNITS,
@@ -60,16 +60,6 @@ class ActuatorFaults(AuvftcSlave):
         self.reals([f"gamma_true[{i}]" for i in range(1, 4)], self.gamma_true, OUTPUT, "1",
                    "true effectiveness of actuator {i} (1 healthy, gamma for LOE, 0 for "
                    "float/lock/hard-over)")
-
-    @staticmethod
-    def _get(values, i):
-        return lambda: values[i]
-
-    @staticmethod
-    def _set(values, i):
-        def set_(v):
-            values[i] = v
-        return set_
 
     def configure(self):
         faults = []

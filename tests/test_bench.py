@@ -55,8 +55,10 @@ def test_schema_and_values(bench):
                 "e4_2_wall_s", "e4_2_steps"):
         assert key in doc, key
     assert QP_KEYS <= set(doc["qp"])
-    for key in QP_KEYS:
+    for key in QP_KEYS - {"rnn_iterations_median"}:
         assert positive(doc["qp"][key]), (key, doc["qp"][key])
+    # the compiled network answers a feasible unconstrained optimum in 0 iterations
+    assert doc["qp"]["rnn_iterations_median"] >= 0
     assert set(doc["qp"]["streams"]) == {"e3_1", "e4_2"}
     assert doc["qp"]["streams"]["e3_1"]["N"] == 9 and doc["qp"]["streams"]["e3_1"]["Nu"] == 1
     assert doc["qp"]["streams"]["e4_2"]["N"] == 20 and doc["qp"]["streams"]["e4_2"]["Nu"] == 5
@@ -98,6 +100,34 @@ def test_schema_and_values(bench):
     # a 6-step master run is not the target's 1000 steps: reported, not judged
     wall = next(t for t in doc["targets"] if "wall" in t["name"])
     assert wall["met"] is None
+
+
+#: the contract keys of issue 15 (present in every run; no value is judged here)
+KERNEL_KEYS = {"reference_ms_median", "fast_ms_median", "ratio_fast_reference",
+               "max_abs_diff", "reference_cpu_ms_median", "fast_cpu_ms_median"}
+QP_DAQP_KEYS = {"daqp_ms_median", "ratio_rnn_daqp", "daqp_cpu_ms_median",
+                "rnn_cpu_ms_median", "osqp_cpu_ms_median"}
+STRESS_KEYS = QP_DAQP_KEYS | {"ratio_rnn_osqp", "ratio_rnn_osqp_p95"}
+
+
+def test_issue_15_keys(bench):
+    doc = bench[0]
+    assert KERNEL_KEYS <= set(doc["kernel"]), KERNEL_KEYS - set(doc["kernel"])
+    for key in KERNEL_KEYS - {"max_abs_diff"}:
+        assert positive(doc["kernel"][key]), (key, doc["kernel"][key])
+    assert doc["kernel"]["max_abs_diff"] >= 0.0
+    assert doc["kernel"]["growth"] and {"N", "Nu", "fast_ms_median", "fast_cpu_ms_median"} \
+        <= set(doc["kernel"]["growth"][0])
+    assert QP_DAQP_KEYS <= set(doc["qp"])
+    assert STRESS_KEYS <= set(doc["qp_stress"])
+    for key in ("daqp_ms_median", "ratio_rnn_daqp"):
+        assert positive(doc["qp"][key]) and positive(doc["qp_stress"][key]), key
+    e = doc["e4_2"]
+    assert positive(e["wall_ratio_fast_reference"]) and positive(e["cpu_s"])
+    assert positive(e["reference"]["wall_s"]) and positive(e["reference"]["cpu_s"])
+    assert isinstance(doc["machine"]["loaded"], bool)
+    assert all("cpu_median_ms" in r for r in doc["controller"])
+    assert "Compiled fast path" in format_tables(doc)
 
 
 def test_scale_block(bench):

@@ -138,8 +138,10 @@ def test_without_a_compiler_the_fmu_keeps_pythonfmu_binary(tmp_path, monkeypatch
     monkeypatch.setattr(native, "compiler", lambda: None)
     said: list[str] = []
     fmu = build_all(tmp_path, ["ActuatorFaults"], report=said.append)[0]
-    assert said == ["binaries/linux64: pythonfmu's binary: no C compiler found "
-                    "(install gcc, or set CC)"]
+    assert said[0] == ("binaries/linux64: pythonfmu's binary: no C compiler found "
+                       "(install gcc, or set CC)")
+    # the fast-path kernels have their own compiler lookup (auvftc.clib)
+    assert len(said) == 2 and said[1].startswith("fast-path kernels: ")
     original = (Path(pythonfmu.__file__).parent / "resources" / "binaries" / "linux64"
                 / "libpythonfmu-export.so").read_bytes()
     with zipfile.ZipFile(fmu) as z:

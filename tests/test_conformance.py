@@ -37,6 +37,13 @@ BAD_PARAMETERS = {
         ({"tau_min.X": 500.0}, "tau_min"),                                # inconsistent
         ({"fault[3].onset": -1.0}, "onset"),
     ],
+    "SensorFaults": [
+        ({"fault.psi.type": "stuck"}, "fault.psi.type"),
+        ({"fault.r.type": "noise", "fault.r.magnitude": 0.5}, "fault.r.magnitude"),  # range
+        ({"fault.x.type": "outlier", "fault.x.rate": 1.5}, "fault.x.rate"),
+        ({"fault.u.onset": -1.0}, "onset"),
+        ({"meas_std.v": -0.1}, "meas_std.v"),
+    ],
     "KalmanFilter": [
         ({"model": "no_such_vehicle"}, "model"),
         ({"Ts": -0.2}, "Ts"),

@@ -67,6 +67,9 @@ BAD_PARAMETERS = [
     ("AUVPlant", {"drift_sigma": -1.0}, "'drift_sigma' must be in"),
     ("AUVPlant", {"inline_model": True, "vehicle.M[2,3]": 300.0}, "'vehicle.M[1,1]'"),
     ("ActuatorFaults", {"fault[2].onset": -1.0}, "'fault[2].onset' must be in"),
+    ("SensorFaults", {"fault.y.duration": 0.0}, "'fault.y.duration' must be in"),
+    ("SensorFaults", {"fault.psi.type": "noise", "fault.psi.magnitude": 0.2},
+     "'fault.psi.magnitude' must be in [1.0, inf]"),
     ("ActuatorFaults", {"fault[2].type": "lock", "fault[2].lock_value": 1e9},
      "'fault[2].lock_value' = 1000000000.0 is outside ['tau_min.Y', 'tau_max.Y']"),
 ]

@@ -134,7 +134,7 @@ def test_default_experiment_and_variable_step_flag_in_every_fmu(fmu_path):
     default = tomllib.loads((SCENARIOS_DIR / "default.toml").read_text())
     assert default["T"] == DEFAULT_STOP_TIME == 60.0
     assert DEFAULT_EXPERIMENT.start_time == 0.0
-    assert set(DISCRETE) < set(NAMES) and len(NAMES) == 8
+    assert set(DISCRETE) < set(NAMES) and len(NAMES) == 9
     for name in NAMES:
         md = read_model_description(str(fmu_path(name)))
         ex = md.defaultExperiment

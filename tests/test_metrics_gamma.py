@@ -90,9 +90,33 @@ def test_gamma_metrics_on_a_synthetic_run():
                      P0=DualEKFSettings().P0)
     assert [m["gamma_crlb"][str(i)] for i in (1, 2, 3)] == ref.tolist()
     assert all(1e-3 < v < 1e-2 for v in m["gamma_crlb"].values())
+    # over the whole run after onset (samples 50..399): more data, a smaller bound
+    ref_final = gamma_crlb(P, data.x, data.u, TS, DualEKFSettings().R, DualEKFSettings().Q,
+                           (50, 399), gamma=np.column_stack(
+                               [cols[f"faults.gamma_true[{i}]"] for i in (1, 2, 3)]),
+                           P0=DualEKFSettings().P0)
+    assert [m["gamma_crlb_final"][str(i)] for i in (1, 2, 3)] == ref_final.tolist()
+    assert all(m["gamma_crlb_final"][k] < 0.9 * m["gamma_crlb"][k] for k in ("1", "2", "3"))
+    # no effective-gain reference recorded: no error against it
+    assert m["gamma_eff_error"] is None
     # the observer's settings (a table) set the noise model: larger R, larger bound
     m2 = gamma_metrics(cols, TS, ONSET, P, {"R": (np.diag(DualEKFSettings().R) * 4).tolist()})
     assert all(m2["gamma_crlb"][k] > m["gamma_crlb"][k] for k in ("1", "2", "3"))
+
+
+def test_error_against_the_effective_gain():
+    """A plant k times the model records ref.gamma_eff = gamma / k; the metric is the
+    final |gamma_hat - gamma_eff| (docs/observers.md, identifiability)."""
+    cols, _ = synthetic_run()
+    k = 1.3
+    for i in (1, 2, 3):
+        cols[f"ref.gamma_eff[{i}]"] = cols[f"faults.gamma_true[{i}]"] / k
+    m = gamma_metrics(cols, TS, ONSET)
+    for i in (1, 2, 3):
+        g_hat = cols[f"observer.gamma_hat[{i}]"][-1]
+        expected = abs(g_hat - cols[f"faults.gamma_true[{i}]"][-1] / k)
+        assert m["gamma_eff_error"][str(i)] == pytest.approx(expected, rel=1e-12)
+        assert expected > 0.05    # G5 x (1 - 1/1.3): far from the error against gamma (~0)
 
 
 def test_fault_free_run_every_detection_is_false():

@@ -7,7 +7,8 @@ from auvftc.model.plant import PlantConfig
 from auvftc.model.vehicle import load_vehicle
 from auvftc.observers import DualEKFSettings
 from auvftc.observers.accuracy import FAULT_SETS, pe_input, simulate
-from auvftc.observers.crlb import bound_from_information, fisher_information, gamma_crlb
+from auvftc.observers.crlb import (bound_from_information, fisher_information, gamma_crlb,
+                                   gamma_crlb_path)
 
 P = load_vehicle()
 
@@ -115,3 +116,16 @@ def test_unexcited_channel_has_no_bound(g5_runs):
     st = DualEKFSettings()
     b = gamma_crlb(P, d.x, u, 0.2, st.R, st.Q, (50, 250))
     assert np.isinf(b[2]) and np.isfinite(b[:2]).all()
+
+
+def test_bound_path_is_the_bound_of_every_window(g5_runs):
+    """gamma_crlb_path(k) is gamma_crlb over (start, k) for every k, from one pass:
+    inf up to the start, then never increasing (information only accumulates)."""
+    d, st = g5_runs[1.0], DualEKFSettings()
+    path = gamma_crlb_path(P, d.x, d.u, 0.2, st.R, st.Q, 50, gamma=d.gamma, P0=st.P0)
+    assert path.shape == (len(d.x), 3)
+    assert np.isinf(path[:51]).all()
+    for k in (51, 120, 250, len(d.x) - 1):
+        ref = gamma_crlb(P, d.x, d.u, 0.2, st.R, st.Q, (50, k), gamma=d.gamma, P0=st.P0)
+        assert np.allclose(path[k], ref, rtol=1e-12, atol=0.0), k
+    assert (np.diff(path[51:], axis=0) <= 1e-15).all()

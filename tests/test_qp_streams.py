@@ -27,7 +27,7 @@ def test_rnn_matches_osqp_on_every_qp_of_a_run(name, scenario, variant, observer
     scn = load_scenario(scenario)
     assert len(stream.qps) == (steps or scn.steps)
     rep = replay_stream(stream)
-    assert rep["unsolved"] == {"rnn": 0, "osqp": 0}
+    assert rep["unsolved"] == {"rnn": 0, "osqp": 0, "daqp": 0, "rnn_ref": 0}
     # max |x_rnn - x_osqp| <= 1e-6 (1 + |x|_inf) on every QP
     assert float(np.max(rep["rel"])) <= TOL
     if overrides:

@@ -74,6 +74,10 @@ def test_every_scenario_runs_to_completion_without_nan(tmp_path, monkeypatch, fm
     assert on_disk["scenario"] == scn.name and set(on_disk["variants"]) == names
     assert (tmp_path / name / "report.md").exists()
     assert list((tmp_path / name).glob("fig_*_path.png"))
+    if any(v.observer == "DualEKF" for v in scn.variants) and scn.onset < T:
+        # the estimation error beside the filter's sigma and the Cramér–Rao bound
+        figs = sorted((tmp_path / name).glob("fig_*_gamma_error.png"))
+        assert figs and figs[0].name in (tmp_path / name / "report.md").read_text()
 
 
 def test_fault_scenario_reports_gamma_error_only_for_the_dual_ekf(tmp_path, monkeypatch, fmus):

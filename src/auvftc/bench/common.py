@@ -63,6 +63,8 @@ class BenchConfig:
     getReal rounds; e4_2_steps: steps of the master run (None: the scenario's 1000);
     scale_runs, scale_steps, scale_executors: the throughput family (:mod:`.scale`:
     runs of scale_steps steps through each executor with 1 and 2 workers);
+    kernel_N, kernel_Nu, kernel_steps: the growth table of the compiled fast path
+    (empty: :data:`auvftc.bench.kernel.GROWTH_N` x ``GROWTH_NU``; timed steps per point);
     figures: write the PNGs.
     """
 
@@ -84,13 +86,16 @@ class BenchConfig:
     scale_steps: int = 250
     scale_executors: tuple = ("processes", "dask")
     figures: bool = True
+    kernel_N: tuple = ()
+    kernel_Nu: tuple = ()
+    kernel_steps: int = 30
 
     def __post_init__(self) -> None:
         for name in ("warmup", "e4_warmup"):
             if int(getattr(self, name)) < 0:
                 raise ConfigError(f"bench '{name}' must be >= 0")
         for name in ("steps", "repeats", "e4_steps", "fmu_rounds", "stress_qp_steps",
-                     "scale_runs", "scale_steps"):
+                     "scale_runs", "scale_steps", "kernel_steps"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"bench '{name}' must be >= 1")
         for name in ("e3_1_qp_steps", "e4_2_qp_steps", "e4_2_steps"):
@@ -120,7 +125,8 @@ class BenchConfig:
             return cls()
         return cls(quick=True, grid_N=(8, 9, 11, 20), grid_Nu=(1, 5), warmup=3, steps=20,
                    repeats=1, e4_warmup=45, e4_steps=20, e4_2_qp_steps=300,
-                   stress_qp_steps=100, fmu_rounds=3000, scale_steps=50)
+                   stress_qp_steps=100, fmu_rounds=3000, scale_steps=50,
+                   kernel_N=(5, 20, 50), kernel_Nu=(1, 5, 20), kernel_steps=15)
 
     def grid(self) -> list[tuple[int, int]]:
         return [(int(N), int(Nu)) for N in self.grid_N for Nu in self.grid_Nu if Nu <= N]
@@ -130,6 +136,7 @@ class BenchConfig:
         d["controllers"] = ["/".join(c) for c in self.controllers]
         d["grid_N"], d["grid_Nu"] = list(self.grid_N), list(self.grid_Nu)
         d["scale_executors"] = list(self.scale_executors)
+        d["kernel_N"], d["kernel_Nu"] = list(self.kernel_N), list(self.kernel_Nu)
         return d
 
 

@@ -50,31 +50,39 @@ def _gamma_schedule(fault: Sequence[float] | None) -> Callable[[int], np.ndarray
 def _closed_loop(ctrl, params, warmup: int, steps: int,
                  gamma_at: Callable[[int], np.ndarray],
                  keep: list | None = None) -> tuple[list[float], list[int], dict]:
-    """True-state feedback loop; returns the timed solve_time [s], iterations, statuses.
-    ``keep`` collects (x, gamma, t, u_prev) of the timed steps (for the profile)."""
+    """True-state feedback loop; returns the timed solve_time [s], iterations, statuses
+    (with the CPU time [s] of each timed step under ``statuses["_cpu"]``). ``keep``
+    collects (x, gamma, t, u_prev) of the timed steps (for the profile)."""
     from ..model import dynamics
     from ..model.plant import X0_THESIS
     x = np.array(X0_THESIS, dtype=float)
-    times, iters, statuses = [], [], {}
+    times, iters, statuses, cpu = [], [], {}, []
     for k in range(warmup + steps):
         g = gamma_at(k)
         t = TS * k
         if keep is not None and k >= warmup:
             keep.append((x.copy(), g.copy(), t, ctrl.u_prev))
+        c0 = time.process_time()
         out = ctrl.step(x, g, t)
+        c1 = time.process_time()
         if k >= warmup:
+            cpu.append(c1 - c0)
             times.append(out.solve_time)
             iters.append(out.iterations)
             key = out.status.split(":")[0]
             statuses[key] = statuses.get(key, 0) + 1
         x = dynamics.integrate(params, x, out.tau_cmd, TS, gamma=g, substeps=4)
+    statuses["_cpu"] = cpu
     return times, iters, statuses
 
 
 def _controller_row(case, N, Nu, times, iters, statuses, steps) -> dict:
     t = to_ms(times)
+    statuses = dict(statuses)
+    cpu = to_ms(statuses.pop("_cpu", []))
     return {"controller": case[0], "backend": case[1], "N": int(N), "Nu": int(Nu),
             "median_ms": median(t), "p95_ms": p95(t), "max_ms": float(t.max()),
+            "cpu_median_ms": median(cpu) if cpu.size else None,
             "iterations_median": median(iters), "iterations_max": int(max(iters)),
             "steps": int(steps),
             "statuses": statuses}
@@ -98,7 +106,7 @@ def bench_controllers(cfg: BenchConfig, log: Callable[[str], None]) -> list[dict
             times += t
             iters += it
             for k, v in st.items():
-                statuses[k] = statuses.get(k, 0) + v
+                statuses[k] = statuses.get(k, 0 if k != "_cpu" else []) + v
         log(f"controller grid: repeat {rep + 1}/{cfg.repeats} done ({len(points)} points)")
     rows = []
     for (case, N, Nu), (times, iters, statuses) in acc.items():
@@ -137,7 +145,8 @@ def _time_mpc_parts(params, states: list) -> dict[str, float]:
     from .. import qp as qpmod
     from ..controllers import MPCNPL, MPCSettings
     from ..controllers.mpc import free_trajectory, step_response_G, zoh_small
-    s = MPCSettings.preset("E4", qp_backend="rnn")
+    # the parts of the reference (numpy) path: the fast path is one compiled call
+    s = MPCSettings.preset("E4", qp_backend="rnn", kernel="reference")
     ctrl = MPCNPL(params, s)
     solver = qpmod.make_solver("rnn")
     parts: dict[str, list[float]] = {k: [] for k in (
@@ -174,11 +183,19 @@ def _profile_mpc(params, states: list, rows: list[dict]) -> dict:
     """Medians of the parts of an MPC-RNN step (E4.2 setting, N = 20, Nu = 5), each
     timed alone on the states of the timed closed loop."""
     med = _time_mpc_parts(params, states)
-    step = next((r["median_ms"] for r in rows
-                 if (r["controller"], r["backend"]) == ("mpc-rnn", "rnn")), None)
+    # the parts are the reference path's; so is the step they are compared with
+    from ..controllers import MPCNPL, MPCSettings
+    ref = MPCNPL(params, MPCSettings.preset("E4", qp_backend="rnn", kernel="reference"))
+    times = []
+    with no_gc():
+        for x, g, t, u_prev in states:
+            ref.reset(u_prev)
+            times.append(ref.step(x, g, t).solve_time)
+    step = median(to_ms(times)) if times else None
     nmpc = next((r for r in rows if r["controller"] == "nmpc"), None)
     out = {
-        "setting": "E4.2 (N = 20, Nu = 5, cosine, G5 from k = 50), MPC-RNN rnn",
+        "setting": "E4.2 (N = 20, Nu = 5, cosine, G5 from k = 50), MPC-RNN rnn, "
+                   "kernel = reference (the numpy path's parts; the fast path: 'kernel')",
         "step_ms_median": step,
         "free_trajectory_ms": med["free_trajectory"],
         "linearisation_zoh_ms": med["linearisation_zoh"],

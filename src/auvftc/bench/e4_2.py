@@ -28,20 +28,27 @@ def e4_2_fmus() -> list[str]:
 
 
 def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
-               log: Callable[[str], None]) -> dict:
-    """One E4.2 run (G5, no drift, AFT MPC-RNN + dual EKF) through the fmpy master."""
+               log: Callable[[str], None], kernel: str | None = None) -> dict:
+    """One E4.2 run (G5, no drift, AFT MPC-RNN + dual EKF) through the fmpy master;
+    ``kernel`` ("reference" / "fast") overrides the controller's ``kernel`` setting (an
+    FMU parameter). Wall time and the process's CPU time (the FMUs run in it)."""
     from ..experiments.experiment import RunSpec, run_fmu
     from ..experiments.scenario import load_scenario
     scn = load_scenario("e4_2")
     if steps is not None and steps != scn.steps:
         scn = dataclasses.replace(scn, T=steps * scn.Ts)
     v = scenario_variant(scn, E42_VARIANT, "MPCRNN", "DualEKF")
+    if kernel is not None:
+        v = dataclasses.replace(v, controller_settings={**dict(v.controller_settings),
+                                                        "kernel": kernel})
     spec = RunSpec(E42_CASE, scn.cases[E42_CASE], 0.0, v, scn.seed)
     stamps: list[float] = []
     pc = time.perf_counter
+    c0 = time.process_time()
     t0 = pc()
     cols = run_fmu(scn, spec, fmus, progress=lambda i: stamps.append(pc()))
     wall = pc() - t0
+    cpu = time.process_time() - c0
     ctrl = np.asarray(cols["controller.solve_time"])
     obs = np.asarray(cols["observer.step_time"])
     per_step = float(np.median(np.diff(stamps))) if len(stamps) > 1 else wall
@@ -50,7 +57,7 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
     fallbacks = int(np.sum(np.asarray(cols.get("controller.fallback", [0])) > 0.5))
     calls = _fmi_calls_per_step(fmus, spec)
     plant_ms = plant_step_ms(scn, min(200, scn.steps))
-    out = {"wall_s": wall, "steps": scn.steps, "case": E42_CASE, "variant": v.name,
+    out = {"wall_s": wall, "cpu_s": cpu, "kernel": kernel or "default", "steps": scn.steps, "case": E42_CASE, "variant": v.name,
            "fmus": 4, "setup_s": setup, "stepping_s": stepping,
            "teardown_s": max(0.0, wall - setup - stepping),
            "per_step_ms_median": per_step * 1e3,
@@ -62,7 +69,8 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
            "controller_fallbacks": fallbacks,
            "fmi_calls_per_step": calls,
            "plant_step_ms_in_process": plant_ms}
-    log(f"E4.2 through the master: {scn.steps} steps, {wall:.2f} s wall")
+    log(f"E4.2 through the master (kernel {kernel or 'default'}): {scn.steps} steps, "
+        f"{wall:.2f} s wall, {cpu:.2f} s CPU")
     return out
 
 

@@ -68,10 +68,11 @@ def _qp_times_figure(plt, reps: Mapping[str, dict], path: Path) -> None:
     fig, axes = plt.subplots(1, max(1, len(reps)), figsize=(5.5 * max(1, len(reps)), 4),
                              squeeze=False)
     for ax, (name, r) in zip(axes.ravel(), reps.items()):
-        allt = np.concatenate([to_ms(r["times"][b]) for b in ("rnn", "osqp")])
+        bs = [b for b in ("rnn", "osqp", "daqp") if b in r["times"]]
+        allt = np.concatenate([to_ms(r["times"][b]) for b in bs])
         lo, hi = max(1e-3, float(allt.min())), max(2e-3, float(allt.max()))
         bins = np.logspace(np.log10(lo), np.log10(hi), 40)
-        for b in ("rnn", "osqp"):
+        for b in bs:
             ax.hist(to_ms(r["times"][b]), bins=bins, alpha=0.6,
                     label=f"{b} (median {median(to_ms(r['times'][b])):.3f} ms)")
         ax.set_xscale("log")

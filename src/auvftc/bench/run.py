@@ -19,12 +19,16 @@ from .controllers import bench_controllers, bench_controllers_e4
 from .e4_2 import bench_e4_2, e4_2_fmus
 from .figures import write_figures
 from .fmu import bench_fmu_calls
+from .kernel import GROWTH_N, GROWTH_NU, bench_kernel, fast_growth
 from .observers import bench_observers
 from .qp import Stream, bench_qp, bench_qp_stress
 from .scale import bench_scale
 from .tables import format_tables, targets, thesis_block
 
 __all__ = ["measure", "run_bench"]
+
+#: CPU-seconds per wall second below which the machine counts as loaded
+LOADED_BELOW = 0.9
 
 #: the "settings" entries that describe the setting (the rest is BenchConfig.to_dict())
 SETTING_NOTES = {
@@ -96,6 +100,9 @@ def _finish_machine(mach: dict, t_start: float, cpu_start: float) -> None:
                                           or load_end[0] - 1.0 > 0.5)
     mach["cpu_time_over_wall"] = (time.process_time() - cpu_start) / max(
         1e-9, time.perf_counter() - t_start)
+    # the benchmark is one busy thread: less than 0.9 CPU-seconds per wall second means
+    # it was waiting for the CPU (other jobs), so every figure is inflated
+    mach["loaded"] = bool(mach["cpu_time_over_wall"] < LOADED_BELOW)
 
 
 def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
@@ -111,12 +118,20 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
     qp_doc, streams, reps = bench_qp(cfg, log)
     stress, reps["e4_2_du_limits"] = bench_qp_stress(cfg, log)
     conv = _convergence(cfg, streams["e4_2"], reps, log)
+    kernel = bench_kernel(streams["e4_2"], log)
+    kernel["growth"] = fast_growth(cfg.kernel_N or GROWTH_N, cfg.kernel_Nu or GROWTH_NU,
+                                   cfg.warmup, cfg.kernel_steps, log)
     controller = bench_controllers(cfg, log)
     controller_e4, profile = bench_controllers_e4(cfg, log)
     observers = bench_observers(streams["e4_2"], log)
     fmu = bench_fmu_calls(Path(fmus["ActuatorFaults"]), cfg.fmu_rounds)
     log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
-    e42 = bench_e4_2(fmus, cfg.e4_2_steps, log)
+    e42 = bench_e4_2(fmus, cfg.e4_2_steps, log, kernel="fast")
+    e42_ref = bench_e4_2(fmus, cfg.e4_2_steps, log, kernel="reference")
+    e42["reference"] = {k: e42_ref[k] for k in ("wall_s", "cpu_s", "controller_ms_median",
+                                                 "per_step_ms_median", "controller_fallbacks")}
+    e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
+    e42["cpu_ratio_fast_reference"] = e42["cpu_s"] / max(1e-9, e42_ref["cpu_s"])
     scale = bench_scale(cfg.scale_runs, cfg.scale_steps, tuple(cfg.scale_executors), fmus,
                         log)
     _finish_machine(mach, t_start, cpu_start)
@@ -126,6 +141,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
         "qp": qp_doc,
         "qp_stress": stress,
         "rnn_convergence": conv,
+        "kernel": kernel,
         "controller": controller,
         "controller_e4_2": controller_e4,
         "profile": profile,

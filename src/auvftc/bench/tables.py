@@ -13,6 +13,15 @@ TARGETS = {
     "ratio_rnn_osqp": 1.0,
     "e4_2_wall_s": 5.0,
     "growth_N8_Nu1_to_N11_Nu5": 1.6,
+    # issue 15 (the compiled fast path)
+    "kernel_ratio_fast_reference": 0.3,
+    "kernel_max_abs_diff": 1e-9,
+    "qp_stress_ratio_rnn_osqp": 1.0,
+    "qp_stress_ratio_rnn_osqp_p95": 1.0,
+    "qp_ratio_rnn_daqp": 3.0,
+    "e4_2_wall_ratio_fast_reference": 0.5,
+    # issue 15's next goal
+    "qp_ratio_rnn_daqp_next": 2.0,
 }
 
 
@@ -53,6 +62,26 @@ def targets(doc: dict) -> list[dict]:
         _target("MPC-RNN growth (N=8,Nu=1) -> (N=11,Nu=5)",
                 b["median_ms"] / a["median_ms"] if a and b else None,
                 TARGETS["growth_N8_Nu1_to_N11_Nu5"], "x"),
+    ]
+    k, qs, e42 = doc.get("kernel") or {}, doc.get("qp_stress") or {}, doc.get("e4_2") or {}
+    out += [
+        _target("fast / reference MPC-RNN step (E4.2 stream, medians)",
+                k.get("ratio_fast_reference"), TARGETS["kernel_ratio_fast_reference"], "x"),
+        _target("max |du fast - oracle| (E4.2 stream)", k.get("max_abs_diff"),
+                TARGETS["kernel_max_abs_diff"], ""),
+        _target("RNN/OSQP per-solve ratio, stress stream (medians)",
+                qs.get("ratio_rnn_osqp"), TARGETS["qp_stress_ratio_rnn_osqp"], ""),
+        _target("RNN/OSQP per-solve ratio, stress stream (p95s)",
+                qs.get("ratio_rnn_osqp_p95"), TARGETS["qp_stress_ratio_rnn_osqp_p95"], ""),
+        _target("RNN/DAQP per-solve ratio, thesis streams (medians)",
+                doc["qp"].get("ratio_rnn_daqp"), TARGETS["qp_ratio_rnn_daqp"], "x"),
+        _target("E4.2 run wall time, fast / reference kernel",
+                e42.get("wall_ratio_fast_reference"),
+                TARGETS["e4_2_wall_ratio_fast_reference"], "x"),
+        _target("next goal: RNN/DAQP, thesis streams (medians)",
+                doc["qp"].get("ratio_rnn_daqp"), TARGETS["qp_ratio_rnn_daqp_next"], "x"),
+        _target("next goal: RNN/DAQP, stress stream (medians)",
+                qs.get("ratio_rnn_daqp"), TARGETS["qp_ratio_rnn_daqp_next"], "x"),
     ]
     from .scale import SCALE_TARGETS
     s = doc.get("scale") or {}
@@ -179,23 +208,67 @@ def _table_4_11(doc: dict) -> list[str]:
 
 def _qp_table(doc: dict) -> list[str]:
     q = doc["qp"]
-    t = [["stream", "QPs", "constrained", "rnn ms", "osqp ms", "rnn/osqp", "rnn it",
-          "osqp it", "constrained: rnn ms", "osqp ms"]]
+    t = [["stream", "QPs", "constrained", "rnn ms", "rnn cpu", "osqp ms", "daqp ms",
+          "rnn_ref ms", "rnn/osqp", "rnn/daqp", "it rnn/osqp/daqp/ref (median)",
+          "constrained: rnn ms", "osqp ms", "daqp ms"]]
     qs = doc.get("qp_stress")
     extra = [("stress: du limits", qs)] if qs else []
     for name, s in list(q["streams"].items()) + [("all", q)] + extra:
         c = s["constrained"]
         t.append([name, str(s.get("qps", s.get("n_qps"))), str(s["n_constrained"]),
-                  _fmt_ms(s["rnn_ms_median"]), _fmt_ms(s["osqp_ms_median"]),
-                  f"{s['ratio_rnn_osqp']:.2f}", f"{s['rnn_iterations_median']:g}",
-                  f"{s['osqp_iterations_median']:g}", _fmt_ms(c["rnn_ms_median"]),
-                  _fmt_ms(c["osqp_ms_median"])])
-    out = ["\nQP solvers on the recorded MPC QPs (per solve, median [ms]; "
-           "iterations median)", _table(t)]
+                  _fmt_ms(s["rnn_ms_median"]), _fmt_ms(s.get("rnn_cpu_ms_median")),
+                  _fmt_ms(s["osqp_ms_median"]), _fmt_ms(s.get("daqp_ms_median")),
+                  _fmt_ms(s.get("rnn_ref_ms_median")), f"{s['ratio_rnn_osqp']:.2f}",
+                  f"{s.get('ratio_rnn_daqp', float('nan')):.2f}",
+                  "/".join(f"{s.get(f'{b}_iterations_median', float('nan')):g}"
+                           for b in ("rnn", "osqp", "daqp", "rnn_ref")),
+                  _fmt_ms(c["rnn_ms_median"]), _fmt_ms(c["osqp_ms_median"]),
+                  _fmt_ms(c.get("daqp_ms_median"))])
+    out = ["\nQP solvers on the recorded MPC QPs (per solve, median wall [ms], rnn's CPU "
+           "beside; rnn = the controller's network, rnn_ref = the reference integrator)",
+           _table(t),
+           f"(daqp.solve alone, without any wrapper: median "
+           f"{_fmt_ms(q.get('daqp_raw_ms_median'))} ms on the thesis streams; rnn over it "
+           f"{q.get('ratio_rnn_daqp_raw', float('nan')):.2f})"]
     if qs:
         out.append(f"(stress stream, not in 'all': {qs['setting']}; p95 rnn "
-                   f"{_fmt_ms(qs['rnn_ms_p95'])} ms, osqp {_fmt_ms(qs['osqp_ms_p95'])} ms; "
-                   f"max rnn iterations {qs['rnn_iterations_max']:g})")
+                   f"{_fmt_ms(qs['rnn_ms_p95'])} ms, osqp {_fmt_ms(qs['osqp_ms_p95'])} ms, "
+                   f"daqp {_fmt_ms(qs.get('daqp_ms_p95'))} ms (daqp.solve alone: median "
+                   f"{_fmt_ms(qs.get('daqp_raw_ms_median'))} ms), rnn_ref "
+                   f"{_fmt_ms(qs.get('rnn_ref_ms_p95'))} ms; rnn/osqp p95 "
+                   f"{qs.get('ratio_rnn_osqp_p95', float('nan')):.2f}; max iterations rnn "
+                   f"{qs['rnn_iterations_max']:g}, rnn_ref "
+                   f"{qs.get('rnn_ref_iterations_max', float('nan')):g}; polished "
+                   f"{qs.get('rnn_polished')}, shortcut {qs.get('rnn_shortcut')})")
+    return out
+
+
+def _kernel_lines(doc: dict) -> list[str]:
+    """The fast path against the reference (kernel block) and its growth with N, Nu."""
+    k = doc.get("kernel")
+    if not k:
+        return []
+    out = [f"\nCompiled fast path ({k['setting']}): reference {_fmt_ms(k['reference_ms_median'])}"
+           f" ms wall / {_fmt_ms(k['reference_cpu_ms_median'])} ms CPU, fast "
+           f"{_fmt_ms(k['fast_ms_median'])} ms / {_fmt_ms(k['fast_cpu_ms_median'])} ms; "
+           f"ratio {k['ratio_fast_reference']:.3f} (CPU {k['cpu_ratio_fast_reference']:.3f}); "
+           f"max |du fast - oracle| {k['max_abs_diff']:.2g}, vs the default-tol reference "
+           f"{k['max_abs_diff_du_vs_default_tol_reference']:.2g}; max |dG| "
+           f"{k['max_abs_diff_G']:.2g}, |dH| {k['max_abs_diff_H']:.2g}, |df| "
+           f"{k['max_abs_diff_f']:.2g}"]
+    rows = k.get("growth") or []
+    if rows:
+        Ns = sorted({r["N"] for r in rows})
+        t = [["Nu"] + [f"N = {N}" for N in Ns]]
+        for Nu in sorted({r["Nu"] for r in rows}):
+            cells = []
+            for N in Ns:
+                r = next((r for r in rows if r["N"] == N and r["Nu"] == Nu), None)
+                cells.append("-" if r is None else f"{_fmt_ms(r['fast_ms_median'])} "
+                             f"[{_fmt_ms(r['reference_ms_median'])}]")
+            t.append([str(Nu)] + cells)
+        out += ["Fast MPC-RNN step over N x Nu, median wall [ms] (reference in brackets)",
+                _table(t)]
     return out
 
 
@@ -217,8 +290,10 @@ def _fmu_and_e4_2_lines(doc: dict) -> list[str]:
             f"{doc['fmu_overhead_us_per_call']:.1f} us per call (setReal "
             f"{f['set_real_us']:.1f}, doStep {f['do_step_us']:.1f}, getReal "
             f"{f['get_real_us']:.1f} us)",
-            f"E4.2 through the master ({doc['e4_2_steps']} steps, 4 FMUs): "
-            f"{doc['e4_2_wall_s']:.2f} s wall (setup {e['setup_s']:.2f} s; controller "
+            f"E4.2 through the master ({doc['e4_2_steps']} steps, 4 FMUs, fast kernel): "
+            f"{doc['e4_2_wall_s']:.2f} s wall, {e.get('cpu_s', float('nan')):.2f} s CPU; "
+            f"reference kernel {(e.get('reference') or {}).get('wall_s', float('nan')):.2f}"
+            f" s wall, ratio {e.get('wall_ratio_fast_reference', float('nan')):.2f} (setup {e['setup_s']:.2f} s; controller "
             f"{e['controller_s_total']:.2f} s, observer {e['observer_s_total']:.2f} s, "
             f"plant + faults + master {e['plant_faults_master_s_total']:.2f} s, of "
             f"which plant ~{plant_s:.2f} s and {e['fmi_calls_per_step']} FMI calls per "
@@ -241,6 +316,6 @@ def format_tables(doc: dict) -> str:
     out = [_machine_line(doc)]
     from .scale import scale_lines
     for section in (_table_3_5, _table_3_7, _grid_table, _table_4_11, _qp_table,
-                    _observer_table, _fmu_and_e4_2_lines, scale_lines, _targets_table):
+                    _kernel_lines, _observer_table, _fmu_and_e4_2_lines, scale_lines, _targets_table):
         out += section(doc)
     return "\n".join(out)

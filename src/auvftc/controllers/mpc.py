@@ -15,8 +15,16 @@ At each sample k, from ``x_hat(k)``, ``gamma_hat(k)`` and the last applied ``u(k
 5. constraints ``u_min <= u(k-1) + Itil du <= u_max``, ``du_min <= du <= du_max``,
    optional ``y_min <= y0 + G du <= y_max`` on psi and r (|psi| <= psi_max,
    |r| <= r_max); rows infinite on both sides are dropped;
-6. QP (``auvftc.qp``, backend "rnn" or "osqp"), warm-started from the previous solution;
-   apply ``u(k) = sat(u(k-1) + du(k|k))``.
+6. QP (``auvftc.qp``, backend "rnn", "osqp" or "daqp"), warm-started from the previous
+   solution; apply ``u(k) = sat(u(k-1) + du(k|k))``.
+
+``kernel = "fast"`` (default) computes steps 1-4 in compiled code
+(:mod:`.kernel`, one ctypes call), passes the QP through the lean
+:meth:`auvftc.qp.QP.trusted` constructor and runs the network's compiled integrator
+(``RNNSolver(kernel="fast")``); ``kernel = "reference"`` is the numpy code below, kept
+as the oracle (:meth:`MPCNPL.build_problem`). Without a C compiler the fast path falls
+back to the reference with a :class:`~auvftc.clib.KernelFallbackWarning`; ``kernel_note``
+says which path runs and why.
 
 Heading: the psi components of ``r_bar`` are unwrapped along the preview and shifted by
 one multiple of 2 pi so that the heading error at the current estimate is in
@@ -35,8 +43,10 @@ import numpy as np
 from ..model import dynamics
 from ..errors import ConfigError, NumericalError, SolverError
 from ..model.vehicle import VehicleParams
+from ..clib import warn_fallback
 from ..qp import QP, QPResult, make_solver
 from .base import Controller, failure
+from .kernel import EXPM_LARGE_NORM, STATUS_REASONS, build_kernel
 from .settings import MPCSettings
 
 __all__ = ["MPCNPL", "MPCProblem", "step_response_G", "zoh_small", "impulse_response_G",
@@ -154,12 +164,17 @@ class MPCProblem:
         return float(max(0.0, np.max(self.lower - Ex), np.max(Ex - self.upper)))
 
 
-def make_qp_solver(backend: str, settings: Any):
+def make_qp_solver(backend: str, settings: Any, kernel: str = "reference"):
     """A reusable solver object of the QP layer (caches factorisations / OSQP workspace).
 
-    Unknown or invalid solver settings raise ConfigError (from the QP layer).
+    ``kernel`` ("reference" or "fast") selects the network's integrator for the "rnn"
+    backend unless ``settings`` name one. Unknown or invalid solver settings raise
+    ConfigError (from the QP layer).
     """
-    return make_solver(backend, **dict(settings))
+    settings = dict(settings)
+    if backend == "rnn":
+        settings.setdefault("kernel", kernel)
+    return make_solver(backend, **settings)
 
 
 class MPCNPL(Controller):
@@ -216,9 +231,26 @@ class MPCNPL(Controller):
         self._lower[nd:nd + self._n_du] = self._du_lo
         self._upper[nd:nd + self._n_du] = self._du_hi
         self._lead = s.Ts * np.arange(1, N + 1)
-        self._solver = make_qp_solver(s.qp_backend, s.qp_settings)
+        #: the path that runs ("fast" or "reference") and why (docs/controllers.md)
+        self.kernel, self.kernel_note = "reference", "kernel = 'reference'"
+        self._kernel = None
+        if s.kernel == "fast":
+            self._kernel, why = build_kernel(params, N, Nu, s.Ts, s.model_substeps, Qh,
+                                             self._q_diag, self._Rbar2)
+            if self._kernel is None:
+                warn_fallback("MPC-NPL QP construction", why)
+                self.kernel_note = f"fast kernel unavailable: {why}"
+            else:
+                self.kernel, self.kernel_note = "fast", why
+        self._zeros3, self._zeros6 = np.zeros(3), np.zeros(6)
+        self._solver = make_qp_solver(s.qp_backend, s.qp_settings, self.kernel)
         self._shift_warm = True
         self._maps = self._shift_maps()
+        # the lighter shift of the fast path: z only, by one gather and one mask (the
+        # compiled network reads nothing else of a warm start)
+        zmap = self._maps[1]
+        self._z_src, self._z_keep = np.maximum(zmap, 0), (zmap >= 0).astype(float)
+        self._z_only = self.kernel == "fast" and s.qp_backend == "rnn"
         self._reset()
 
     # -- warm start ---------------------------------------------------------------------
@@ -308,11 +340,19 @@ class MPCNPL(Controller):
         f = -2.0 * (Gs.T @ es)
         if not (np.isfinite(H).all() and np.isfinite(f).all()):
             raise failure(NumericalError, "qp_nonfinite", "QP data is not finite")
+        return self._problem(u_prev, y0, r_bar, G, Ad, Bd, H, f)
+
+    def _problem(self, u_prev: np.ndarray, y0: np.ndarray, r_bar: np.ndarray,
+                 G: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, H: np.ndarray,
+                 f: np.ndarray) -> MPCProblem:
+        """The MPCProblem of H, f with the constraint rows and bounds at u(k-1) = u_prev
+        (SPEC §4.5: the input bounds as increments from u_prev, the output rows G on
+        the constrained outputs around the free trajectory y0)."""
         nd, n_du = self._nd, self._n_du
         lower, upper = self._lower.copy(), self._upper.copy()
         ut = np.tile(u_prev, self.Nu)
-        lower[:nd] = self._u_min_t - ut
-        upper[:nd] = self._u_max_t - ut
+        np.subtract(self._u_min_t, ut, out=lower[:nd])
+        np.subtract(self._u_max_t, ut, out=upper[:nd])
         if self._n_y:
             E = self._E_const.copy()
             E[nd + n_du:] = G[self._y_rows]
@@ -327,18 +367,56 @@ class MPCNPL(Controller):
         prob.n_input, prob.n_du, prob.n_y = nd, n_du, self._n_y
         return prob
 
+    def build_problem_fast(self, x: np.ndarray, g: np.ndarray, t: float,
+                           u_prev: np.ndarray | None = None) -> MPCProblem:
+        """:meth:`build_problem` by the compiled kernel (SPEC §4 steps 1-5; the same
+        arrays to about 1e-16 relative, tests/test_kernel.py). Falls back to
+        :meth:`build_problem` if the controller has no kernel or the ZOH needs scipy's
+        matrix exponential (a linearisation norm that never occurs at Ts = 0.2 s).
+        Raises NumericalError (with ``reason``) as :meth:`build_problem` does."""
+        if self._kernel is None:
+            return self.build_problem(x, g, t, u_prev)
+        s = self.settings
+        u_prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
+        d_c = self.d_hat if s.drift_feedforward else self._zeros3
+        if s.dmc_offset and self._pred_next is not None:
+            dmc = x - self._pred_next
+            dmc[2] = dynamics.wrap_angle(dmc[2])
+        else:
+            dmc = self._zeros6
+        r_bar = self.reference_preview(t + self._lead)
+        if s.wrap_heading:
+            align_heading(r_bar, float(x[2]))
+        code, y0, Ad, Bd, G, H, f = self._kernel.run(x, u_prev, g, d_c, dmc, r_bar)
+        if code == EXPM_LARGE_NORM:
+            return self.build_problem(x, g, t, u_prev)
+        if code:
+            reason, message = STATUS_REASONS[code]
+            raise failure(NumericalError, reason, message)
+        return self._problem(u_prev, y0, r_bar, G, Ad, Bd, H, f)
+
     # -- one sample ------------------------------------------------------------------------
     def _step(self, x: np.ndarray, g: np.ndarray, t: float):
         s = self.settings
         u_prev = self._u_prev
-        prob = self.build_problem(x, g, t)
-        try:
-            qp = QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
-        except ConfigError as exc:  # e.g. H not numerically positive definite
-            raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
+        if self._kernel is not None:
+            # the controller built this data itself: the lean constructor (issue 15);
+            # an H that is not positive definite is found by the solver (ConfigError)
+            prob = self.build_problem_fast(x, g, t)
+            qp = QP.trusted(prob.H, prob.f, prob.E, prob.lower, prob.upper)
+            invalid = (ConfigError,)
+        else:
+            prob = self.build_problem(x, g, t)
+            try:
+                qp = QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
+            except ConfigError as exc:  # e.g. H not numerically positive definite
+                raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
+            invalid = ()
         t0 = time.perf_counter()
         try:
             res = self._solver.solve(qp, warm_start=self._warm)
+        except invalid as exc:
+            raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
         except (SolverError, ConfigError) as exc:
             raise failure(SolverError, "qp_solver_error", f"QP solver failed: {exc}") from exc
         qp_time = time.perf_counter() - t0
@@ -359,7 +437,12 @@ class MPCNPL(Controller):
         viol = prob.violation(applied)
         self.last_info["du"] = du
         self._plan = du
-        self._warm = self._shifted_warm(res) if self._shift_warm else res
+        if not self._shift_warm:
+            self._warm = res
+        elif self._z_only and res.z.shape == self._z_src.shape:
+            self._warm = res.z[self._z_src] * self._z_keep
+        else:
+            self._warm = self._shifted_warm(res)
         if s.dmc_offset:
             self._pred_next = dynamics.F(self.params, x, u, s.Ts, g,
                                          d_c=self.d_hat if s.drift_feedforward else None,

@@ -33,9 +33,12 @@ from .excitation import ExcitationSettings, excitation_from
 from .reference import CH4_COSINE, E31_SETPOINT, reference_from_dict
 
 __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",
-           "NMPC_JACOBIANS"]
+           "NMPC_JACOBIANS", "KERNELS"]
 
-QP_BACKENDS = ("rnn", "osqp")
+QP_BACKENDS = ("rnn", "osqp", "daqp")
+#: how MPC-NPL builds and solves its QP: "reference" (numpy, the oracle) or "fast" (the
+#: compiled kernels; docs/controllers.md, docs/performance.md)
+KERNELS = ("reference", "fast")
 NMPC_JACOBIANS = ("sensitivity", "fd")
 _X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
 
@@ -109,7 +112,12 @@ class MPCSettings(_Common):
             to the free response.
         drift_feedforward: predict with the observer's NED drift-force estimate d_hat held
             over the horizon (beyond the thesis; with the drift-aware dual EKF).
-        qp_backend: "rnn" (the one-layer recurrent network of SPEC §5) or "osqp".
+        qp_backend: "rnn" (the one-layer recurrent network of SPEC §5), "osqp" or "daqp"
+            (dual active-set, the dense yardstick).
+        kernel: "fast" (default: the QP data and the network in compiled code, falling
+            back to "reference" with a warning when no C compiler is available) or
+            "reference" (the numpy code, kept as the oracle); both give the same QP to
+            1e-9 (docs/controllers.md).
         qp_settings: solver settings passed through to the QP layer.
         accept_unconverged: apply an unconverged (max_iter) QP solution (saturated)
             instead of falling back to the last input. Default False.
@@ -126,6 +134,7 @@ class MPCSettings(_Common):
     qp_settings: Any = field(default_factory=dict)
     accept_unconverged: bool = False
     excitation: Any = field(default_factory=ExcitationSettings)
+    kernel: str = "fast"
 
     section: ClassVar[str] = "mpc"
 
@@ -145,6 +154,7 @@ class MPCSettings(_Common):
         s(self, "dmc_offset", _bool(self.dmc_offset, f"{w}.dmc_offset"))
         s(self, "drift_feedforward", _bool(self.drift_feedforward, f"{w}.drift_feedforward"))
         s(self, "qp_backend", as_choice(self.qp_backend, f"{w}.qp_backend", QP_BACKENDS))
+        s(self, "kernel", as_choice(self.kernel, f"{w}.kernel", KERNELS))
         s(self, "qp_settings", _scalar_table(self.qp_settings, f"{w}.qp_settings"))
         s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
         s(self, "excitation", excitation_from(self.excitation, f"{w}.excitation", self.Ts))

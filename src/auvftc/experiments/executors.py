@@ -53,13 +53,20 @@ class Task:
 
 def execute(scn, spec, mode: str, fmus: Mapping[str, Path] | None) -> dict:
     """One run in this process: metrics, time series, wall and CPU time [s]."""
-    from .experiment import initial_input, run_one
+    from ..model.vehicle import load_vehicle
+    from .experiment import initial_input, observer_settings, run_one, sensor_fdi_enabled
     from .metrics import run_metrics
     from .scenario import OBSERVER_FMUS
     cpu0 = time.process_time()
     cols, wall = run_one(scn, spec, fmus, mode)
+    dual = OBSERVER_FMUS[spec.variant.observer] == "dual_ekf"
+    # the Cramér–Rao bound with the filter's own model and noise model (SPEC §8)
     metrics = run_metrics(cols, scn.Ts, initial_input(scn, spec), scn.onset,
-                          estimates_gamma=OBSERVER_FMUS[spec.variant.observer] == "dual_ekf")
+                          estimates_gamma=dual,
+                          params=load_vehicle(scn.model) if dual else None,
+                          observer_settings=observer_settings(scn, spec.variant) if dual
+                          else None,
+                          sensor_fdi=sensor_fdi_enabled(scn, spec))
     return {"columns": cols, "metrics": metrics, "wall": wall,
             "cpu": time.process_time() - cpu0, "pid": os.getpid()}
 

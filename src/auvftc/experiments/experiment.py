@@ -22,9 +22,11 @@ from ..model.dynamics import INPUT_NAMES, STATE_NAMES
 from ..model.faults import apply_faults, effectiveness, loe_faults
 from ..observers import make_observer
 from ..model.plant import Plant, PlantConfig
+from ..model.sensor_faults import SensorFault, apply_sensor_faults, initial_state
 from ..errors import ConfigError, NumericalError
 from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, EXCITATION_CONNECTIONS,
-                       FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU, Scenario, Variant)
+                       FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU, SENSOR_CONNECTIONS, SENSORS_FMU,
+                       Scenario, Variant)
 from ..model.vehicle import VehicleParams, load_vehicle
 
 MODES = ("fmu", "in-process")
@@ -106,10 +108,34 @@ def _plant_parameters(scn: Scenario, spec: RunSpec) -> dict:
     return params
 
 
+def sensor_faults_of(scn: Scenario, spec: RunSpec) -> tuple:
+    """The six SensorFaults of a run's case (healthy where the case has none)."""
+    return scn.sensor_cases.get(spec.case, (SensorFault(),) * len(STATE_NAMES))
+
+
+def meas_std_of(scn: Scenario) -> np.ndarray:
+    """The plant's measurement noise std (6,) with the scenario's [plant] overrides."""
+    extra = plant_config_extra(scn.plant)
+    return np.array(extra.get("meas_std", PlantConfig().meas_std), dtype=float)
+
+
+def _sensor_parameters(scn: Scenario, spec: RunSpec) -> dict:
+    params = {"seed": seed_to_fmi(spec.seed)}
+    params.update({f"meas_std.{n}": float(v) for n, v in zip(STATE_NAMES, meas_std_of(scn))})
+    for n, flt in zip(STATE_NAMES, sensor_faults_of(scn, spec)):
+        if flt.type != "none":
+            params.update({f"fault.{n}.type": flt.type, f"fault.{n}.onset": flt.onset,
+                           f"fault.{n}.magnitude": flt.magnitude,
+                           f"fault.{n}.rate": flt.rate, f"fault.{n}.duration": flt.duration})
+    return params
+
+
 def unit_specs(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path]) -> list[UnitSpec]:
-    """The four units of a run with their parameters."""
+    """The four units of a run with their parameters (five with sensor faults)."""
     v = spec.variant
-    return [
+    sensors = ([UnitSpec("sensors", fmus[SENSORS_FMU], _sensor_parameters(scn, spec))]
+               if scn.has_sensors else [])
+    return sensors + [
         UnitSpec("plant", fmus[PLANT_FMU], _plant_parameters(scn, spec)),
         UnitSpec("faults", fmus[FAULTS_FMU], _fault_parameters(scn, spec.gamma)),
         UnitSpec("observer", fmus[v.observer],
@@ -121,7 +147,7 @@ def unit_specs(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path]) -> list[U
 
 def fmu_names(scn: Scenario) -> list[str]:
     """Every FMU the scenario needs."""
-    names = {PLANT_FMU, FAULTS_FMU}
+    names = {PLANT_FMU, FAULTS_FMU} | ({SENSORS_FMU} if scn.has_sensors else set())
     for v in scn.variants:
         names.update((v.observer, v.controller))
     return sorted(names)
@@ -149,6 +175,10 @@ def loop_connections(scn: Scenario, spec: RunSpec, master_io: tuple[dict, dict])
     outs, ins = master_io
     conns = []
     for src, dst, delayed in scn.connections:
+        if scn.has_sensors and (src, dst, delayed) == DEFAULT_CONNECTIONS[0]:
+            for s_src, s_dst, s_delayed in SENSOR_CONNECTIONS:   # plant.y -> sensors -> observer
+                conns += expand_connection(s_src, s_dst, outs, ins, s_delayed)
+            continue
         conns += expand_connection(src, dst, outs, ins, delayed)
     if scn.connections == DEFAULT_CONNECTIONS and uses_excitation(scn, spec):
         for src, dst, delayed in EXCITATION_CONNECTIONS:
@@ -163,6 +193,8 @@ def model_io(fmus: Mapping[str, Path], spec: RunSpec) -> tuple[dict, dict]:
     outs, ins = {}, {}
     files = {"plant": fmus[PLANT_FMU], "faults": fmus[FAULTS_FMU],
              "observer": fmus[spec.variant.observer], "controller": fmus[spec.variant.controller]}
+    if SENSORS_FMU in fmus:
+        files["sensors"] = fmus[SENSORS_FMU]
     for unit, path in files.items():
         if not Path(path).is_file():
             raise ConfigError(f"unit '{unit}': FMU file '{path}' not found "
@@ -237,6 +269,9 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
     has_exc = "excitation" in ctrl_settings.field_names()
     u = np.array(ctrl.settings.u0, dtype=float)
     rows: dict[str, list] = {}
+    sensors = sensor_faults_of(scn, spec) if scn.has_sensors else None
+    if sensors is not None:                 # the SensorFaults FMU's map (SPEC §12)
+        sensor_state, meas_std = initial_state(spec.seed), meas_std_of(scn)
 
     def put(name, value):
         rows.setdefault(name, []).append(float(value))
@@ -248,7 +283,20 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
             put(f"plant.{n}", val)
         for n, val in zip(STATE_NAMES, plant.y):
             put(f"plant.y.{n}", val)
-        est = obs.step(plant.y, u)
+        y = plant.y
+        if sensors is not None:
+            y, f, active, sensor_state = apply_sensor_faults(y, t, sensors, meas_std,
+                                                             sensor_state)
+            for n, yv, fv, av in zip(STATE_NAMES, y, f, active):
+                put(f"sensors.y.{n}", yv)
+                put(f"sensors.fault_signal.{n}", fv)
+                put(f"sensors.active.{n}", av)
+        est = obs.step(y, u)
+        if sensors is not None:
+            for i in range(6):
+                put(f"observer.sensor_fault[{i + 1}]", est.sensor_fault[i])
+                put(f"observer.sensor_bias_hat[{i + 1}]", est.sensor_bias_hat[i])
+            put("observer.sensor_detection_time", est.sensor_detection_time)
         gate = ({"Pw_diag": est.Pw_diag, "adapting": bool(getattr(est, "adapting", False))}
                 if ctrl.excitation is not None else {})
         out = ctrl.step(est.x_hat, est.gamma_hat, t, d_hat=(est.d_hat[0], est.d_hat[1], 0.0),
@@ -317,6 +365,14 @@ def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode:
             raise NumericalError(f"run {spec.group} seed {spec.seed}: column '{name}' "
                                  "has non-finite values")
     return cols, wall
+
+
+def sensor_fdi_enabled(scn: Scenario, spec: RunSpec) -> bool:
+    """The run's observer runs the sensor FDI (SPEC §12: its settings' sensor_fdi)."""
+    from ..observers import settings_for
+    settings = settings_for(OBSERVER_FMUS[spec.variant.observer],
+                            observer_settings(scn, spec.variant))
+    return bool(getattr(getattr(settings, "sensor_fdi", None), "enabled", False))
 
 
 def initial_input(scn: Scenario, spec: RunSpec) -> np.ndarray:

@@ -25,14 +25,30 @@ Definitions (per state s in x, y, psi; heading errors wrapped to (-pi, pi]):
   (None if never); ``gamma_crlb`` the 1-sigma Cramér–Rao bound on gamma_i from the
   run's own trajectory (true states, commanded inputs) over the 40 s after onset, with
   the observer's noise model (:func:`auvftc.observers.crlb.gamma_crlb`; None if not
-  determined by the data); ``gamma_calibration`` the fraction of the samples from onset
+  determined by the data); ``gamma_crlb_final`` the same bound over every sample from
+  onset to the end (beside ``gamma_error``, the final error); ``gamma_calibration`` the fraction of the samples from onset
   on inside the filter's 2-sigma band |gamma_hat_i - gamma_i| <= 2 sqrt(Pw_ii);
+- ``gamma_eff_error``: |gamma_hat_i(T) - gamma_eff_i(T)| against the effective gain
+  ``ref.gamma_eff[i]`` = gamma_i / k of a plant whose M and D are k times the model's
+  (docs/observers.md, identifiability; None for any other plant);
 - ``change_detections``: the change test's detections, rising edges of
   ``observer.adapting`` (the initial fast phase, adapting from t = 0, is not one);
   ``change_false_detections``: those before onset, or all in a fault-free run (None
   without a dual EKF);
 - ``controller_ms`` / ``observer_ms``: median, p95 and max of the per-step times
-  measured inside the components.
+  measured inside the components;
+- sensor faults (SPEC §12; None without a SensorFaults block, or for an observer without
+  sensor FDI): a channel is faulty when ``sensors.active.<c>`` is ever true, its onset
+  the first such sample; ``sensor_detection_delay_s`` the time from the earliest onset
+  to the first flag ``observer.sensor_fault[i]`` on a faulty channel at or after its
+  onset (None if missed or no sensor fault); ``sensor_detection_delay_5sigma_s`` the same
+  from the first sample where the fault signal |f_i| reaches SIGMA_LEVEL measurement
+  standard deviations (the onset if it never does: noise); ``sensor_false_alarms`` rising
+  edges of flags on channels that are never faulty, plus those before the onset on the
+  faulty ones; ``sensor_isolation`` 1.0 when the first flag at or after the onset names
+  a faulty channel (and none other at that sample), else 0.0 (None without a fault; its
+  mean over runs is the isolation rate); ``sensor_bias_error`` |b_hat_i(T) - f_i(T)| per
+  faulty channel flagged at the end (None elsewhere).
 """
 
 from __future__ import annotations
@@ -51,6 +67,12 @@ FDI_BAND = 0.05
 #: gamma_error_max_after40 [s]
 GAMMA_TOL = 0.02
 GAMMA_WINDOW_S = 40.0
+#: sensor faults: the fault size, in measurement standard deviations, from which
+#: ``sensor_detection_delay_5sigma_s`` counts (the issue's ">= 5 sigma" faults)
+SIGMA_LEVEL = 5.0
+SENSOR_CHANNELS = ("x", "y", "psi", "u", "v", "r")
+_SENSOR_KEYS = ("sensor_detection_delay_s", "sensor_detection_delay_5sigma_s",
+                "sensor_false_alarms", "sensor_isolation", "sensor_bias_error")
 
 
 def tracking_errors(run: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -95,7 +117,7 @@ def settle_time(err: np.ndarray, band: np.ndarray | float, t: np.ndarray,
 
 
 _GAMMA_KEYS = ("gamma_error_max_after40", "gamma_settle_time_s", "gamma_crlb",
-               "gamma_calibration", "change_detections", "change_false_detections")
+               "gamma_crlb_final", "gamma_eff_error", "gamma_calibration", "change_detections", "change_false_detections")
 
 
 def gamma_metrics(run: Mapping[str, np.ndarray], Ts: float, onset: float,
@@ -117,6 +139,10 @@ def gamma_metrics(run: Mapping[str, np.ndarray], Ts: float, onset: float,
                                       if late.any() else None)
     out["gamma_settle_time_s"] = {str(i + 1): settle_time(err[:, i], GAMMA_TOL, t, onset)
                                   for i in range(3)}
+    if all(f"ref.gamma_eff[{i}]" in run for i in (1, 2, 3)):
+        out["gamma_eff_error"] = {str(i): float(abs(run[f"observer.gamma_hat[{i}]"][-1]
+                                                    - run[f"ref.gamma_eff[{i}]"][-1]))
+                                  for i in (1, 2, 3)}
     if all(f"observer.Pw_diag[{i}]" in run for i in (1, 2, 3)) and after.any():
         pw = np.column_stack([run[f"observer.Pw_diag[{i}]"] for i in (1, 2, 3)])
         inside = err <= 2.0 * np.sqrt(np.maximum(pw, 0.0))
@@ -144,19 +170,80 @@ def gamma_metrics(run: Mapping[str, np.ndarray], Ts: float, onset: float,
                 st = DualEKFSettings.from_dict(st)
             x = np.column_stack([run[c] for c in states])
             u = np.column_stack([run[f"controller.tau_cmd.{n}"] for n in INPUTS])
-            bound = gamma_crlb(params if params is not None else load_vehicle(), x, u, Ts,
-                               st.R, st.Q, (k0, k1), gamma=g, P0=st.P0)
-            out["gamma_crlb"] = {str(i + 1): (float(b) if math.isfinite(b) else None)
-                                 for i, b in enumerate(bound)}
+            model = params if params is not None else load_vehicle()
+            for key, stop in (("gamma_crlb", k1), ("gamma_crlb_final", K - 1)):
+                bound = gamma_crlb(model, x, u, Ts, st.R, st.Q, (k0, stop), gamma=g,
+                                   P0=st.P0)
+                out[key] = {str(i + 1): (float(b) if math.isfinite(b) else None)
+                            for i, b in enumerate(bound)}
+    return out
+
+
+def _rising(flags: np.ndarray) -> np.ndarray:
+    """Indices of the samples where a 0/1 series (K,) rises (the first one if it starts
+    raised)."""
+    f = np.asarray(flags) > 0.5
+    return np.nonzero(f & ~np.concatenate([[False], f[:-1]]))[0]
+
+
+def sensor_metrics(run: Mapping[str, np.ndarray], meas_std: Sequence[float] | None = None
+                   ) -> dict:
+    """The sensor-fault metrics of one run (module docstring; SPEC §12). ``meas_std``
+    (6,) the measurement noise std of the channels (default: SPEC §1's)."""
+    out: dict = {k: None for k in _SENSOR_KEYS}
+    if not all(f"sensors.active.{c}" in run for c in SENSOR_CHANNELS) or \
+            not all(f"observer.sensor_fault[{i}]" in run for i in range(1, 7)):
+        return out
+    if meas_std is None:
+        from ..model.disturbances import MEAS_STD_THESIS as meas_std
+    t = np.asarray(run["t"], dtype=float)
+    active = np.column_stack([np.asarray(run[f"sensors.active.{c}"]) > 0.5
+                              for c in SENSOR_CHANNELS])
+    flags = np.column_stack([np.asarray(run[f"observer.sensor_fault[{i}]"]) > 0.5
+                             for i in range(1, 7)])
+    fsig = np.column_stack([np.asarray(run[f"sensors.fault_signal.{c}"], dtype=float)
+                            for c in SENSOR_CHANNELS])
+    faulty = active.any(axis=0)
+    onset_k = np.where(faulty, np.argmax(active, axis=0), len(t))
+    false = 0
+    for i in range(6):
+        edges = _rising(flags[:, i])
+        false += int(edges.size if not faulty[i] else np.sum(edges < onset_k[i]))
+    out["sensor_false_alarms"] = false
+    if not faulty.any():
+        return out
+    k0 = int(onset_k[faulty].min())
+    big = np.abs(fsig) >= SIGMA_LEVEL * np.asarray(meas_std, dtype=float)
+    manifest_k = np.where(faulty & big.any(axis=0), np.argmax(big, axis=0), onset_k)
+    k5 = int(manifest_k[faulty].min())
+    correct = flags & faulty & (np.arange(len(t))[:, None] >= onset_k)
+    hits = np.nonzero(correct.any(axis=1))[0]
+    if hits.size:
+        out["sensor_detection_delay_s"] = float(t[hits[0]] - t[k0])
+        out["sensor_detection_delay_5sigma_s"] = float(max(0.0, t[hits[0]] - t[k5]))
+    any_after = np.nonzero(flags[k0:].any(axis=1))[0]
+    if any_after.size:
+        first = flags[k0 + any_after[0]]
+        out["sensor_isolation"] = float(bool(first[faulty].any() and not first[~faulty].any()))
+    else:
+        out["sensor_isolation"] = 0.0
+    if all(f"observer.sensor_bias_hat[{i}]" in run for i in range(1, 7)):
+        err: dict = {c: None for c in SENSOR_CHANNELS}
+        for i, c in enumerate(SENSOR_CHANNELS):
+            if faulty[i] and flags[-1, i]:
+                b = float(np.asarray(run[f"observer.sensor_bias_hat[{i + 1}]"])[-1])
+                err[c] = abs(b - float(fsig[-1, i]))
+        out["sensor_bias_error"] = err
     return out
 
 
 def run_metrics(run: Mapping[str, np.ndarray], Ts: float, u0: Sequence[float],
                 onset: float, estimates_gamma: bool, params=None,
-                observer_settings=None) -> dict:
+                observer_settings=None, sensor_fdi: bool = True) -> dict:
     """Every metric of one run (see the module docstring). ``params`` and
     ``observer_settings`` (the dual EKF's vehicle model and settings) give the noise model
-    of ``gamma_crlb`` (:func:`gamma_metrics`; defaults when None)."""
+    of ``gamma_crlb`` (:func:`gamma_metrics`; defaults when None). ``sensor_fdi``: the
+    observer runs the sensor FDI (else the sensor metrics are None, SPEC §12)."""
     e = tracking_errors(run)
     e_est = estimation_errors(run)
     K = len(run["t"])
@@ -189,6 +276,7 @@ def run_metrics(run: Mapping[str, np.ndarray], Ts: float, u0: Sequence[float],
         "gamma_error": gamma_error,
         "fdi_time_s": fdi,
         **gamma,
+        **(sensor_metrics(run) if sensor_fdi else {k: None for k in _SENSOR_KEYS}),
         "controller_ms": timing_ms(run["controller.solve_time"]),
         "observer_ms": timing_ms(run["observer.step_time"]),
         "fallbacks": int(np.sum(run.get("controller.fallback", np.zeros(K)))),

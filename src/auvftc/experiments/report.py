@@ -2,8 +2,9 @@
 
 One set of figures per (fault case, drift level), with the variants overlaid, drawn from
 each variant's first run: x–y path with the reference, states against the reference,
-inputs, estimation errors, gamma_hat against the true gamma, controller time and QP
-iterations per step.
+inputs, estimation errors, gamma_hat against the true gamma (with the filter's 2-sigma
+band), |gamma_hat - gamma| beside the filter's sigma and the Cramér–Rao bound from the
+run's own trajectory (a dual EKF's runs), controller time and QP iterations per step.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from .statistics import half_width
 from .metrics import estimation_errors
 from .scenario import Scenario
 
-FIGURES = ("path", "states", "inputs", "estimation", "gamma", "timing")
+FIGURES = ("path", "states", "inputs", "estimation", "gamma", "gamma_error", "timing")
 
 
 def _plt():
@@ -35,8 +36,11 @@ def figure_name(case: str, drift: float, kind: str) -> str:
     return f"fig_{tag}_{kind}.png".replace(" ", "_")
 
 
-def _first_runs(scn: Scenario, specs: list[RunSpec], out: Path) -> dict:
+def _first_runs(scn: Scenario, specs: list[RunSpec], out: Path) -> tuple[dict, dict]:
+    """(case, drift) -> [(label, columns)] of each variant's first run, and label ->
+    its RunSpec."""
     groups: dict[tuple, list] = {}
+    spec_of: dict[str, RunSpec] = {}
     seen = set()
     for s in specs:
         if s.group in seen:
@@ -48,14 +52,33 @@ def _first_runs(scn: Scenario, specs: list[RunSpec], out: Path) -> dict:
             label += point_label(s.point)
         groups.setdefault((s.case, s.drift), []).append((label, read_series(out, s.group,
                                                                             s.seed)))
-    return groups
+        spec_of[label] = s
+    return groups, spec_of
+
+
+def _bound_path(scn: Scenario, spec: RunSpec, c: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The Cramér–Rao bound on gamma (K, 3) of a dual-EKF run from its onset to every
+    sample, with the run's observer model and settings (inf before onset)."""
+    from ..model.vehicle import load_vehicle
+    from ..observers.crlb import gamma_crlb_path
+    from ..observers.settings import DualEKFSettings
+    from .experiment import observer_settings
+    st = DualEKFSettings.from_dict(observer_settings(scn, spec.variant))
+    x = np.column_stack([c[f"plant.eta.{a}"] for a in ("x", "y", "psi")]
+                        + [c[f"plant.nu.{n}"] for n in ("u", "v", "r")])
+    u = np.column_stack([c[f"controller.tau_cmd.{n}"] for n in ("X", "Y", "N")])
+    g = np.column_stack([c[f"faults.gamma_true[{i}]"] for i in (1, 2, 3)])
+    k0 = int(np.argmax(np.asarray(c["t"]) >= scn.onset - 1e-9))
+    return gamma_crlb_path(load_vehicle(scn.model), x, u, scn.Ts, st.R, st.Q, k0, gamma=g,
+                           P0=st.P0)
 
 
 def write_figures(scn: Scenario, specs: list[RunSpec], out: Path) -> list[Path]:
     """Draw every figure; returns the PNG paths."""
     plt = _plt()
     written = []
-    for (case, drift), runs in _first_runs(scn, specs, out).items():
+    groups, spec_of = _first_runs(scn, specs, out)
+    for (case, drift), runs in groups.items():
         title = f"{scn.name} {case}" + ("" if drift == 0 else f", drift {drift:g} N/sqrt(s)")
         t = runs[0][1]["t"]
 
@@ -112,6 +135,26 @@ def write_figures(scn: Scenario, specs: list[RunSpec], out: Path) -> list[Path]:
                                                   "(band: 2 sqrt(Pw_diag))")
         axes[-1].set_xlabel("t [s]")
         written.append(_save(fig, out / figure_name(case, drift, "gamma"), plt))
+
+        dual = [(n, c) for n, c in runs if "observer.Pw_diag[1]" in c and "plant.nu.u" in c]
+        if dual:
+            fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+            for name, c in dual:
+                bound = _bound_path(scn, spec_of[name], c)
+                for i, ax in enumerate(axes, start=1):
+                    err = np.abs(c[f"observer.gamma_hat[{i}]"] - c[f"faults.gamma_true[{i}]"])
+                    line, = ax.semilogy(t, np.maximum(err, 1e-5), lw=0.8, label=name)
+                    ax.semilogy(t, np.sqrt(np.maximum(c[f"observer.Pw_diag[{i}]"], 1e-10)),
+                                "--", color=line.get_color(), lw=0.8)
+                    ax.semilogy(t, bound[:, i - 1], ":", color=line.get_color(), lw=1.2)
+            for i, ax in enumerate(axes, start=1):
+                ax.set_ylabel(f"gamma_{i} error"); ax.grid(True, which="both", alpha=0.4)
+                ax.set_ylim(1e-4, 1.0)
+            axes[0].legend(fontsize=7)
+            axes[0].set_title(title + ": |gamma_hat - gamma| (solid), filter sigma (dashed), "
+                              "Cramér–Rao bound since onset (dotted)", fontsize=8)
+            axes[-1].set_xlabel("t [s]")
+            written.append(_save(fig, out / figure_name(case, drift, "gamma_error"), plt))
 
         fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for name, c in runs:

@@ -126,7 +126,9 @@ def fingerprint(scn: Scenario, mode: str) -> str:
     """What must not change between an interrupted run and its --resume: the scenario
     as validated (runs, seeds, T, variants, sweep, ...) and the mode."""
     fixed = dataclasses.replace(scn, path=Path(Path(scn.path).name))
-    return hashlib.sha256(f"{fixed!r}|{mode}".encode()).hexdigest()[:24]
+    # sensor faults (not in the repr, so that other scenarios keep their fingerprints)
+    sensors = f"|{sorted(scn.sensor_cases.items())!r}" if scn.has_sensors else ""
+    return hashlib.sha256(f"{fixed!r}{sensors}|{mode}".encode()).hexdigest()[:24]
 
 
 def _row(scn: Scenario, index: int, spec: RunSpec, result: dict, legacy: bool) -> dict:

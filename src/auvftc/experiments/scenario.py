@@ -22,6 +22,10 @@ Schema (all keys; `[]` marks optional ones, defaults in parentheses)::
     [plant] = {}                        # further AUVPlant parameters (FMU names)
     [reference] = {kind = ..., ...}     # setpoint | cosine | waypoints (SPEC §7)
     [faults] onset = 0.0, ramp = 0.0, cases = {NAME = [g1, g2, g3], ...}
+            a case may instead be a table {gamma = [g1, g2, g3], sensors = {CHANNEL =
+            {type, onset, magnitude, rate, duration}}}: sensor faults (SPEC §12) per
+            channel x, y, psi, u, v, r; a scenario with any then runs every case through
+            the SensorFaults FMU between plant.y and observer.y
     [sweep] N = [...], Nu = [...]       # optional grid over the controller horizons, and/or
             "KEY" = [...] | {from, to, steps}, [samples = K], [seed]: any scenario key
             (auvftc.experiments.sweep: a grid, or K Latin-hypercube points)
@@ -44,6 +48,7 @@ from ..fmi.master import ALGORITHMS
 from ..errors import ConfigError
 from ..paths import SCENARIOS_DIR
 from ..model.plant import X0_THESIS
+from ..model.sensor_faults import sensor_faults_from_table
 
 DEFAULT_SCENARIO = "default"
 
@@ -53,6 +58,7 @@ OBSERVER_FMUS = {"KalmanFilter": "kf", "ExtendedKalmanFilter": "ekf", "DualEKF":
 CONTROLLER_FMUS = {"MPCRNN": "mpc", "NMPC": "nmpc", "LinearMPC": "lmpc"}
 PLANT_FMU = "AUVPlant"
 FAULTS_FMU = "ActuatorFaults"
+SENSORS_FMU = "SensorFaults"
 
 #: the closed loop of SPEC §10: (from, to, delayed)
 DEFAULT_CONNECTIONS = (
@@ -71,7 +77,9 @@ EXCITATION_CONNECTIONS = (
     ("observer.Pw_diag", "controller.Pw_diag", False),
     ("observer.adapting", "controller.adapting", False),
 )
-UNITS = ("plant", "faults", "observer", "controller")
+UNITS = ("plant", "faults", "observer", "controller", "sensors")
+#: the default loop with a sensor-fault block: plant.y -> sensors -> observer.y
+SENSOR_CONNECTIONS = (("plant.y", "sensors.y_true", False), ("sensors.y", "observer.y", False))
 #: work bounds: Monte Carlo runs per table entry, steps of one run (T / Ts), runs of one
 #: scenario after the [sweep] (auvftc.experiments.sweep.MAX_RUNS_TOTAL)
 MAX_RUNS = 10_000
@@ -133,6 +141,13 @@ class Scenario:
     sweep: Any = None
     #: the parsed file (a sweep point is this with the point's values, validated again)
     source: Any = field(default=None, repr=False, compare=False)
+    #: case -> six SensorFaults (SPEC §12), for the cases that have sensor faults; a
+    #: scenario with any runs every case through the SensorFaults FMU
+    sensor_cases: Mapping[str, tuple] = field(default_factory=dict, repr=False)
+
+    @property
+    def has_sensors(self) -> bool:
+        return bool(self.sensor_cases)
 
     @property
     def steps(self) -> int:
@@ -305,9 +320,17 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
         cases_raw = _table(faults.get("cases", {"healthy": [1.0, 1.0, 1.0]}), "faults.cases")
         if not cases_raw:
             raise ConfigError("'faults.cases' must name at least one case")
-        cases = {}
+        cases, sensor_cases = {}, {}
         for name, gamma in cases_raw.items():
-            arr = as_array(gamma, f"faults.cases.{name}", (3,))
+            if isinstance(gamma, Mapping):         # {gamma = [...], sensors = {...}}
+                check_keys(gamma, ("gamma", "sensors"), f"faults.cases.{name}")
+                if "sensors" in gamma:
+                    sensor_cases[name] = sensor_faults_from_table(
+                        gamma["sensors"], f"faults.cases.{name}.sensors")
+                gamma = gamma.get("gamma", [1.0, 1.0, 1.0])
+                arr = as_array(gamma, f"faults.cases.{name}.gamma", (3,))
+            else:
+                arr = as_array(gamma, f"faults.cases.{name}", (3,))
             if ((arr <= 0) | (arr > 1)).any():
                 raise ConfigError(f"'faults.cases.{name}' entries must be in (0, 1], got "
                                   f"{arr.tolist()}")
@@ -337,7 +360,8 @@ def scenario_from_dict(data: Mapping[str, Any], path: Path) -> Scenario:
             onset=as_float(faults.get("onset", 0.0), "faults.onset", lo=0.0),
             ramp=as_float(faults.get("ramp", 0.0), "faults.ramp", lo=0.0),
             cases=cases, variants=variants,
-            connections=_connections(data), sweep=general, source=data)
+            connections=_connections(data), sweep=general, source=data,
+            sensor_cases=sensor_cases)
         if general is not None:
             general.check(scn)
         return scn

@@ -2,6 +2,9 @@
 
 * our native binary (:mod:`auvftc.fmi.native`) replaces pythonfmu's
   ``binaries/linux64/<id>.so`` when it could be compiled; win64 keeps pythonfmu's DLL;
+* the compiled kernels of the fast path (:mod:`auvftc.clib`: the MPC's QP construction
+  and the network) go into the bundled package's ``_lib/`` folders, so the FMU's
+  controller never needs a compiler in the host;
 * ``resources/auvftc-python.txt`` says where the building Python is (the native
   binary's start-up) and the private module name of the bundled package;
 * ``documentation/index.html``: the unit's catalogue page;
@@ -67,13 +70,18 @@ def model_identifier(entries: dict[str, bytes]) -> str:
     return found.group(1).decode()
 
 
-def finish(path: Path, library: Path | None, documentation: str | None = None) -> str:
+def finish(path: Path, library: Path | None, documentation: str | None = None,
+           kernels: dict[str, Path] | None = None) -> str:
     """Rewrite the built FMU at ``path`` in place; returns its GUID.
 
     ``library``: our compiled native binary (None: keep pythonfmu's);
-    ``documentation``: the HTML of ``documentation/index.html`` (None: none).
+    ``documentation``: the HTML of ``documentation/index.html`` (None: none);
+    ``kernels``: compiled kernel libraries by their path inside the package
+    (``controllers/kernel/_lib/mpc_build-<key>.so``, ...).
     """
     entries = read_entries(path)
+    for rel, lib in (kernels or {}).items():
+        entries[PACKAGE_PREFIX + rel] = Path(lib).read_bytes()
     package = {n[len(PACKAGE_PREFIX):]: b for n, b in entries.items()
                if n.startswith(PACKAGE_PREFIX)}
     alias = native.package_alias(package)

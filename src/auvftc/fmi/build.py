@@ -21,8 +21,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .. import clib
+from ..controllers.kernel import SOURCE as MPC_KERNEL_SOURCE
 from ..errors import ModelFileError
 from ..paths import BUILD_DIR, FMU_SOURCES, MODELS_DIR, PACKAGE_DIR
+from ..qp.rnn_fast import SOURCE as RNN_KERNEL_SOURCE
 from . import archive, native
 
 #: pythonfmu model options (CoSimulation attributes) every FMU is built with. Every unit
@@ -53,13 +56,39 @@ def native_library(dest: Path, binary: str = "native") -> tuple[Path | None, str
     return lib, f"auvftc's native binary ({message})"
 
 
+#: the C kernels of the fast path (docs/performance.md) every FMU carries compiled
+KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE)
+
+
+def kernel_libraries() -> tuple[dict[str, Path], str]:
+    """The compiled fast-path kernels by their path inside the package
+    (``<folder>/_lib/<stem>-<key>.so``), compiled now if not cached, and a note; a
+    kernel that cannot be compiled is left out (its FMU then compiles it in the host or
+    runs the reference path, with a warning) and the note says why."""
+    out: dict[str, Path] = {}
+    notes = []
+    for source in KERNEL_SOURCES:
+        lib, why = clib.find_or_build(source)
+        if lib is None:
+            notes.append(f"{source.name}: not shipped ({why})")
+            continue
+        rel = source.parent.relative_to(PACKAGE_DIR) / clib.SHIPPED_DIR / lib.name
+        out[rel.as_posix()] = lib
+        notes.append(f"{source.name}: {lib.name}")
+    return out, "; ".join(notes)
+
+
 def build_fmu(script: Path, dest: Path = BUILD_DIR, library: Path | None = None,
-              binary_note: str = "") -> Path:
+              binary_note: str = "", kernels: dict[str, Path] | None = None) -> Path:
     """Build one FMU from its slave script into ``dest``; returns the .fmu path.
 
     ``library``: the native binary for binaries/linux64 (None: pythonfmu's);
-    ``binary_note``: which binary it is, for the FMU's documentation page.
+    ``binary_note``: which binary it is, for the FMU's documentation page;
+    ``kernels``: the compiled fast-path kernels to ship (default:
+    :func:`kernel_libraries`).
     """
+    if kernels is None:
+        kernels = kernel_libraries()[0]
     from pythonfmu.builder import FmuBuilder
 
     dest.mkdir(parents=True, exist_ok=True)
@@ -71,7 +100,7 @@ def build_fmu(script: Path, dest: Path = BUILD_DIR, library: Path | None = None,
         with contextlib.redirect_stdout(io.StringIO()):
             built = Path(FmuBuilder.build_FMU(script, dest=Path(tmp),
                                               project_files=project_files, **BUILD_OPTIONS))
-        archive.finish(built, library, documentation_page(built, binary_note))
+        archive.finish(built, library, documentation_page(built, binary_note), kernels)
         path = dest / built.name
         os.replace(built, path)
     return path
@@ -96,9 +125,11 @@ def build_all(dest: Path = BUILD_DIR, names: list[str] | None = None,
                                  f"available: {', '.join(sorted(known))}")
         scripts = [s for s in scripts if s.stem in names]
     library, note = native_library(dest, binary)
+    kernels, kernel_note = kernel_libraries()
     if report is not None:
         report(f"binaries/linux64: {note}")
-    return [build_fmu(s, dest, library, note) for s in scripts]
+        report(f"fast-path kernels: {kernel_note}")
+    return [build_fmu(s, dest, library, note, kernels) for s in scripts]
 
 
 def ensure_built(names: list[str] | None = None, dest: Path = BUILD_DIR) -> dict[str, Path]:

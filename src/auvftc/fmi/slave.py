@@ -33,7 +33,7 @@ import math
 import re
 import traceback
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
@@ -41,7 +41,7 @@ from pythonfmu import (Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi
                        Integer, Real, String)
 from pythonfmu.enums import Fmi2Status
 
-from .. import __version__
+from .. import __version__, clib
 from ..errors import AuvftcError, ConfigError, InputError
 from ..model.plant import MAX_SUBSTEPS
 from ..observers.settings import EKFSettings
@@ -130,6 +130,10 @@ class AuvftcSlave(Fmi2Slave):
         super().__init__(**kwargs)
         # pythonfmu's __init__ shadows the class attribute with None
         self.default_experiment = type(self).default_experiment
+        if self.resources:
+            # the compiled kernels this FMU ships (auvftc.clib): found in this FMU's own
+            # bundle even when the package was imported from another FMU's folder
+            clib.add_package_root(Path(self.resources) / "auvftc")
         self._units: dict[str, str] = {}
         self._bad_inputs: dict[str, str] = {}
         self._config_error: str | None = None
@@ -210,6 +214,11 @@ class AuvftcSlave(Fmi2Slave):
     @staticmethod
     def _getter(array: np.ndarray, i: int) -> Callable[[], float]:
         return lambda: float(array[i])
+
+    @staticmethod
+    def _item_getter(values, i: int) -> Callable[[], Any]:
+        """values[i] as it is (a string or boolean table entry of a fault FMU)."""
+        return lambda: values[i]
 
     @staticmethod
     def _param_setter(array: np.ndarray, i: int) -> Callable[[float], None]:

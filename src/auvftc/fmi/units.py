@@ -102,7 +102,9 @@ CONTROLLER_DESCRIPTIONS = {
     "u0": "{c} of the input u(-1) held before the first sample",
     "du_min": "lower limit of the per-sample {c} increment (-inf: none)",
     "du_max": "upper limit of the per-sample {c} increment (inf: none)",
-    "qp_backend": "QP solver: rnn (projection neural network) or osqp",
+    "qp_backend": "QP solver: rnn (projection neural network), osqp or daqp",
+    "kernel": "QP construction and network: fast (compiled C, shipped in the FMU) or "
+              "reference (numpy)",
     "dmc_offset": "add the DMC offset d(k) = y(k) - y(k|k-1) (eq. 2.38-2.39)",
     "output_constraints": "enforce |r| <= r_max and |psi| <= psi_max over the horizon",
     "x0": "{c} of the state at which the linear MPC linearises (with u0)",
@@ -170,6 +172,22 @@ class ObserverSlave(SampledSlave):
                     for c in NED_LABELS])
         self._extra_outputs()
         self.register_clock()
+        self._sensor_outputs()       # after the clock: earlier value references unchanged
+
+    def _sensor_outputs(self) -> None:
+        """The sensor FDI's outputs (SPEC §12; false, 0 and -1 while it is off)."""
+        self.sensor_fault = [False] * 6
+        self.sensor_bias_hat = np.zeros(6)
+        self.sensor_detection_time = -1.0
+        for i, c in enumerate(STATE_LABELS):
+            self.boolean(f"sensor_fault[{i + 1}]", lambda j=i: self.sensor_fault[j], OUTPUT,
+                         f"a fault of the {c} sensor is flagged (sensor FDI; the channel "
+                         "is excluded from the update while flagged)")
+        self.reals([f"sensor_bias_hat[{i}]" for i in range(1, 7)], self.sensor_bias_hat,
+                   OUTPUT, STATE_UNITS, [f"estimated bias of the {c} sensor while flagged "
+                                         "(0 otherwise)" for c in STATE_LABELS])
+        self.real_scalar("sensor_detection_time", lambda: self.sensor_detection_time,
+                         OUTPUT, "s", "time of the first sensor fault flag (-1: none)")
 
     def _extra_outputs(self) -> None:
         """Further outputs (the dual EKF's); none for KF and EKF."""
@@ -197,6 +215,10 @@ class ObserverSlave(SampledSlave):
         if not out.ok:
             self.log(f"t = {t_k:g} s: {out.status}", Fmi2Status.warning)
         self._publish_extra(out)
+        self.sensor_fault[:] = [bool(b) for b in out.sensor_fault]
+        self.sensor_bias_hat[:] = out.sensor_bias_hat
+        td = float(out.sensor_detection_time)     # library time -> the host's time axis
+        self.sensor_detection_time = td + self.start_time if td >= 0 else td
 
     def _publish_extra(self, out) -> None:
         pass

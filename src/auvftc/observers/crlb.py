@@ -34,7 +34,8 @@ import numpy as np
 from ..model.dynamics import expm_small, jacobians
 from ..model.vehicle import VehicleParams
 
-__all__ = ["fisher_information", "bound_from_information", "linearise", "gamma_crlb"]
+__all__ = ["fisher_information", "bound_from_information", "linearise", "gamma_crlb",
+           "gamma_crlb_path"]
 
 
 def _per_step(M: np.ndarray | None, K: int, shape: tuple[int, int]) -> np.ndarray:
@@ -46,7 +47,8 @@ def _per_step(M: np.ndarray | None, K: int, shape: tuple[int, int]) -> np.ndarra
 
 def fisher_information(phis: np.ndarray, Gs: np.ndarray, C: np.ndarray, R: np.ndarray,
                        Qd: np.ndarray | None = None, P0: np.ndarray | None = None,
-                       start: int = 0, stop: int | None = None) -> np.ndarray:
+                       start: int = 0, stop: int | None = None,
+                       path: bool = False) -> np.ndarray:
     """Fisher information (p, p) of gamma from the measurements ``y_{start+1..stop}`` of
     the linear model above (module docstring).
 
@@ -54,7 +56,9 @@ def fisher_information(phis: np.ndarray, Gs: np.ndarray, C: np.ndarray, R: np.nd
     C (m, n), R (m, m): ``y_k = C x_k + v_k`` for k = 0..K; Qd (n, n) or (K, n, n) the
     covariance of w_k (None: 0); P0 (n, n) the covariance of the prior of x_0 (None: 0,
     the initial state known); gamma acts from sample ``start`` on (the sensitivity is
-    zero there); ``stop`` the last measurement used (default K).
+    zero there); ``stop`` the last measurement used (default K). With ``path``, the
+    information of ``y_{start+1..k}`` for every k = 0..stop, (stop + 1, p, p) (zero up to
+    ``start``), from the same single pass.
     """
     phis, Gs = np.asarray(phis, dtype=float), np.asarray(Gs, dtype=float)
     C, R = np.atleast_2d(np.asarray(C, dtype=float)), np.atleast_2d(np.asarray(R, dtype=float))
@@ -67,6 +71,7 @@ def fisher_information(phis: np.ndarray, Gs: np.ndarray, C: np.ndarray, R: np.nd
     P = np.zeros((n, n)) if P0 is None else np.array(P0, dtype=float)  # P-_0 (prior)
     dx = np.zeros((n, p))                                              # dx-_k/dgamma
     info = np.zeros((p, p))
+    running = np.zeros((stop + 1, p, p)) if path else None
     eye = np.eye(n)
     for k in range(stop + 1):
         S = C @ P @ C.T + R
@@ -75,6 +80,8 @@ def fisher_information(phis: np.ndarray, Gs: np.ndarray, C: np.ndarray, R: np.nd
         if start < k:
             H = C @ dx
             info += H.T @ S_inv @ H
+        if path:
+            running[k] = 0.5 * (info + info.T)
         if k == stop:
             break
         IKC = eye - Kk @ C
@@ -82,7 +89,7 @@ def fisher_information(phis: np.ndarray, Gs: np.ndarray, C: np.ndarray, R: np.nd
         P = phis[k] @ P_post @ phis[k].T + Qd[k]
         P = 0.5 * (P + P.T)
         dx = phis[k] @ IKC @ dx + Gs[k] if k >= start else dx
-    return 0.5 * (info + info.T)
+    return running if path else 0.5 * (info + info.T)
 
 
 def bound_from_information(info: np.ndarray) -> np.ndarray:
@@ -120,6 +127,14 @@ def linearise(params: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float,
     return phis, Gs
 
 
+def _discrete_q(phis: np.ndarray, Q: np.ndarray | None, Ts: float) -> np.ndarray | None:
+    """Q_d,k = (Phi_k Q Phi_k' + Q) Ts/2 for every step (the filter's discretisation)."""
+    if Q is None:
+        return None
+    Qc = np.asarray(Q, dtype=float)
+    return np.array([(ph @ Qc @ ph.T + Qc) * (0.5 * Ts) for ph in phis])
+
+
 def gamma_crlb(params: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float,
                R: np.ndarray, Q: np.ndarray | None, window: Sequence[int],
                gamma: np.ndarray | None = None, P0: np.ndarray | None = None) -> np.ndarray:
@@ -132,10 +147,23 @@ def gamma_crlb(params: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float,
     k0, k1 = int(window[0]), int(window[1])
     phis, Gs = linearise(params, np.asarray(x)[:k1 + 1], np.asarray(u)[:k1 + 1], Ts,
                          None if gamma is None else np.asarray(gamma)[:k1 + 1])
-    Qd = None
-    if Q is not None:
-        Qc = np.asarray(Q, dtype=float)
-        Qd = np.array([(ph @ Qc @ ph.T + Qc) * (0.5 * Ts) for ph in phis])
+    Qd = _discrete_q(phis, Q, Ts)
     info = fisher_information(phis, Gs, np.eye(6), R, Qd,
                               np.eye(6) if P0 is None else P0, start=k0, stop=k1)
     return bound_from_information(info)
+
+
+def gamma_crlb_path(params: VehicleParams, x: np.ndarray, u: np.ndarray, Ts: float,
+                    R: np.ndarray, Q: np.ndarray | None, start: int,
+                    gamma: np.ndarray | None = None,
+                    P0: np.ndarray | None = None) -> np.ndarray:
+    """The bound of :func:`gamma_crlb` over ``(start, k)`` for every sample k of the
+    trajectory, (K+1, 3) for x (K+1, 6): how accurate gamma could be known at t_k from
+    the measurements since ``start``; ``inf`` where the data do not yet determine it
+    (always up to ``start``). The figures draw it beside the filter's error."""
+    x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+    phis, Gs = linearise(params, x, u, Ts, gamma)
+    Qd = _discrete_q(phis, Q, Ts)
+    infos = fisher_information(phis, Gs, np.eye(6), R, Qd, np.eye(6) if P0 is None else P0,
+                               start=start, stop=len(phis), path=True)
+    return np.array([bound_from_information(I) for I in infos])

@@ -100,6 +100,7 @@ from ..model.dynamics import F, f, hessian_x, jacobians
 from ..errors import NumericalError
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .fdi import FaultDetector
+from .sensor_fdi import SensorFDI, scaled_noise
 from .settings import DualEKFSettings
 
 __all__ = ["DualEKF", "DriftAwareDualEKF"]
@@ -148,6 +149,8 @@ class DualEKF(Observer):
         self.recurrent = st.derivative == "recurrent"
         self.exact = st.sensitivity == "exact"
         self.detector = FaultDetector(st.fdi, self.Ts)
+        # sensor FDI (SPEC §12): None when off (the filter is then unchanged)
+        self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
         self.change = st.forgetting == "change_triggered"
         # samples of a fast phase (change-triggered forgetting); the phase after a
         # detection lasts at least one sample, so that it always shows in ``adapting``
@@ -170,6 +173,7 @@ class DualEKF(Observer):
         self.dx_dgamma = np.zeros((n, 3))        # d x_k / d gamma (posterior sensitivity)
         self.dP_dgamma = np.zeros((3, n, n))     # d P_k / d gamma_i (recurrent variant only)
         self.detector.reset()
+        self.sensor_state = self.sensor.initial() if self.sensor is not None else None
         self.fault_detected = (False, False, False)
         self.detection_time = (-1.0, -1.0, -1.0)
         # change-triggered forgetting: the score test's window sums, the first sample
@@ -323,21 +327,26 @@ class DualEKF(Observer):
         return dP_pred_dgamma
 
     # -- measurement updates (Algorithm 2) ---------------------------------------------
-    def _update_state(self, x_pred: np.ndarray, P_pred: np.ndarray, eps: np.ndarray
+    def _update_state(self, x_pred: np.ndarray, P_pred: np.ndarray, eps: np.ndarray,
+                      R: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """State filter measurement update (Algorithm 2; SPEC §3, Joseph form):
         Kx = P- C^T S^-1, S = C P- C^T + R, x_k = x- + Kx eps. Returns
         (x_k, P_k, Kx, S, S^-1)."""
-        Kx, Sx, Sx_inv = gain(P_pred, self.C, self.R)
+        R = self.R if R is None else R      # R with excluded sensors scaled (SPEC §12)
+        Kx, Sx, Sx_inv = gain(P_pred, self.C, R)
         x_new = x_pred + Kx @ eps
-        P_new = joseph_update(P_pred, Kx, self.C, self.R)
+        P_new = joseph_update(P_pred, Kx, self.C, R)
         return x_new, P_new, Kx, Sx, Sx_inv
 
-    def _parameter_noise(self, Sx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _parameter_noise(self, Sx: np.ndarray, R: np.ndarray | None = None,
+                         Re: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(R_gamma, R_gamma^-1): the parameter filter's innovation noise, Re (the thesis's
         R^e, Algorithm 2) or Re + C P- C^T ("full"); SPEC §3."""
         st = self.settings
-        R_gamma = symmetrize(self.Re + (Sx - self.R if st.weight_noise == "full" else 0.0))
+        R = self.R if R is None else R      # both scaled for excluded sensors (SPEC §12)
+        Re = self.Re if Re is None else Re
+        R_gamma = symmetrize(Re + (Sx - R if st.weight_noise == "full" else 0.0))
         try:
             L_inv = np.linalg.inv(np.linalg.cholesky(R_gamma))
         except np.linalg.LinAlgError as exc:  # pragma: no cover - PD by construction
@@ -458,9 +467,18 @@ class DualEKF(Observer):
             dP_pred_dgamma = (self._predict_covariance_sensitivity(phi, dphi)
                               if self.recurrent else None)
         eps = self._innovation(y, self.C @ x_pred)
-        x_new, P_new, Kx, Sx, Sx_inv = self._update_state(x_pred, P_pred, eps)
+        R = Re = None
+        sensor = {}
+        if self.sensor is not None:        # flagged sensors out of both updates (SPEC §12)
+            dec = self.sensor.step(self.sensor_state, y, eps,
+                                   np.diag(self.C @ P_pred @ self.C.T) + np.diag(self.R),
+                                   self.k * self.Ts, self.C @ dx_pred_dgamma)
+            eps, R, Re = dec.eps, scaled_noise(self.R, dec.R_scale), scaled_noise(
+                self.Re, dec.R_scale)
+            sensor = {"sensor_state": dec.state}
+        x_new, P_new, Kx, Sx, Sx_inv = self._update_state(x_pred, P_pred, eps, R)
         C_gamma = self.C @ dx_pred_dgamma              # Algorithm 2: C^w_k = C dx-_k/dgamma
-        R_gamma, R_gamma_inv = self._parameter_noise(Sx)
+        R_gamma, R_gamma_inv = self._parameter_noise(Sx, R, Re)
         P_gamma_pred = (self.P_gamma if first
                         else self._forget(self.P_gamma, C_gamma, R_gamma_inv,
                                           self._forgetting_factor()))
@@ -473,7 +491,7 @@ class DualEKF(Observer):
                                                            dP_pred_dgamma, first)
         return {"x": x_new, "P": P_new, "gamma": gamma_new, "P_gamma": P_gamma_new,
                 "dx_dgamma": dx_dgamma, "dP_dgamma": dP_dgamma,
-                "innovation_norm": self._mahalanobis(eps, Sx_inv), **change}
+                "innovation_norm": self._mahalanobis(eps, Sx_inv), **change, **sensor}
 
     def _commit(self, values: dict) -> None:
         super()._commit(values)
@@ -486,7 +504,8 @@ class DualEKF(Observer):
             a.setflags(write=False)
             return a
         # output names are a contract (ObserverOutput, fmi/units.py): Pw_diag = diag(P_gamma)
-        return {"x_hat": ro(self.x[:6]), "gamma_hat": ro(self.gamma),
+        sensor = self.sensor.outputs(self.sensor_state) if self.sensor is not None else {}
+        return {**sensor, "x_hat": ro(self.x[:6]), "gamma_hat": ro(self.gamma),
                 "P_diag": ro(np.diag(self.P)[:6]), "Pw_diag": ro(np.diag(self.P_gamma)),
                 "fault_detected": tuple(self.fault_detected),
                 "detection_time": tuple(self.detection_time),

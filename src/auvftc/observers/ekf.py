@@ -22,6 +22,7 @@ import numpy as np
 
 from ..model.dynamics import F, jacobians
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
+from .sensor_fdi import SensorFDI, scaled_noise
 from .settings import EKFSettings
 
 __all__ = ["EKF"]
@@ -41,10 +42,13 @@ class EKF(Observer):
         self.C = np.eye(6)
         self.R = np.array(st.R)
         self.Qc = np.array(st.Q)
+        # sensor FDI (SPEC §12): None when off, so the filter is then exactly Algorithm 1
+        self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
 
     def _reset_state(self) -> None:
         self.x = np.array(self.settings.x0, dtype=float)
         self.P = np.array(self.settings.P0, dtype=float)
+        self.sensor_state = self.sensor.initial() if self.sensor is not None else None
 
     def _predict(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         st, Ts = self.settings, self.Ts
@@ -61,9 +65,15 @@ class EKF(Observer):
         else:
             x_pred, P_pred = self._predict(u)
         eps = self._innovation(y, self.C @ x_pred)
-        K, _S, S_inv = gain(P_pred, self.C, self.R)
-        return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, self.R),
-                "innovation_norm": self._mahalanobis(eps, S_inv)}
+        R, extra = self.R, {}
+        if self.sensor is not None:        # flagged channels out of the update (SPEC §12)
+            dec = self.sensor.step(self.sensor_state, y, eps,
+                                   np.diag(P_pred) + np.diag(self.R), self.k * self.Ts)
+            eps, R = dec.eps, scaled_noise(self.R, dec.R_scale)
+            extra = {"sensor_state": dec.state}
+        K, _S, S_inv = gain(P_pred, self.C, R)
+        return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, R),
+                "innovation_norm": self._mahalanobis(eps, S_inv), **extra}
 
     def _output_fields(self) -> dict:
         x = self.x.copy()
@@ -72,4 +82,7 @@ class EKF(Observer):
         Pd.setflags(write=False)
         g = _ONES3.copy()
         g.setflags(write=False)
-        return {"x_hat": x, "gamma_hat": g, "P_diag": Pd}
+        out = {"x_hat": x, "gamma_hat": g, "P_diag": Pd}
+        if self.sensor is not None:
+            out.update(self.sensor.outputs(self.sensor_state))
+        return out

@@ -39,6 +39,7 @@ from ..errors import ConfigError
 from ..settings import SettingsMixin
 from ..paths import MODELS_DIR
 from .fdi import FDISettings
+from .sensor_fdi import SensorFDISettings
 
 __all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings",
            "X0_THESIS", "U0_THESIS", "RN_THESIS", "Q_CH3", "Q_CH4", "OBSERVER_SETTINGS_DIR",
@@ -84,6 +85,14 @@ class _SettingsMixin(SettingsMixin):
         s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
         s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
         s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
+        sfdi = self.sensor_fdi                       # SPEC §12 (off by default)
+        if isinstance(sfdi, Mapping):
+            sfdi = SensorFDISettings.from_dict(sfdi, where=f"{w}.sensor_fdi")
+        elif not isinstance(sfdi, SensorFDISettings):
+            raise ConfigError(f"'{w}.sensor_fdi' must be a table of sensor-FDI settings "
+                              f"(keys: {', '.join(SensorFDISettings.field_names())}), "
+                              f"got {sfdi!r}")
+        s(self, "sensor_fdi", sfdi)
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str | None = None):
@@ -107,7 +116,8 @@ class EKFSettings(_SettingsMixin):
     Ts [s] sample time; x0 (6,) initial estimate (the prior at t_0); P0 its covariance;
     R measurement-noise covariance (R_c); Q continuous process-noise intensity (Q_c);
     substeps, method: the discrete model F (dynamics.F: RK4 steps per sample, or
-    "euler"); wrap_heading: wrap the heading innovation to (-pi, pi].
+    "euler"); wrap_heading: wrap the heading innovation to (-pi, pi]; sensor_fdi: the
+    sensor fault tests (SensorFDISettings or a table; SPEC §12; off by default).
     """
 
     Ts: float = 0.2
@@ -118,6 +128,7 @@ class EKFSettings(_SettingsMixin):
     substeps: int = 1
     method: str = "rk4"
     wrap_heading: bool = True
+    sensor_fdi: Any = field(default_factory=SensorFDISettings)
 
     section: ClassVar[str] = "ekf"
 
@@ -145,6 +156,9 @@ class KFSettings(EKFSettings):
         s, w = object.__setattr__, self.section
         s(self, "u0", as_array(self.u0, f"{w}.u0", (3,)))
         s(self, "q_mode", as_choice(self.q_mode, f"{w}.q_mode", Q_MODES))
+        if self.sensor_fdi.enabled:
+            raise ConfigError(f"'{w}.sensor_fdi.enabled': the KF has no sensor FDI (use "
+                              "the EKF or the dual EKF)")
 
 
 _DUAL_THESIS: dict[str, Any] = {
@@ -189,7 +203,8 @@ class DualEKFSettings(_SettingsMixin):
     [d_cx, d_cy], random walk), drift_q its intensity [N^2/s], drift0 (2,) initial
     value [N], drift_P0 its initial variance [N^2].
 
-    fdi: fault detection settings (FDISettings or a table).
+    fdi: fault detection settings (FDISettings or a table); sensor_fdi: the sensor
+    fault tests (SensorFDISettings or a table; SPEC §12; off by default).
     """
 
     Ts: float = 0.2
@@ -225,6 +240,7 @@ class DualEKFSettings(_SettingsMixin):
     drift0: Any = (0.0, 0.0)
     drift_P0: float = 10.0
     fdi: Any = field(default_factory=FDISettings)
+    sensor_fdi: Any = field(default_factory=SensorFDISettings)
 
     section: ClassVar[str] = "dual_ekf"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {

@@ -46,11 +46,16 @@ Modules
     :class:`RNNSolver`, its ``(H, E)`` cache and the state of one integration.
 ``osqp_backend``
     :class:`OSQPSolver`.
+``daqp_backend``
+    :class:`DAQPSolver` (DAQP, the dense active-set yardstick of ``auvftc bench``).
+``rnn_fast``
+    the compiled network behind ``RNNSolver(kernel="fast")``.
 ``backends``
     ``BACKENDS``, :func:`make_solver`, :func:`solve`.
 """
 
 from .backends import BACKENDS, make_solver, solve
+from .daqp_backend import DAQPSolver
 from .osqp_backend import OSQPSolver
 from .problem import QP, STATUSES, QPResult
 from .rnn import RNNSolver
@@ -62,6 +67,7 @@ __all__ = [
     "QPResult",
     "RNNSolver",
     "OSQPSolver",
+    "DAQPSolver",
     "make_solver",
     "solve",
 ]

@@ -171,9 +171,42 @@ class QP:
         """Number of constraint rows."""
         return self.E.shape[0]
 
+    @classmethod
+    def trusted(cls, H: np.ndarray, f: np.ndarray, E: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray) -> "QP":
+        """The lean constructor for data a caller builds itself and has checked once
+        (the MPC's own QPs, issue 15): no copies, no validation, the Cholesky factor
+        computed only when :attr:`cholesky` is first read.
+
+        ``H`` (n, n) exactly symmetric float64, ``f`` (n,), ``E`` (m, n), ``lower``,
+        ``upper`` (m,) with ``lower <= upper`` (SPEC §5, thesis eq. 3.11). Nothing is
+        checked: a non-positive-definite ``H`` is found by the solver (the compiled
+        network reports it, :attr:`cholesky` raises ConfigError) instead of here. The
+        arrays are made read-only, as a validated QP's are.
+        """
+        qp = object.__new__(cls)
+        for arr in (H, f, E, lower, upper):
+            arr.setflags(write=False)
+        object.__setattr__(qp, "H", H)
+        object.__setattr__(qp, "f", f)
+        object.__setattr__(qp, "E", E)
+        object.__setattr__(qp, "lower", lower)
+        object.__setattr__(qp, "upper", upper)
+        object.__setattr__(qp, "_chol", None)
+        return qp
+
     @property
     def cholesky(self) -> np.ndarray:
-        """Lower Cholesky factor ``L`` of ``H`` (``H = L L^T``), read-only."""
+        """Lower Cholesky factor ``L`` of ``H`` (``H = L L^T``), read-only.
+
+        Raises ConfigError for a :meth:`trusted` QP whose ``H`` is not positive definite.
+        """
+        if self._chol is None:
+            chol = cholesky_factor(self.H)
+            if chol is None:
+                raise ConfigError("H must be positive definite (Cholesky factorisation failed)")
+            chol.setflags(write=False)
+            object.__setattr__(self, "_chol", chol)
         return self._chol
 
     def _kkt_parts(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, ...]:

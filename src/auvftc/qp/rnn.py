@@ -16,7 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from ..clib import address, warn_fallback
+from ..errors import ConfigError
 from .linalg import all_finite, chol_solve, eigvalsh, lambda_max
+from .rnn_fast import INFO_KEYS, fast_library
+from .rnn_fast import STATUS as FAST_STATUS
 from .problem import (
     QP,
     QPResult,
@@ -151,7 +155,11 @@ class RNNSolver:
 
     Settings: ``lam`` (100.0, the thesis's gain), ``tol`` (1e-9), ``max_iter`` (20000),
     ``step`` (1.9, in (0, 2)), ``adaptive_step`` (True), ``check_every`` (5),
-    ``eps_infeasible`` (1e-7).
+    ``eps_infeasible`` (1e-7), ``kernel`` ("reference": this numpy integrator, the
+    oracle; "fast": the compiled network of :mod:`.rnn_fast` with the shortcut, the
+    spectrum step and the active-set polish, falling back to "reference" with a
+    :class:`~auvftc.clib.KernelFallbackWarning` if it cannot be compiled), ``polish``
+    and ``shortcut`` (True; fast kernel only: ``False`` switches either off).
 
     The object caches everything that depends only on ``(H, E)`` (Cholesky solves,
     ``W``, scaling, ``lambda_max``) and reuses it while later problems have equal ``H``,
@@ -167,7 +175,12 @@ class RNNSolver:
         "adaptive_step": True,
         "check_every": 5,
         "eps_infeasible": 1e-7,
+        "kernel": "reference",
+        "polish": True,
+        "shortcut": True,
     }
+    #: the integrators behind ``kernel``
+    KERNELS = ("reference", "fast")
     # Pieces whose Jacobian spread b/a exceeds this use Chebyshev super-steps.
     _CHEB_KAPPA = 16.0
     # Stages per Chebyshev super-step: 2 sqrt(b/a), capped here (first cycles are shorter).
@@ -182,10 +195,36 @@ class RNNSolver:
         self.adaptive_step = bool(s["adaptive_step"])
         self.check_every = positive_int(s, "check_every")
         self.eps_infeasible = positive_float(s, "eps_infeasible")
+        if s["kernel"] not in self.KERNELS:
+            raise ConfigError(f"setting 'kernel' must be one of {', '.join(self.KERNELS)}, "
+                              f"got {s['kernel']!r}")
+        #: the integrator in use ("fast" only if its library could be had) and why
+        self.kernel, self.kernel_note = "reference", "numpy reference integrator"
+        if s["kernel"] == "fast":
+            fn, why = fast_library()
+            if fn is None:
+                warn_fallback("rnn network", why)
+                self.kernel_note = f"fast kernel unavailable: {why}"
+            else:
+                self.kernel, self.kernel_note = "fast", why
+        # float settings vector of the compiled network (rnn_fast.SETTINGS_SIZE)
+        self._fast_settings = np.array([self.tol, self.max_iter, self.check_every,
+                                        self.eps_infeasible, self.lam, bool(s["polish"]),
+                                        bool(s["shortcut"])], dtype=float)
         self.settings = s
+        # the compiled network's input buffer and its address (never pickled)
+        self._scratch: tuple | None = None
         self._data: _RNNData | None = None
         #: number of times the (H, E)-dependent preprocessing was (re)computed
         self.setups = 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        # a raw address must not outlive its buffer (FMU states pickle the solver)
+        return {k: v for k, v in self.__dict__.items() if k != "_scratch"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._scratch = None
 
     def _prepare(self, qp: QP) -> _RNNData:
         data = self._data
@@ -209,6 +248,8 @@ class RNNSolver:
         """
         t0 = time.perf_counter()
         qp = check_qp(qp)
+        if self.kernel == "fast":
+            return self._solve_fast(qp, warm_start, t0)
         data = self._prepare(qp)
         n, m = qp.n, qp.m
         a = chol_solve(data.L, qp.f)
@@ -248,6 +289,53 @@ class RNNSolver:
             return result(fallback_x(n, warm_start), "numerical_error", iters, res, ntime)
         z_full[keep] = d * z
         return result(x, status, iters, res, ntime)
+
+    def _solve_fast(self, qp: QP, warm_start: Any, t0: float) -> QPResult:
+        """:meth:`solve` by the compiled network (:mod:`.rnn_fast`): one C call.
+
+        ``H`` that is not positive definite raises ConfigError, as :class:`QP`'s
+        validation does (a :meth:`QP.trusted` problem is not validated)."""
+        n, m = qp.n, qp.m
+        ni = len(INFO_KEYS)
+        z0 = warm_vector(warm_start, m, "z")
+        # one input buffer (H, f, E, lower, upper, z0) kept by the solver and one fresh
+        # output buffer (x, z, info): two addresses per call instead of eleven (each
+        # read-only array's address costs ~1.7 µs through numpy)
+        sizes = (n * n, n, m * n, m, m, m)
+        scratch = self._scratch
+        if scratch is None or scratch[3] != (n, m):
+            buf = np.empty(sum(sizes))
+            scratch = self._scratch = (buf, address(buf), np.cumsum((0,) + sizes), (n, m))
+        buf, base, off, _ = scratch
+        buf[off[0]:off[1]] = qp.H.ravel()
+        buf[off[1]:off[2]] = qp.f
+        buf[off[2]:off[3]] = qp.E.ravel()
+        buf[off[3]:off[4]] = qp.lower
+        buf[off[4]:off[5]] = qp.upper
+        if z0 is not None:
+            buf[off[5]:off[6]] = z0
+        out = np.empty(n + m + ni)
+        po = address(out)
+        step = out.itemsize
+        fn = fast_library()[0]
+        code = fn(n, m, base, base + int(off[1]) * step, base + int(off[2]) * step,
+                  base + int(off[3]) * step, base + int(off[4]) * step,
+                  None if z0 is None else base + int(off[5]) * step,
+                  address(self._fast_settings), po, po + n * step, po + (n + m) * step)
+        x, z, info_vec = out[:n], out[n:n + m], out[n + m:]
+        status = FAST_STATUS[code]
+        if status == "not_pd":
+            raise ConfigError("H must be positive definite (Cholesky factorisation failed)")
+        info: dict[str, Any] = dict(zip(INFO_KEYS, info_vec.tolist()))
+        info["kernel"] = "fast"
+        iters = int(info["iterations"])
+        if status == "numerical_error":
+            x = fallback_x(n, warm_start)
+        return QPResult(x=read_only(x), status=status, iterations=iters,
+                        residual=float(info["residual"]),
+                        solve_time=time.perf_counter() - t0, z=read_only(z),
+                        neural_time=float(info["neural_time"]), backend=self.backend,
+                        info=info)
 
     def _integrate(
         self, data: _RNNData, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, z_init: np.ndarray

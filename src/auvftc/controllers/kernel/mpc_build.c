@@ -1,0 +1,309 @@
+/* The QP data of one MPC-NPL sample in compiled code (SPEC §1, §3, §4; docs/performance.md).
+ *
+ * One call computes what auvftc.controllers.mpc.MPCNPL.build_problem computes with numpy:
+ *   1. the free trajectory y0 (N x 6): the discrete model F (one or more classical RK4 steps
+ *      per sample, input, effectiveness and NED drift force held; SPEC §3) from x(k),
+ *      plus the DMC offset;
+ *   2. the Jacobians A = df/dx, B = df/dtau diag(gamma) at (x(k), u(k-1)) (SPEC §1) and their
+ *      exact zero-order hold (Ad, Bd) = expm([[A, B], [0, 0]] Ts) by scaling and squaring with
+ *      the same degree-10 Taylor polynomial as auvftc.model.dynamics.expm_small;
+ *   3. the dynamic matrix G (6N x 3Nu) of step-response blocks S_{i-w+1} (SPEC §4 step 3);
+ *   4. H = 2 (G' Qbar G + Rbar) and f = -2 G' Qbar (r_bar - y0) (SPEC §4 step 4).
+ * The scalar expressions follow the Python code term by term and in the same order, so the
+ * two paths differ only by the rounding of BLAS's sums (about 1e-16 relative).
+ *
+ * Pure C11, no Python, no BLAS: compiled with the system compiler, loaded with ctypes.
+ */
+#include <math.h>
+#include <string.h>
+
+/* vehicle constants, packed by the Python wrapper (kernel/__init__.py, VEH_*) */
+enum { V_M11 = 0, V_M22 = 1, V_M23 = 2, V_MI = 3, V_DL = 12, V_DQ = 21, V_SIZE = 24 };
+
+/* return codes (kernel/__init__.py, STATUS_*) */
+enum { OK = 0, PREDICTION_NONFINITE = 1, LINEARIZATION_NONFINITE = 2, QP_NONFINITE = 3,
+       EXPM_LARGE_NORM = 4 };
+
+/* expm_small's limits: above this 1-norm the reference uses scipy (never at Ts = 0.2 s) */
+#define EXPM_MAX_NORM 64.0
+#define EXPM_TARGET 0.25
+#define TAYLOR_DEGREE 10
+#define NAUG 9 /* 6 states + 3 inputs */
+
+static void xdot(const double *k, const double *x, double f1, double f2, double f3,
+                 double *out)
+{
+    /* auvftc.model.dynamics._xdot, same operation order */
+    const double psi = x[2], u = x[3], v = x[4], r = x[5];
+    const double c = cos(psi), s = sin(psi);
+    const double m11 = k[V_M11], m22 = k[V_M22], m23 = k[V_M23];
+    const double *mi = k + V_MI, *dl = k + V_DL, *dq = k + V_DQ;
+    const double a = m22 * v + m23 * r;
+    const double g1 = f1 + a * r - (dl[0] * u + dl[1] * v + dl[2] * r) - dq[0] * fabs(u) * u;
+    const double g2 = f2 - m11 * u * r - (dl[3] * u + dl[4] * v + dl[5] * r)
+                      - dq[1] * fabs(v) * v;
+    const double g3 = (f3 - (a * u - m11 * u * v) - (dl[6] * u + dl[7] * v + dl[8] * r)
+                       - dq[2] * fabs(r) * r);
+    out[0] = c * u - s * v;
+    out[1] = s * u + c * v;
+    out[2] = r;
+    out[3] = mi[0] * g1 + mi[1] * g2 + mi[2] * g3;
+    out[4] = mi[3] * g1 + mi[4] * g2 + mi[5] * g3;
+    out[5] = mi[6] * g1 + mi[7] * g2 + mi[8] * g3;
+}
+
+static void f_full(const double *k, const double *x, const double *tau, const double *gam,
+                   const double *dc, double *out)
+{
+    /* _forces (w = 0) then _xdot */
+    const double c = cos(x[2]), s = sin(x[2]);
+    const double f1 = gam[0] * tau[0] + c * dc[0] + s * dc[1] + 0.0;
+    const double f2 = gam[1] * tau[1] - s * dc[0] + c * dc[1] + 0.0;
+    const double f3 = gam[2] * tau[2] + dc[2] + 0.0;
+    xdot(k, x, f1, f2, f3, out);
+}
+
+static void rk4(const double *k, double *x, const double *tau, const double *gam,
+                const double *dc, double h)
+{
+    /* _rk4_tuple */
+    double k1[6], k2[6], k3[6], k4[6], xs[6];
+    int i;
+    f_full(k, x, tau, gam, dc, k1);
+    for (i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * h * k1[i];
+    f_full(k, xs, tau, gam, dc, k2);
+    for (i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * h * k2[i];
+    f_full(k, xs, tau, gam, dc, k3);
+    for (i = 0; i < 6; i++) xs[i] = x[i] + h * k3[i];
+    f_full(k, xs, tau, gam, dc, k4);
+    for (i = 0; i < 6; i++)
+        x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+}
+
+static int all_finite(const double *a, int n)
+{
+    double acc = 0.0;
+    int i;
+    for (i = 0; i < n; i++) acc += a[i] * 0.0; /* NaN/inf anywhere make it NaN */
+    return acc == 0.0;
+}
+
+/* C = A B for n x n row-major matrices (C distinct from A and B) */
+static void matmul_sq(const double *A, const double *B, double *C, int n)
+{
+    int i, j, l;
+    for (i = 0; i < n; i++) {
+        double *ci = C + i * n;
+        for (j = 0; j < n; j++) ci[j] = 0.0;
+        for (l = 0; l < n; l++) {
+            const double a = A[i * n + l];
+            const double *bl = B + l * n;
+            for (j = 0; j < n; j++) ci[j] += a * bl[j];
+        }
+    }
+}
+
+/* expm_small of the augmented 9 x 9 matrix Z (row-major), result in E */
+static int expm9(const double *Z, double *E)
+{
+    double X[NAUG * NAUG], T[NAUG * NAUG];
+    double norm = 0.0, scale;
+    int i, j, s = 0, kk;
+    for (j = 0; j < NAUG; j++) {
+        double col = 0.0;
+        for (i = 0; i < NAUG; i++) col += fabs(Z[i * NAUG + j]);
+        if (col > norm || col != col) norm = col;
+    }
+    if (!isfinite(norm)) return LINEARIZATION_NONFINITE;
+    if (norm > EXPM_MAX_NORM) return EXPM_LARGE_NORM;
+    if (norm > EXPM_TARGET) {
+        s = (int)ceil(log2(norm / EXPM_TARGET));
+        if (s < 0) s = 0;
+    }
+    scale = pow(0.5, s);
+    for (i = 0; i < NAUG * NAUG; i++) X[i] = Z[i] * scale;
+    /* E = I + X / 10, then E = I + (X E) / k for k = 9 .. 1 (Horner) */
+    for (i = 0; i < NAUG * NAUG; i++) E[i] = X[i] * (1.0 / TAYLOR_DEGREE);
+    for (i = 0; i < NAUG; i++) E[i * NAUG + i] += 1.0;
+    for (kk = TAYLOR_DEGREE - 1; kk >= 1; kk--) {
+        const double inv = 1.0 / kk;
+        matmul_sq(X, E, T, NAUG);
+        for (i = 0; i < NAUG * NAUG; i++) E[i] = T[i] * inv;
+        for (i = 0; i < NAUG; i++) E[i * NAUG + i] += 1.0;
+    }
+    for (kk = 0; kk < s; kk++) {
+        matmul_sq(E, E, T, NAUG);
+        memcpy(E, T, sizeof(T));
+    }
+    return OK;
+}
+
+/* A = df/dx (6 x 6) and B = df/dtau diag(gamma) (6 x 3), auvftc.model.dynamics.jacobians */
+static void jacobians(const double *k, const double *x, const double *gam, const double *dc,
+                      double *A, double *B)
+{
+    const double psi = x[2], u = x[3], v = x[4], r = x[5];
+    const double c = cos(psi), s = sin(psi);
+    const double m11 = k[V_M11], m22 = k[V_M22], m23 = k[V_M23];
+    const double *mi = k + V_MI, *dl = k + V_DL, *dq = k + V_DQ;
+    const double nu_abs[3] = {fabs(u), fabs(v), fabs(r)};
+    double dn[9], dfp[3];
+    int i, j, l;
+    dn[0] = 0.0;
+    dn[1] = -m22 * r;
+    dn[2] = -m22 * v - 2.0 * m23 * r;
+    dn[3] = m11 * r;
+    dn[4] = 0.0;
+    dn[5] = m11 * u;
+    dn[6] = (m22 - m11) * v + m23 * r;
+    dn[7] = (m22 - m11) * u;
+    dn[8] = m23 * u;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++)
+            dn[3 * i + j] += dl[3 * i + j] + (i == j ? 2.0 * dq[i] * nu_abs[i] : 0.0);
+    memset(A, 0, 36 * sizeof(double));
+    A[0 * 6 + 2] = -s * u - c * v;
+    A[1 * 6 + 2] = c * u - s * v;
+    A[0 * 6 + 3] = c;
+    A[0 * 6 + 4] = -s;
+    A[1 * 6 + 3] = s;
+    A[1 * 6 + 4] = c;
+    A[2 * 6 + 5] = 1.0;
+    dfp[0] = -s * dc[0] + c * dc[1];
+    dfp[1] = -c * dc[0] - s * dc[1];
+    dfp[2] = 0.0;
+    for (i = 0; i < 3; i++) {
+        double acc = 0.0;
+        for (l = 0; l < 3; l++) acc += mi[3 * i + l] * dfp[l];
+        A[(3 + i) * 6 + 2] = acc;
+        for (j = 0; j < 3; j++) {
+            double m = 0.0;
+            for (l = 0; l < 3; l++) m += mi[3 * i + l] * dn[3 * l + j];
+            A[(3 + i) * 6 + 3 + j] = -m;
+        }
+    }
+    memset(B, 0, 18 * sizeof(double));
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) B[(3 + i) * 3 + j] = mi[3 * i + j] * gam[j];
+}
+
+/*
+ * mpc_build: the QP data of one sample.
+ *
+ * veh    (24)      vehicle constants (V_*)
+ * in     (21 + 6N) x (6), u(k-1) (3), gamma (3), d_c (3, NED), DMC offset (6), r_bar (N x 6)
+ * qh     (36)      the symmetric square root of Q (6 x 6, row-major)
+ * rbar2  (9 Nu^2)  2 Rbar (3Nu x 3Nu)
+ * q_diag           1 if Qh is diagonal (then only its diagonal is used)
+ * out: y0 (6N), Ad (36), Bd (18), G (6N x 3Nu), H (3Nu x 3Nu), f (3Nu), packed in this order
+ * work (6N x 3Nu + 6N) scratch for (Qbar^1/2 G)' and Qbar^1/2 e
+ * Returns OK or a STATUS code (the Python wrapper maps it to the fallback reason).
+ */
+int mpc_build(const double *veh, const double *in, const double *qh, const double *rbar2,
+              int N, int Nu, int substeps, double Ts, int q_diag, double *out, double *work)
+{
+    const int ny = 6 * N, nd = 3 * Nu;
+    const double *x = in, *u = in + 6, *gam = in + 9, *dc = in + 12, *dmc = in + 15;
+    const double *rb = in + 21;
+    double *y0 = out, *Ad = y0 + ny, *Bd = Ad + 36, *G = Bd + 18, *H = G + ny * nd;
+    double *f = H + nd * nd;
+    double *Gs = work, *es = work + ny * nd;
+    double A[36], B[18], Z[NAUG * NAUG], E[NAUG * NAUG], xs[6];
+    const double hs = Ts / substeps;
+    int i, j, l, w, st;
+
+    /* 1. free trajectory */
+    memcpy(xs, x, sizeof(xs));
+    for (i = 0; i < N; i++) {
+        for (st = 0; st < substeps; st++) rk4(veh, xs, u, gam, dc, hs);
+        for (j = 0; j < 6; j++) y0[6 * i + j] = xs[j];
+    }
+    if (!all_finite(y0, ny)) return PREDICTION_NONFINITE;
+    for (i = 0; i < N; i++)
+        for (j = 0; j < 6; j++) y0[6 * i + j] += dmc[j];
+
+    /* 2. linearisation and ZOH */
+    jacobians(veh, x, gam, dc, A, B);
+    memset(Z, 0, sizeof(Z));
+    for (i = 0; i < 6; i++) {
+        for (j = 0; j < 6; j++) Z[i * NAUG + j] = A[i * 6 + j] * Ts;
+        for (j = 0; j < 3; j++) Z[i * NAUG + 6 + j] = B[i * 3 + j] * Ts;
+    }
+    st = expm9(Z, E);
+    if (st != OK) return st;
+    for (i = 0; i < 6; i++) {
+        for (j = 0; j < 6; j++) Ad[i * 6 + j] = E[i * NAUG + j];
+        for (j = 0; j < 3; j++) Bd[i * 3 + j] = E[i * NAUG + 6 + j];
+    }
+    if (!all_finite(Ad, 36) || !all_finite(Bd, 18)) return LINEARIZATION_NONFINITE;
+
+    /* 3. G: impulse terms P_j = Ad^j Bd, running sum S_{j+1} = S_j + P_j written into the
+     *    first column block, then copied down the block diagonals */
+    memset(G, 0, (size_t)ny * nd * sizeof(double));
+    {
+        double P[18], Pn[18];
+        memcpy(P, Bd, sizeof(P));
+        for (i = 0; i < N; i++) {
+            for (j = 0; j < 6; j++)
+                for (l = 0; l < 3; l++)
+                    G[(6 * i + j) * nd + l] = (i ? G[(6 * (i - 1) + j) * nd + l] : 0.0)
+                                              + P[3 * j + l];
+            if (i + 1 < N) {
+                int a, b, c;
+                for (a = 0; a < 6; a++)
+                    for (b = 0; b < 3; b++) {
+                        double acc = 0.0;
+                        for (c = 0; c < 6; c++) acc += Ad[6 * a + c] * P[3 * c + b];
+                        Pn[3 * a + b] = acc;
+                    }
+                memcpy(P, Pn, sizeof(P));
+            }
+        }
+        for (w = 1; w < Nu; w++)
+            for (i = 6 * w; i < ny; i++)
+                for (l = 0; l < 3; l++) G[i * nd + 3 * w + l] = G[(i - 6 * w) * nd + l];
+    }
+
+    /* 4. Gs = Qbar^1/2 G, es = Qbar^1/2 (r_bar - y0); H = 2 Gs'Gs + 2 Rbar, f = -2 Gs'es.
+     *    Gs is stored transposed (work = Gs', 3Nu x 6N) so that the dot products of H and f
+     *    run over contiguous memory. */
+    if (q_diag) {
+        for (i = 0; i < ny; i++) {
+            const double qi = qh[7 * (i % 6)];
+            for (l = 0; l < nd; l++) Gs[l * ny + i] = G[i * nd + l] * qi;
+            es[i] = (rb[i] - y0[i]) * qi;
+        }
+    } else {
+        for (i = 0; i < N; i++)
+            for (j = 0; j < 6; j++) {
+                double acc = 0.0;
+                for (l = 0; l < nd; l++) {
+                    double g = 0.0;
+                    for (w = 0; w < 6; w++) g += qh[6 * j + w] * G[(6 * i + w) * nd + l];
+                    Gs[l * ny + 6 * i + j] = g;
+                }
+                for (w = 0; w < 6; w++) acc += (rb[6 * i + w] - y0[6 * i + w]) * qh[6 * j + w];
+                es[6 * i + j] = acc;
+            }
+    }
+    for (j = 0; j < nd; j++) {
+        /* column block w of G is zero above row 6 w */
+        const int wj = j / 3;
+        const double *gj = Gs + (size_t)j * ny;
+        for (l = j; l < nd; l++) {
+            const int r0 = 6 * (l / 3 > wj ? l / 3 : wj);
+            const double *gl = Gs + (size_t)l * ny;
+            double acc = 0.0;
+            for (i = r0; i < ny; i++) acc += gj[i] * gl[i];
+            H[j * nd + l] = 2.0 * acc + rbar2[j * nd + l];
+            H[l * nd + j] = H[j * nd + l];
+        }
+        {
+            double acc = 0.0;
+            for (i = 6 * wj; i < ny; i++) acc += gj[i] * es[i];
+            f[j] = -2.0 * acc;
+        }
+    }
+    if (!all_finite(H, nd * nd) || !all_finite(f, nd)) return QP_NONFINITE;
+    return OK;
+}

@@ -1,0 +1,266 @@
+"""Sensor fault detection, isolation and exclusion on a filter's innovations (SPEC §12,
+docs/sensor_faults.md).
+
+Every measured channel i (y = [x, y, psi, u, v, r], C = I6 on the first six states) is
+tested on its own normalised innovation
+
+    z_i,k = eps_i,k / sqrt(S_ii,k),   eps = y - C x-,   S = C P- C' + R,
+
+which is N(0, 1) and white for a consistent filter without faults. Four tests per channel
+and sample, each with its threshold a chi-square quantile (derivation in
+docs/sensor_faults.md; ``alpha`` is the false-alarm probability per sample, channel and
+test under that null hypothesis):
+
+* outlier gate: z_i,k^2 > chi2_1^-1(1 - gate_alpha) (one sample);
+* mean shift (bias, drift, freeze), the GLR over a sliding window of L samples for a
+  shift starting at any of them: max_{m <= L} (sum_{j > k-m} z_i,j)^2 / m
+  > chi2_1^-1(1 - alpha / L) (each term is chi2(1); Bonferroni over the L lengths);
+* variance increase (noise): the window's sum of squares about its mean,
+  sum_j (z_i,j - mean z_i)^2 > chi2_{n-1}^-1(1 - alpha), n the samples in the window
+  (n = L once it is full; about the mean, so that a mean shift does not fire it);
+* stuck (freeze): the measurement repeats exactly for ``stuck_s`` [s] (probability zero
+  for a sensor with continuous noise).
+
+Gated samples enter the window as 0 (an outlier is handled by the gate alone). Any test
+firing from ``start_s`` on flags the channel (isolation: each test is on one channel's
+own innovation). Beside the dual EKF an actuator fault also shifts the innovations' mean,
+in the directions C_gamma = C dx-/dgamma; there the mean test of channel i counts only
+if the single-channel hypothesis explains the window better than a change of gamma,
+penalised by their thresholds: (sum_j z_i,j)^2 / n - chi2_1^-1(1 - alpha) >
+Z' V^+ Z - chi2_3^-1(1 - alpha), with Z = sum_j C_gamma,j' D_j^-1 eps_j and
+V = sum_j C_gamma,j' D_j^-1 C_gamma,j over the window (D = diag S; the actuator score
+statistic of change-triggered forgetting on the same window), so that an LOE is left to
+the actuator test. A flagged channel is excluded from the filter's measurement update
+(``response = "exclude"``: its innovation set to 0 and its noise variance multiplied by
+``exclusion_scale``, i.e. no information), so the state is estimated from the other
+channels and the model; a gated sample is excluded for that sample only. While flagged,
+its bias is estimated as the exponentially weighted mean of its innovation (time
+constant ``bias_window_s``): b_i <- b_i + beta (eps_i - b_i), beta = Ts / bias_window_s,
+with standard deviation sqrt(beta / (2 - beta) S_ii) under "no bias". The channel is
+re-admitted (recovers) after ``recovery_s`` without any test firing and with
+|b_i| <= sqrt(chi2_1^-1(1 - alpha)) sd(b_i). ``response = "detect"`` flags without
+excluding.
+
+The state of the tests is one flat float array (:meth:`SensorFDI.pack`), so that the
+observers keep it with their other values and a rejected sample leaves it unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ..config import as_bool, as_choice, as_float
+from ..settings import SettingsMixin
+
+__all__ = ["SensorFDISettings", "SensorFDI", "SensorDecision", "RESPONSES", "N_CHANNELS",
+           "chi2_isf", "scaled_noise"]
+
+N_CHANNELS = 6
+RESPONSES = ("exclude", "detect")
+#: sensor_detection_time of a run without a detection (never NaN)
+NOT_DETECTED = -1.0
+
+
+def chi2_isf(alpha: float, dof: int) -> float:
+    """The chi-square quantile chi2_dof^-1(1 - alpha) (SPEC §12)."""
+    from scipy.stats import chi2
+    return float(chi2.isf(alpha, dof))
+
+
+@dataclass(frozen=True)
+class SensorFDISettings(SettingsMixin):
+    """Sensor FDI settings (SPEC §12). enabled: run the tests at all (off by default:
+    the filters are then unchanged); alpha: false-alarm probability per sample, channel
+    and test of the mean and variance tests; gate_alpha: that of the outlier gate;
+    window_s [s] the sliding window; stuck_s [s] exact repetition that counts as stuck;
+    start_s [s] no flag before it (the filter converging from P0); recovery_s [s] quiet
+    time before a flagged channel is re-admitted; bias_window_s [s] averaging time of the
+    bias estimate; response: "exclude" (flagged channels out of the update) or "detect";
+    exclusion_scale: factor on an excluded channel's noise variance."""
+
+    enabled: bool = False
+    alpha: float = 1e-6
+    gate_alpha: float = 1e-7
+    window_s: float = 2.0
+    stuck_s: float = 1.0
+    start_s: float = 5.0
+    recovery_s: float = 20.0
+    bias_window_s: float = 10.0
+    response: str = "exclude"
+    exclusion_scale: float = 1e10
+
+    section: ClassVar[str] = "sensor_fdi"
+
+    def __post_init__(self) -> None:
+        s, w = object.__setattr__, self.section
+        s(self, "enabled", as_bool(self.enabled, f"{w}.enabled"))
+        s(self, "alpha", as_float(self.alpha, f"{w}.alpha", lo=0.0, hi=1.0, lo_open=True,
+                                  hi_open=True))
+        s(self, "gate_alpha", as_float(self.gate_alpha, f"{w}.gate_alpha", lo=0.0, hi=1.0,
+                                       lo_open=True, hi_open=True))
+        for key in ("window_s", "stuck_s", "bias_window_s"):
+            s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0, lo_open=True))
+        for key in ("start_s", "recovery_s"):
+            s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0))
+        s(self, "response", as_choice(self.response, f"{w}.response", RESPONSES))
+        s(self, "exclusion_scale", as_float(self.exclusion_scale, f"{w}.exclusion_scale",
+                                            lo=1.0))
+
+
+@dataclass(frozen=True, eq=False)
+class SensorDecision:
+    """One sample's outcome: state (packed, for the observer to keep), eps (6,) the
+    innovation with excluded channels set to 0, R_scale (6,) the factor on each channel's
+    noise variance (1 used, exclusion_scale excluded), flags (6,) bools, bias (6,) the
+    bias estimates of flagged channels [channel units] (0 elsewhere), detection_time [s]
+    of the first flag (-1 none), z (6,) the normalised innovations."""
+
+    state: np.ndarray
+    eps: np.ndarray
+    R_scale: np.ndarray
+    flags: np.ndarray
+    bias: np.ndarray
+    detection_time: float
+    z: np.ndarray
+
+
+def _score(Z: np.ndarray, V: np.ndarray) -> float:
+    """Z' V^+ Z for Z (3,), V (3, 3) symmetric PSD (eigenvalues below 1e-10 of the
+    largest dropped: directions without information)."""
+    ev, U = np.linalg.eigh(0.5 * (V + V.T))
+    if not ev[-1] > 0.0:
+        return 0.0
+    keep = ev > 1e-10 * ev[-1]
+    z = U[:, keep].T @ Z
+    return float(np.sum(z * z / ev[keep]))
+
+
+def scaled_noise(R: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """R (n, n) with channel i's variance multiplied by scale_i (and its covariances by
+    sqrt(scale_i scale_j), so R stays positive definite); n >= 6, the first six
+    channels scaled (SPEC §12: exclusion of a flagged channel)."""
+    s = np.ones(R.shape[0])
+    s[:N_CHANNELS] = scale
+    r = np.sqrt(s)
+    return R * np.outer(r, r)
+
+
+class SensorFDI:
+    """The tests of the module docstring for one filter with sample time Ts [s].
+
+    Packed state layout (floats): z window (L, 6) as a ring, then per channel the
+    previous measurement, the stuck count, the flag, the quiet count, the bias estimate,
+    then the ring position, the samples seen and the first detection time.
+    """
+
+    def __init__(self, settings: SensorFDISettings, Ts: float) -> None:
+        st = settings
+        self.settings = st
+        self.Ts = float(Ts)
+        self.L = max(1, int(round(st.window_s / self.Ts)))
+        self.n_stuck = max(1, int(round(st.stuck_s / self.Ts)))
+        self.n_recover = max(1, int(round(st.recovery_s / self.Ts)))
+        self.beta = min(1.0, self.Ts / st.bias_window_s)
+        self.h_gate = chi2_isf(st.gate_alpha, 1)
+        self.h_mean = chi2_isf(st.alpha / self.L, 1)
+        #: threshold of the variance test with n = 1..L samples in the window (about the
+        #: mean: n - 1 degrees of freedom; none with one sample)
+        self.h_var = np.array([math.inf] + [chi2_isf(st.alpha, n - 1)
+                                            for n in range(2, self.L + 1)])
+        self.h_bias = math.sqrt(chi2_isf(st.alpha, 1))
+        self.h1, self.h3 = chi2_isf(st.alpha, 1), chi2_isf(st.alpha, 3)
+        self._size = self.L * (N_CHANNELS + 12) + 5 * N_CHANNELS + 3
+
+    def initial(self) -> np.ndarray:
+        """The packed state before the first sample (no detection: time -1)."""
+        state = np.zeros(self._size)
+        state[-1] = NOT_DETECTED
+        return state
+
+    def _views(self, state: np.ndarray) -> dict:
+        L6 = self.L * N_CHANNELS
+        parts = {"zbuf": state[:L6].reshape(self.L, N_CHANNELS),
+                 "abuf": state[L6:L6 + 12 * self.L].reshape(self.L, 12)}
+        L6 += 12 * self.L
+        for j, name in enumerate(("y_prev", "stuck", "flag", "quiet", "bias")):
+            parts[name] = state[L6 + j * N_CHANNELS:L6 + (j + 1) * N_CHANNELS]
+        parts["pos"], parts["seen"], parts["t_det"] = state[-3], state[-2], state[-1]
+        return parts
+
+    def step(self, state: np.ndarray, y: np.ndarray, eps: np.ndarray, S_diag: np.ndarray,
+             t: float, C_gamma: np.ndarray | None = None) -> SensorDecision:
+        """One sample at time t [s]: measurement y (6,), innovation eps (6,) (heading
+        wrapped), S_diag (6,) diagonal of the innovation covariance, C_gamma (6, 3) the
+        actuator-fault directions of the dual EKF (None: no actuator hypothesis). Pure:
+        ``state`` is not changed; the new one is in the decision."""
+        st = self.settings
+        new = np.array(state, dtype=float)
+        v = self._views(new)
+        eps = np.asarray(eps, dtype=float)
+        sd = np.sqrt(np.maximum(np.asarray(S_diag, dtype=float), 0.0))
+        z = np.divide(eps, sd, out=np.zeros(N_CHANNELS), where=sd > 0)
+        gate = z * z > self.h_gate
+        pos, seen = int(v["pos"]), int(v["seen"])
+        zbuf = v["zbuf"]
+        zbuf[pos] = np.where(gate, 0.0, z)
+        n = min(seen + 1, self.L)
+        recent = zbuf[(pos - np.arange(n)) % self.L]          # newest first, (n, 6)
+        sums = np.cumsum(recent, axis=0)
+        glr = np.max(sums ** 2 / np.arange(1, n + 1)[:, None], axis=0)
+        nis = np.sum(recent ** 2, axis=0) - sums[-1] ** 2 / n     # about the window mean
+        mean_alarm = glr > self.h_mean
+        if C_gamma is not None:             # the actuator hypothesis on the same window
+            w = np.divide(1.0, sd * sd, out=np.zeros(N_CHANNELS), where=sd > 0)
+            used = np.where(gate, 0.0, eps)
+            v["abuf"][pos, :3] = C_gamma.T @ (w * used)
+            v["abuf"][pos, 3:] = (C_gamma.T @ (w[:, None] * C_gamma)).ravel()
+            arecent = v["abuf"][(pos - np.arange(n)) % self.L]
+            T_a = _score(arecent[:, :3].sum(axis=0), arecent[:, 3:].sum(axis=0).reshape(3, 3))
+            mean_alarm &= sums[-1] ** 2 / n - self.h1 > T_a - self.h3
+        y = np.asarray(y, dtype=float)
+        repeat = (y == v["y_prev"]) if seen > 0 else np.zeros(N_CHANNELS, dtype=bool)
+        v["stuck"][:] = np.where(repeat, v["stuck"] + 1, 0)
+        v["y_prev"][:] = y
+        alarm = (gate | mean_alarm | (nis > self.h_var[n - 1])
+                 | (v["stuck"] >= self.n_stuck))
+        flag = v["flag"] > 0.5
+        if t >= st.start_s - 1e-9:
+            rising = alarm & ~flag
+            if rising.any() and v["t_det"] < 0:
+                new[-1] = float(t)
+            v["bias"][:] = np.where(rising, 0.0, v["bias"])
+            flag = flag | alarm
+            # the bias of a flagged channel: exponential mean of its (ungated) innovation
+            upd = flag & ~gate
+            v["bias"][:] = np.where(upd, v["bias"] + self.beta * (eps - v["bias"]),
+                                    v["bias"])
+            b_sd = np.sqrt(self.beta / (2.0 - self.beta)) * sd
+            calm = ~alarm & (np.abs(v["bias"]) <= self.h_bias * b_sd)
+            v["quiet"][:] = np.where(flag & calm, v["quiet"] + 1, 0)
+            recovered = flag & (v["quiet"] >= self.n_recover)
+            flag = flag & ~recovered
+            v["quiet"][:] = np.where(recovered, 0, v["quiet"])
+            v["bias"][:] = np.where(flag, v["bias"], 0.0)
+        v["flag"][:] = flag
+        new[-3] = (pos + 1) % self.L
+        new[-2] = seen + 1
+        exclude = (flag | gate) if st.response == "exclude" else np.zeros(N_CHANNELS, bool)
+        if t < st.start_s - 1e-9:
+            exclude = np.zeros(N_CHANNELS, dtype=bool)
+        eps_used = np.where(exclude, 0.0, eps)
+        R_scale = np.where(exclude, st.exclusion_scale, 1.0)
+        return SensorDecision(new, eps_used, R_scale, flag.copy(), v["bias"].copy(),
+                              float(new[-1]), z)
+
+    def outputs(self, state: np.ndarray) -> dict:
+        """The observer outputs of a packed state: sensor_fault (6 bools),
+        sensor_bias_hat (6,) read-only, sensor_detection_time [s] (-1: none)."""
+        v = self._views(np.asarray(state, dtype=float))
+        bias = np.array(v["bias"], dtype=float)
+        bias.setflags(write=False)
+        return {"sensor_fault": tuple(bool(f > 0.5) for f in v["flag"]),
+                "sensor_bias_hat": bias, "sensor_detection_time": float(v["t_det"])}

@@ -1,0 +1,156 @@
+"""Sensor FDI in the EKF and the dual EKF (SPEC §12), open loop on seeded plant data."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from auvftc.model.plant import PlantConfig
+from auvftc.model.sensor_faults import (MEAS_STD_THESIS, SensorFault, apply_sensor_faults,
+                                        initial_state)
+from auvftc.model.vehicle import load_vehicle
+from auvftc.observers import make_observer
+from auvftc.observers.accuracy import simulate
+from auvftc.observers.sensor_fdi import SensorFDI, SensorFDISettings
+
+STD = np.array(MEAS_STD_THESIS)
+#: the state-noise intensity of scenarios/e5_sensor.toml
+Q_E5 = [2.5e-5] * 3 + [1e-6] * 3
+ON = {"Q": Q_E5, "sensor_fdi": {"enabled": True}}
+ONSET = 40.0
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def data(params):
+    """70 s of open-loop data (the multisine of docs/observers.md), seeds 1 and 2."""
+    return {seed: simulate(params, 350, config=PlantConfig(seed=seed)) for seed in (1, 2)}
+
+
+def filter_run(params, d, kind, settings, faults=None, seed=1):
+    """(flags (K, 6), outputs) of an observer on the data with sensor faults applied."""
+    faults = faults or (SensorFault(),) * 6
+    obs = make_observer(kind, params, settings)
+    state = initial_state(seed)
+    flags, outs = [], []
+    for k in range(len(d.t)):
+        y, _, _, state = apply_sensor_faults(d.y[k], d.t[k], faults, STD, state)
+        out = obs.step(y, d.u[k - 1] if k else np.zeros(3))
+        flags.append(out.sensor_fault)
+        outs.append(out)
+    return np.array(flags), outs
+
+
+def on(channel, fault):
+    return tuple(fault if i == channel else SensorFault() for i in range(6))
+
+
+def test_thresholds_are_the_chi_square_quantiles():
+    st = SensorFDISettings(enabled=True)
+    fdi = SensorFDI(st, 0.2)
+    assert fdi.L == 10
+    assert fdi.h_gate == pytest.approx(chi2.isf(1e-7, 1))          # 28.37
+    assert fdi.h_mean == pytest.approx(chi2.isf(1e-6 / 10, 1))     # Bonferroni over L
+    assert fdi.h_var[-1] == pytest.approx(chi2.isf(1e-6, 9))       # about the mean
+    assert fdi.h1 == pytest.approx(chi2.isf(1e-6, 1)) and fdi.h3 == pytest.approx(
+        chi2.isf(1e-6, 3))
+
+
+@pytest.mark.parametrize("kind", ["ekf", "dual_ekf"])
+def test_off_by_default_changes_nothing(params, data, kind):
+    d = data[1]
+    a = make_observer(kind, params, {"Q": Q_E5})
+    b = make_observer(kind, params, {"Q": Q_E5, "sensor_fdi": {"enabled": False}})
+    for k in range(120):
+        u = d.u[k - 1] if k else np.zeros(3)
+        oa, ob = a.step(d.y[k], u), b.step(d.y[k], u)
+        assert np.array_equal(oa.x_hat, ob.x_hat) and np.array_equal(oa.gamma_hat,
+                                                                     ob.gamma_hat)
+        assert oa.sensor_fault == (False,) * 6 and oa.sensor_detection_time == -1.0
+
+
+@pytest.mark.parametrize("kind", ["ekf", "dual_ekf"])
+@pytest.mark.parametrize("channel", range(6))
+def test_a_five_sigma_bias_is_detected_within_5_s_on_its_channel(params, data, kind,
+                                                                 channel):
+    flt = SensorFault("bias", onset=ONSET, magnitude=5.0 * STD[channel])
+    flags, outs = filter_run(params, data[1], kind, ON, on(channel, flt))
+    t = data[1].t
+    assert not flags[t < ONSET - 1e-9].any()                      # no alarm before onset
+    first = int(np.argmax(flags.any(axis=1)))
+    assert flags.any() and t[first] - ONSET <= 5.0, t[first] - ONSET
+    assert flags[first].tolist() == [i == channel for i in range(6)]   # isolated
+    assert outs[-1].sensor_detection_time == pytest.approx(t[first])
+
+
+@pytest.mark.parametrize("kind, seconds, start_s", [("ekf", 1000.0, 5.0),
+                                                    ("dual_ekf", 400.0, 20.0)])
+def test_no_alarm_in_a_long_healthy_run(params, kind, seconds, start_s):
+    """The dual EKF's tests start after its initial 20 s (gamma converging from its prior
+    under the multisine's +-300 N biases the velocity innovations: with the default
+    start_s = 5 s, seed 5 gives alarms at 5.2 s and 10.0 s, docs/sensor_faults.md)."""
+    d = simulate(params, round(seconds / 0.2), config=PlantConfig(seed=5))
+    settings = {"Q": Q_E5, "sensor_fdi": {"enabled": True, "start_s": start_s}}
+    flags, outs = filter_run(params, d, kind, settings)
+    assert not flags.any()
+    assert outs[-1].sensor_detection_time == -1.0
+
+
+def test_excluding_a_frozen_position_keeps_the_estimate(params, data):
+    """The multisine moves the vehicle metres: the frozen x channel misleads the EKF
+    without FDI; with it the channel is excluded and x comes from the model and the
+    velocities."""
+    d = data[2]
+    faults = on(0, SensorFault("freeze", onset=ONSET))
+    flags, with_fdi = filter_run(params, d, "ekf", ON, faults, seed=2)
+    _, without = filter_run(params, d, "ekf", {"Q": Q_E5}, faults, seed=2)
+    err_with = abs(with_fdi[-1].x_hat[0] - d.x[-1, 0])
+    err_without = abs(without[-1].x_hat[0] - d.x[-1, 0])
+    assert flags[-1, 0] and not flags[:, 1:].any()
+    assert err_without > 0.5, err_without
+    assert err_with < 0.1, err_with
+
+
+def test_bias_estimate_and_recovery(params):
+    """A 0.25 rad heading bias from 40 s to 65 s: estimated while flagged (an exponential
+    mean with a 10 s time constant, at most 92 % after 25 s); the channel is re-admitted after
+    the fault ends and the heading error it left has decayed (recovery_s = 20 s of
+    quiet; measured: at 103.6 s, seed 1), by 150 s, and not flagged again."""
+    d = simulate(params, 750, config=PlantConfig(seed=1))
+    faults = on(2, SensorFault("bias", onset=ONSET, magnitude=0.25, duration=25.0))
+    flags, outs = filter_run(params, d, "ekf", ON, faults)
+    t = d.t
+    k_end = int(np.searchsorted(t, ONSET + 25.0 - 1e-9))
+    assert flags[k_end - 1, 2]
+    # measured 0.189 (seed 1): below the exponential mean's 92 % because the heading
+    # estimate absorbed part of the bias in the 1-2 s before the flag, and with psi
+    # excluded only the weak position/velocity geometry pulls it back (docs/sensor_faults.md)
+    assert 0.5 * 0.25 < outs[k_end - 1].sensor_bias_hat[2] <= 0.25
+    assert not flags[-1, 2] and outs[-1].sensor_bias_hat[2] == 0.0
+    assert np.sum(np.diff(flags[:, 2].astype(int)) == -1) == 1       # recovered once
+    assert not flags[:, [0, 1, 3, 4, 5]].any()
+
+
+def test_a_single_outlier_is_gated_and_flagged(params, data):
+    d = data[1]
+    k_out = 250                                                  # t = 50 s
+
+    def faulty(k):
+        y = d.y[k].copy()
+        if k == k_out:
+            y[1] += 1.0                                           # 20 sigma
+        return y
+    obs = make_observer("ekf", load_vehicle(), ON)
+    ref = make_observer("ekf", load_vehicle(), {"Q": Q_E5})
+    for k in range(k_out + 1):
+        u = d.u[k - 1] if k else np.zeros(3)
+        out, healthy = obs.step(faulty(k), u), ref.step(d.y[k], u)
+    assert out.sensor_fault[1] and sum(out.sensor_fault) == 1
+    # the outlier did not enter the estimate (the reference saw the healthy value)
+    assert abs(out.x_hat[1] - healthy.x_hat[1]) < 0.02
+    assert math.isclose(out.sensor_detection_time, k_out * 0.2)
