@@ -57,7 +57,8 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
     fallbacks = int(np.sum(np.asarray(cols.get("controller.fallback", [0])) > 0.5))
     calls = _fmi_calls_per_step(fmus, spec)
     plant_ms = plant_step_ms(scn, min(200, scn.steps))
-    out = {"wall_s": wall, "cpu_s": cpu, "kernel": kernel or "default", "steps": scn.steps, "case": E42_CASE, "variant": v.name,
+    out = {"wall_s": wall, "cpu_s": cpu, "kernel": kernel or "default", "steps": scn.steps,
+           "case": E42_CASE, "variant": v.name,
            "fmus": 4, "setup_s": setup, "stepping_s": stepping,
            "teardown_s": max(0.0, wall - setup - stepping),
            "per_step_ms_median": per_step * 1e3,
