@@ -146,11 +146,16 @@ def test_create_step_free_does_not_grow_quick(name, fmu_path, tmp_path):
     check_no_growth(name, cycle_fmu(fmu_path(name), tmp_path, cycles), cycles)
 
 
+#: cycles of the long test; NMPC's one step is a cold Levenberg-Marquardt solve (30 ms,
+#: 90 s for 1000 cycles), so it gets 400 (the bounds scale with the cycles measured)
+LONG_CYCLES = {"NMPC": 400}
+
+
 @linux_only
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_create_step_free_does_not_grow(name, fmu_path, tmp_path):
-    cycles = 1000
+    cycles = LONG_CYCLES.get(name, 1000)
     check_no_growth(name, cycle_fmu(fmu_path(name), tmp_path, cycles), cycles)
 
 

@@ -91,6 +91,14 @@ def _convergence(cfg: BenchConfig, stream: Stream, reps: dict,
             "max_abs_diff_osqp": float(np.max(np.abs(tr["x_rnn"] - tr["x_osqp"])))}
 
 
+def _cpu_s() -> float:
+    """CPU time [s] of this process and of its finished children: the scale family's
+    worker processes do its work while this process waits for them, and counting only
+    our own CPU would call the machine loaded for that waiting."""
+    t = os.times()
+    return time.process_time() + t.children_user + t.children_system
+
+
 def _finish_machine(mach: dict, t_start: float, cpu_start: float) -> None:
     """Add the end load and the CPU-seconds per wall second to the machine block."""
     load_end = [round(v, 2) for v in os.getloadavg()]
@@ -98,17 +106,41 @@ def _finish_machine(mach: dict, t_start: float, cpu_start: float) -> None:
     # the end value counts the benchmark's own busy process (about 1)
     mach["shared_with_other_jobs"] = bool(mach["loadavg"][0] > 0.5
                                           or load_end[0] - 1.0 > 0.5)
-    mach["cpu_time_over_wall"] = (time.process_time() - cpu_start) / max(
+    mach["cpu_time_over_wall"] = (_cpu_s() - cpu_start) / max(
         1e-9, time.perf_counter() - t_start)
     # the benchmark is one busy thread: less than 0.9 CPU-seconds per wall second means
     # it was waiting for the CPU (other jobs), so every figure is inflated
     mach["loaded"] = bool(mach["cpu_time_over_wall"] < LOADED_BELOW)
 
 
+#: timed E4.2 runs per kernel (alternating fast, reference), after an untimed warm-up
+E42_REPEATS = 3
+#: steps of each kernel's untimed warm-up run (imports, FMU extraction, kernel loading)
+E42_WARMUP_STEPS = 10
+
+
+def _e4_2_fast_and_reference(fmus: Mapping[str, Path], steps: int | None,
+                             log: Callable[[str], None]) -> tuple[dict, dict]:
+    """The E4.2 master run with the fast and with the reference controller kernel:
+    both warmed up first (the first run of a process pays the imports and the FMU
+    extraction), then E42_REPEATS runs of each, alternating; of each kernel the run of
+    median wall time."""
+    for kernel in ("fast", "reference"):
+        bench_e4_2(fmus, E42_WARMUP_STEPS, lambda _msg: None, kernel=kernel)
+    runs: dict[str, list[dict]] = {"fast": [], "reference": []}
+    for _ in range(E42_REPEATS):
+        for kernel in runs:
+            runs[kernel].append(bench_e4_2(fmus, steps, log, kernel=kernel))
+
+    def median_run(rs: list[dict]) -> dict:
+        return sorted(rs, key=lambda r: r["wall_s"])[len(rs) // 2]
+    return median_run(runs["fast"]), median_run(runs["reference"])
+
+
 def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
              log: Callable[[str], None]) -> tuple[dict, dict]:
     t_start = time.perf_counter()
-    cpu_start = time.process_time()
+    cpu_start = _cpu_s()
     threads = limit_blas_threads(1)
     mach = machine_info()
     mach["blas_threads"] = threads
@@ -126,8 +158,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
     observers = bench_observers(streams["e4_2"], log)
     fmu = bench_fmu_calls(Path(fmus["ActuatorFaults"]), cfg.fmu_rounds)
     log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
-    e42 = bench_e4_2(fmus, cfg.e4_2_steps, log, kernel="fast")
-    e42_ref = bench_e4_2(fmus, cfg.e4_2_steps, log, kernel="reference")
+    e42, e42_ref = _e4_2_fast_and_reference(fmus, cfg.e4_2_steps, log)
     e42["reference"] = {k: e42_ref[k] for k in ("wall_s", "cpu_s", "controller_ms_median",
                                                  "per_step_ms_median", "controller_fallbacks")}
     e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
