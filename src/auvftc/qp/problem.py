@@ -152,14 +152,16 @@ class QP:
                 f"> upper[{i}] = {upper[i]:.6g} ({int(bad.sum())} row(s))"
             )
 
-        for arr in (H, f, E, lower, upper, chol):
+        self._freeze(H, f, E, lower, upper, chol)
+
+    def _freeze(self, H: np.ndarray, f: np.ndarray, E: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, chol: np.ndarray | None) -> None:
+        """Store the data read-only (the frozen dataclass's fields and the factor)."""
+        for arr in (H, f, E, lower, upper) + (() if chol is None else (chol,)):
             arr.setflags(write=False)
-        object.__setattr__(self, "H", H)
-        object.__setattr__(self, "f", f)
-        object.__setattr__(self, "E", E)
-        object.__setattr__(self, "lower", lower)
-        object.__setattr__(self, "upper", upper)
-        object.__setattr__(self, "_chol", chol)
+        for name, value in (("H", H), ("f", f), ("E", E), ("lower", lower),
+                            ("upper", upper), ("_chol", chol)):
+            object.__setattr__(self, name, value)
 
     @property
     def n(self) -> int:
@@ -185,14 +187,7 @@ class QP:
         arrays are made read-only, as a validated QP's are.
         """
         qp = object.__new__(cls)
-        for arr in (H, f, E, lower, upper):
-            arr.setflags(write=False)
-        object.__setattr__(qp, "H", H)
-        object.__setattr__(qp, "f", f)
-        object.__setattr__(qp, "E", E)
-        object.__setattr__(qp, "lower", lower)
-        object.__setattr__(qp, "upper", upper)
-        object.__setattr__(qp, "_chol", None)
+        qp._freeze(H, f, E, lower, upper, None)
         return qp
 
     @property
