@@ -18,6 +18,7 @@ import os
 import shutil
 import stat
 import subprocess
+import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -196,7 +197,10 @@ def test_libcosim_runs_the_export_like_its_algorithm_over_fmpy(tmp_path, fmus, f
 
 def test_ecos_applies_the_parameter_set_and_runs_libcosims_algorithm(tmp_path, fmus, ecospy):
     system = export(short(T=12.0), "ssp", tmp_path / "ssp", variant=AFT, fmus=fmus)
+    left = set(Path(tempfile.gettempdir()).glob("ecos_ssp_*"))
     cols = run_ecos(system)
+    # ecos's unpacked archive does not stay behind in the temporary folder
+    assert set(Path(tempfile.gettempdir()).glob("ecos_ssp_*")) == left
     assert len(cols["t"]) == system.steps == 60
     assert all(np.isfinite(v).all() for v in cols.values())
     _fault_happens(cols, onset_row=50)
@@ -247,6 +251,7 @@ def test_ecos_cli_runs_the_archive_with_its_parameter_set(tmp_path, fmus, ecospy
     run.mkdir()
     cmd = ecos_command(system, ecos, csv=True) + ["--csvConfig", str(config)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    env["TMPDIR"] = str(tmp_path)        # the CLI leaves its unpacked archive in $TMPDIR
     done = subprocess.run(cmd, cwd=run, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     with open(run / "default.csv", newline="") as fh:

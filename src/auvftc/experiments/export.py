@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import shutil
 import tempfile
@@ -429,7 +430,18 @@ def run_ecos(system: ExportedSystem, steps: int | None = None) -> dict[str, np.n
 
     EcosLib.set_log_level("warn")
     steps = system.steps if steps is None else int(steps)
-    sim = EcosSimulation(step_size=float(system.scenario.Ts), ssp_path=str(system.path))
+    # ecos unpacks the archive into $TMPDIR/ecos_ssp_* and never removes it: give it a
+    # folder of its own for the run and remove that afterwards
+    scratch = Path(tempfile.mkdtemp(prefix="auvftc-ecos-"))
+    saved = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(scratch)
+    try:
+        sim = EcosSimulation(step_size=float(system.scenario.Ts), ssp_path=str(system.path))
+    finally:
+        if saved is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved
     try:
         if not sim.init(0.0, parameter_set=PARAMETER_SET):
             raise ConfigError(f"ecos failed to initialise {system.path}: "
@@ -451,6 +463,7 @@ def run_ecos(system: ExportedSystem, steps: int | None = None) -> dict[str, np.n
         sim.terminate()
     finally:
         sim.free()
+        shutil.rmtree(scratch, ignore_errors=True)
     cols = {"t": np.array(times)}
     cols.update({name: np.array(values) for name, values in rows.items()})
     return cols
