@@ -6,6 +6,7 @@ from auvftc.model.dynamics import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_U
 from auvftc.errors import ConfigError
 from auvftc.fmi.slave import (INPUT, INPUT_LABELS, NED_LABELS, OUTPUT, PARAM, STATE_LABELS,
                               AuvftcSlave, check_choice, quote_variables, rename_keys)
+from auvftc.clib import KERNELS
 from auvftc.model.plant import INTEGRATORS, Plant, PlantConfig
 from auvftc.model.vehicle import DEFAULT_MODEL, VehicleParams, load_vehicle
 
@@ -38,6 +39,7 @@ class AUVPlant(AuvftcSlave):
         self.model = DEFAULT_MODEL
         self.inline_model = False
         self.integrator = cfg.integrator
+        self.kernel = cfg.kernel
         self.M = np.array([base.M[i, j] for i, j in _M_ENTRIES])
         self.D = base.D_lin.ravel().copy()
         self.D_quad = base.D_quad.copy()
@@ -114,6 +116,11 @@ class AUVPlant(AuvftcSlave):
                     for c in NED_LABELS])
         self.register_max_substeps("integrator steps (RK4 steps of at most max_step, or "
                                    "solve_ivp's DOP853 steps)")
+        # registered last: the earlier value references are unchanged
+        self.string("kernel", lambda: self.kernel,
+                    "RK4 integrator (integrator = rk4): fast (compiled C, shipped in the FMU) "
+                    "or reference (Python); the same state to the last bit",
+                    lambda v: setattr(self, "kernel", v))
 
     def _vehicle(self) -> VehicleParams:
         try:
@@ -150,6 +157,7 @@ class AUVPlant(AuvftcSlave):
 
     def configure(self):
         check_choice(self.integrator, "integrator", INTEGRATORS)
+        check_choice(self.kernel, "kernel", KERNELS)
         drift_sigma, drift_bound, max_step, rtol, atol = self.noise
         try:
             cfg = PlantConfig(x0=self.x0.copy(), meas_std=self.meas_std.copy(),
@@ -157,7 +165,8 @@ class AUVPlant(AuvftcSlave):
                               drift_bound=drift_bound, drift0=self.drift0.copy(),
                               current=self.current.copy(), process_std=self.process_std.copy(),
                               seed=self.seed, integrator=self.integrator, max_step=max_step,
-                              rtol=rtol, atol=atol, max_substeps=self.max_substeps)
+                              rtol=rtol, atol=atol, max_substeps=self.max_substeps,
+                              kernel=self.kernel)
         except ConfigError as exc:
             raise ConfigError(rename_keys(str(exc), self._config_variables)) from exc
         self.plant = Plant(self._vehicle(), cfg)

@@ -27,6 +27,22 @@ def fmu_path(fmu_dir):
     return get
 
 
+@pytest.fixture
+def no_compiler(tmp_path, monkeypatch):
+    """This process without a C compiler (an empty PATH, no $CC), with an empty kernel
+    cache (returned: ``tmp_path/cache``, not created), no compiled kernel loaded yet
+    (auvftc.clib) and no fallback warned yet."""
+    from auvftc import clib
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("AUVFTC_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(clib, "_FUNCTIONS", {})
+    monkeypatch.setattr(clib, "_WARNED", set())
+    return tmp_path / "cache"
+
+
 @pytest.fixture(params=["thesis_code", "thesis_text"])
 def vehicle(request):
     return load_vehicle(request.param)

@@ -92,10 +92,13 @@ def test_x_freeze_detected_isolated_and_tolerated(scn):
 
 def test_fmu_loop_equals_the_in_process_loop(scn, fmu_path):
     """The five FMUs wired by the master (plant.y -> sensors -> observer.y) give the
-    library loop's columns exactly (100 steps, heading bias from 60 s moved to 10 s)."""
+    library loop's columns exactly (175 steps; the heading bias moved to 25 s, after the
+    dual EKF's initial fast phase of 20 s, in which only the stuck test runs, and made
+    5 sigma, 0.25 rad, so that it is flagged)."""
     data = tomllib.loads((SCENARIOS_DIR / "e5_sensor.toml").read_text())
-    data["faults"]["cases"]["heading_bias"]["sensors"]["psi"]["onset"] = 10.0
-    s = short(scenario_from_dict(data, SCENARIOS_DIR / "e5_sensor.toml"), 20.0)
+    data["faults"]["cases"]["heading_bias"]["sensors"]["psi"].update(onset=25.0,
+                                                                    magnitude=0.25)
+    s = short(scenario_from_dict(data, SCENARIOS_DIR / "e5_sensor.toml"), 35.0)
     fmus = {n: fmu_path(n) for n in fmu_names(s)}
     spec = spec_of(s, "heading_bias", FTC)
     a, _ = run_one(s, spec, fmus, "fmu")
@@ -104,5 +107,5 @@ def test_fmu_loop_equals_the_in_process_loop(scn, fmu_path):
     for c in b:
         if not c.endswith(("step_time", "solve_time")):
             assert np.array_equal(np.asarray(a[c], float), np.asarray(b[c], float)), c
-    assert np.allclose(a["sensors.fault_signal.psi"][50:], 0.1)
+    assert np.allclose(a["sensors.fault_signal.psi"][125:], 0.25)
     assert a["observer.sensor_fault[3]"][-1] > 0.5

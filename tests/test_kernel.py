@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import subprocess
 import sys
 import warnings
@@ -16,13 +17,16 @@ import zipfile
 
 import numpy as np
 import pytest
+from kernel_common import unpack_without_compiler
 
 from auvftc import clib
 from auvftc.bench.qp import STRESS_DU, record_stream
 from auvftc.controllers import MPCNPL, MPCSettings
 from auvftc.controllers import kernel as kernel_mod
 from auvftc.errors import ConfigError
+from auvftc.model import kernel as plant_kernel_mod
 from auvftc.model.vehicle import load_vehicle
+from auvftc.observers import kernel as obs_kernel_mod
 from auvftc.qp import QP, OSQPSolver, RNNSolver
 from auvftc.qp import rnn_fast
 
@@ -200,15 +204,7 @@ def test_fast_controller_pickles_and_continues_identically():
     np.testing.assert_array_equal(a.tau_cmd, b.tau_cmd)
 
 
-def test_no_compiler_falls_back_to_the_reference_with_a_warning(tmp_path, monkeypatch):
-    empty = tmp_path / "bin"
-    empty.mkdir()
-    monkeypatch.setenv("PATH", str(empty))
-    monkeypatch.delenv("CC", raising=False)
-    monkeypatch.setenv("AUVFTC_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(kernel_mod, "_LIB", [])
-    monkeypatch.setattr(rnn_fast, "_LIB", [])
-    monkeypatch.setattr(clib, "_WARNED", set())
+def test_no_compiler_falls_back_to_the_reference_with_a_warning(no_compiler):
     p = load_vehicle("thesis_code")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -220,21 +216,50 @@ def test_no_compiler_falls_back_to_the_reference_with_a_warning(tmp_path, monkey
     assert not out.fallback
 
 
-def test_fmu_ships_the_kernels_and_needs_no_compiler(tmp_path):
+def _copy_kernel_sources(dest):
+    """The three C kernels and the model header they include, at their places in a copy
+    ``dest`` of the package folder; returns (mpc_build.c, plant_rk4.c, auv_dynamics.h)."""
+    header = plant_kernel_mod.SOURCE.parent / "auv_dynamics.h"
+    out = []
+    for path in (kernel_mod.SOURCE, plant_kernel_mod.SOURCE, obs_kernel_mod.SOURCE, header):
+        target = dest / path.relative_to(clib._PACKAGE_DIR)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, target)
+        out.append(target)
+    return out[0], out[1], out[3]
+
+
+def test_library_key_hashes_the_included_headers(tmp_path, monkeypatch):
+    """The key covers the files a source includes (``#include "..."``, relative to the
+    including file), not where the package is: editing the model header changes the key
+    of every kernel including it (they are rebuilt); a missing header is reported."""
+    mpc, plant, header = _copy_kernel_sources(tmp_path / "auvftc")
+    assert [n for n, _ in clib.includes(mpc)] == ["../../model/kernel/auv_dynamics.h"]
+    assert clib.includes(plant) == [("auv_dynamics.h", header.resolve())]
+    assert clib.includes(rnn_fast.SOURCE) == []
+    # a copy elsewhere has the key of the package's own source (shipped libraries match)
+    assert clib.library_key(mpc) == clib.library_key(kernel_mod.SOURCE)
+    before = (clib.library_key(mpc), clib.library_key(plant))
+    header.write_text(header.read_text() + "\n/* edited */\n")
+    after = (clib.library_key(mpc), clib.library_key(plant))
+    assert after[0] != before[0] and after[1] != before[1]
+    assert clib.library_key(mpc) == after[0]                   # deterministic
+    header.unlink()
+    monkeypatch.setattr(clib, "_ROOTS", [])
+    lib, why = clib.find_or_build(mpc)
+    assert lib is None and "auv_dynamics.h" in why and "missing" in why, why
+
+
+@pytest.fixture(scope="module")
+def mpcrnn_fmu(tmp_path_factory):
     from auvftc.fmi.build import build_all
-    (fmu,) = build_all(tmp_path / "fmus", ["MPCRNN"])
-    with zipfile.ZipFile(fmu) as z:
-        names = z.namelist()
-        for source in (kernel_mod.SOURCE, rnn_fast.SOURCE):
-            lib = clib.library_name(source)
-            assert any(n.endswith(f"/{clib.SHIPPED_DIR}/{lib}") for n in names), lib
-        z.extractall(tmp_path / "unpacked")
-    resources = tmp_path / "unpacked" / "resources"
-    empty = tmp_path / "bin"
-    empty.mkdir()
-    env = {**os.environ, "PATH": str(empty), "AUVFTC_CACHE_DIR": str(tmp_path / "cache"),
-           "PYTHONPATH": str(resources)}
-    env.pop("CC", None)
+    (fmu,) = build_all(tmp_path_factory.mktemp("fmus"), ["MPCRNN"])
+    return fmu
+
+
+def test_fmu_ships_the_kernels_and_needs_no_compiler(mpcrnn_fmu, tmp_path):
+    resources, env = unpack_without_compiler(mpcrnn_fmu, (kernel_mod.SOURCE, rnn_fast.SOURCE),
+                                             tmp_path)
     code = ("import auvftc, sys; assert auvftc.__file__.startswith(sys.argv[1]); "
             "from auvftc import clib; from auvftc.controllers.kernel import SOURCE as a; "
             "from auvftc.qp.rnn_fast import SOURCE as b; from auvftc.qp import RNNSolver; "
@@ -247,6 +272,30 @@ def test_fmu_ships_the_kernels_and_needs_no_compiler(tmp_path):
     assert lines[0].startswith("shipped") and lines[1].startswith("shipped"), out.stdout
     assert lines[2] == "fast"
     assert not (tmp_path / "cache").exists()       # nothing was compiled in the host
+
+
+def test_fmu_without_its_libraries_compiles_the_bundled_sources(mpcrnn_fmu, tmp_path):
+    """A host where the shipped libraries do not fit (here: removed) compiles the kernels
+    from the FMU's bundled sources, the model header they include travelling with them."""
+    with zipfile.ZipFile(mpcrnn_fmu) as z:
+        names = [n for n in z.namelist() if f"/{clib.SHIPPED_DIR}/" not in n]
+        assert "resources/auvftc/model/kernel/auv_dynamics.h" in names
+        z.extractall(tmp_path / "unpacked", members=names)
+    resources = tmp_path / "unpacked" / "resources"
+    env = {**os.environ, "AUVFTC_CACHE_DIR": str(tmp_path / "cache"),
+           "PYTHONPATH": str(resources)}
+    code = ("import auvftc, sys; assert auvftc.__file__.startswith(sys.argv[1]); "
+            "from auvftc import clib; from auvftc.fmi.build import KERNEL_SOURCES; "
+            "[print(s.name, clib.find_or_build(s)[1]) for s in KERNEL_SOURCES]")
+    out = subprocess.run([sys.executable, "-c", code, str(resources)], env=env,
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().split("\n")
+    assert len(lines) == 4 and all(" compiled " in line for line in lines), out.stdout
+    # the same keys as the package's own sources: the header is part of each key
+    built = sorted(p.name for p in (tmp_path / "cache").glob("*.so"))
+    from auvftc.fmi.build import KERNEL_SOURCES
+    assert built == sorted(clib.library_name(s) for s in KERNEL_SOURCES)
 
 
 def test_fmus_in_one_host_process_use_their_shipped_kernels(tmp_path):
@@ -263,11 +312,13 @@ def test_fmus_in_one_host_process_use_their_shipped_kernels(tmp_path):
     code = ("import sys, fmpy\n"
             "for p in sys.argv[1:]:\n"
             "    fmpy.simulate_fmu(p, stop_time=0.4, output_interval=0.2)\n"
-            "libs = [m._LIB for k, m in sys.modules.items() if k.startswith('auvftc_') and\n"
-            "        k.endswith(('controllers.kernel', 'qp.rnn_fast'))]\n"
-            "print(len(libs), all(lib and lib[0][1].startswith('shipped') for lib in libs))\n")
+            "loaded = [(name, why) for k, m in sys.modules.items()\n"
+            "          if k.startswith('auvftc_') and k.endswith('.clib')\n"
+            "          for (_, name), (_, why) in m._FUNCTIONS.items()]\n"
+            "print(*sorted({name for name, _ in loaded}),\n"
+            "      all(why.startswith('shipped') for _, why in loaded))\n")
     out = subprocess.run([sys.executable, "-c", code, *map(str, sorted(fmus))], env=env,
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert "KernelFallbackWarning" not in out.stderr, out.stderr
-    assert out.stdout.split() == ["2", "True"], (out.stdout, out.stderr)
+    assert out.stdout.split() == ["mpc_build", "rnn_fast", "True"], (out.stdout, out.stderr)

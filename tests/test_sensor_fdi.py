@@ -154,3 +154,84 @@ def test_a_single_outlier_is_gated_and_flagged(params, data):
     # the outlier did not enter the estimate (the reference saw the healthy value)
     assert abs(out.x_hat[1] - healthy.x_hat[1]) < 0.02
     assert math.isclose(out.sensor_detection_time, k_out * 0.2)
+
+
+def test_an_outlier_flag_excludes_only_the_outlier_sample():
+    """A gate alarm alone flags the channel (detected, isolated) but leaves it in the
+    update on the samples after it; a mean alarm excludes the channel until it recovers."""
+    fdi = SensorFDI(SensorFDISettings(enabled=True, start_s=0.0), 0.2)
+    state, S = fdi.initial(), np.full(6, 1.0)
+    rng = np.random.default_rng(3)
+    for k in range(20):
+        dec = fdi.step(state, rng.normal(size=6), 0.1 * rng.normal(size=6), S, 0.2 * k)
+        state = dec.state
+    eps = 0.1 * rng.normal(size=6)
+    eps[1] = 20.0                                                  # 20 sd: an outlier
+    dec = fdi.step(state, rng.normal(size=6), eps, S, 4.0)
+    assert dec.flags[1] and dec.R_scale[1] > 1.0 and dec.eps[1] == 0.0
+    assert not dec.excluded.any()
+    dec = fdi.step(dec.state, rng.normal(size=6), 0.1 * rng.normal(size=6), S, 4.2)
+    assert dec.flags[1] and dec.R_scale[1] == 1.0 and not dec.excluded[1]   # used again
+    state = dec.state
+    for k in range(10):                                            # a 3-sd bias on x
+        e = 0.1 * rng.normal(size=6)
+        e[0] = 3.0
+        dec = fdi.step(state, rng.normal(size=6), e, S, 4.4 + 0.2 * k)
+        state = dec.state
+    assert dec.flags[0] and dec.excluded[0] and dec.R_scale[0] > 1.0
+
+
+def test_bank_candidate_needs_one_consistent_filter_separated_from_the_others():
+    fdi = SensorFDI(SensorFDISettings(enabled=True), 0.2)
+    none = np.zeros(6, dtype=bool)
+    G = np.array([60.0, 55.0, 70.0, 3.0, 45.0, 60.0])
+    assert fdi.bank_candidate(G, None, none) == 3
+    assert fdi.bank_candidate(np.where(np.arange(6) == 4, 20.0, G), None, none) == -1  # two
+    assert fdi.bank_candidate(G + 40.0, None, none) == -1          # none consistent
+    assert fdi.bank_candidate(G, np.arange(6) != 3, none) == -1      # an actuator change
+    two = G.copy()
+    two[4] = 5.0
+    assert fdi.bank_candidate(two, None, np.arange(6) == 4) == 3     # 4 already out
+
+
+@pytest.mark.parametrize("isolation", ["bank", "own"])
+def test_the_bank_isolates_a_surge_drift_that_the_drift_force_spreads(params, isolation):
+    """Drift-aware dual EKF with change-triggered forgetting (the E5 sensor-FTC filter),
+    open loop, surge-speed drift 0.01 m/s^2 from 40 s (5 sigma after 5 s): the drift
+    state explains part of the u error, and the rest shows on other channels. Isolated
+    by the one-channel-out bank: u alone, within 5 s of 5 sigma, and no change detection
+    (measured 47.4 s). By its own channel: v and r flagged too and a change detection
+    (measured: u at 48.2 s, v 47.8 s, r 47.6 s, detection at 46.2 s)."""
+    d = simulate(params, 400, config=PlantConfig(seed=1))
+    st = {"Q": Q_E5, "drift_aware": True, "forgetting": "change_triggered",
+          "sensor_fdi": {"enabled": True, "isolation": isolation}}
+    faults = on(3, SensorFault("drift", onset=ONSET, magnitude=0.01))
+    flags, outs = filter_run(params, d, "dual_ekf", st, faults)
+    t = d.t
+    adapting = np.array([o.adapting for o in outs])
+    detections = np.flatnonzero(np.diff(adapting.astype(int)) > 0)
+    k5 = int(np.searchsorted(t, ONSET + 5.0 - 1e-9))
+    if isolation == "bank":
+        assert flags[:, 3].any() and t[np.argmax(flags[:, 3])] <= t[k5] + 5.0
+        assert not flags[:, [0, 1, 2, 4, 5]].any()
+        assert detections.size == 0
+        # the bias estimate follows the drift (exponential mean: lag ~ 10 s x 0.01)
+        assert abs(outs[-1].sensor_bias_hat[3] - 0.01 * (t[-1] - ONSET)) < 0.15
+    else:
+        assert flags[:, [0, 1, 2, 4, 5]].any() and detections.size > 0
+
+
+def test_an_actuator_fault_is_not_taken_for_a_sensor_fault(params):
+    """LOE diag(0.25, 0.5, 0.75) at 40 s in open loop (the E5 actuator case's size): the
+    change test detects it and no sensor is flagged (the bank's candidate channel shows
+    the actuator change once the integrated channels carry it, before confirm_s)."""
+    d = simulate(params, 400, gamma=(0.25, 0.5, 0.75), onset=ONSET,
+                 config=PlantConfig(seed=2))
+    st = {"Q": Q_E5, "drift_aware": True, "forgetting": "change_triggered",
+          "sensor_fdi": {"enabled": True}}
+    flags, outs = filter_run(params, d, "dual_ekf", st)
+    adapting = np.array([o.adapting for o in outs])
+    k0 = int(np.searchsorted(d.t, ONSET - 1e-9))
+    assert not flags.any()
+    assert adapting[k0:k0 + 25].any()                     # detected within 5 s
+    assert np.abs(outs[-1].gamma_hat - [0.25, 0.5, 0.75]).max() < 0.05

@@ -2,8 +2,10 @@
 
 The hot kernels of the controllers and the QP layer (docs/performance.md, "The compiled
 fast path") are small C11 files next to the Python code that calls them through ctypes.
-A library is named ``<stem>-<key>.so``, ``key`` a hash of the C source, the compiler
-flags and the machine (:func:`library_key`), and is looked for, in this order:
+A library is named ``<stem>-<key>.so``, ``key`` a hash of the C source and of the files
+it includes with ``#include "..."`` (the kernels share the model header
+``model/kernel/auv_dynamics.h``), the compiler flags and the machine
+(:func:`library_key`), and is looked for, in this order:
 
 1. ``<source folder>/_lib/`` -- where ``auvftc build`` puts it inside an FMU's bundled
    package, so an FMU in a foreign host never needs a compiler;
@@ -15,12 +17,15 @@ flags and the machine (:func:`library_key`), and is looked for, in this order:
 
 Without a compiler (or if it fails) :func:`load` returns None and the reason; callers
 fall back to their numpy reference path and say so (:func:`warn_fallback`).
+:func:`load_function` is what the kernel wrappers call: one C function of the library,
+its argument and result types set, cached per process.
 
 Inside FMUs the package may be imported from another FMU's unpacked folder (equal
 bundles share one private module name in a process, :mod:`auvftc.fmi.native`) which the
 host may already have deleted. Each FMU therefore registers its own bundled package with
 :func:`add_package_root`; a source missing at the module's path is then looked for, with
-its ``_lib/``, under those roots, at the same place relative to the package.
+its ``_lib/``, under those roots, at the same place relative to the package (a copy
+is taken with the headers the source includes, which travel with it in the bundle).
 """
 
 from __future__ import annotations
@@ -29,13 +34,15 @@ import ctypes
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import warnings
 from pathlib import Path
 
-__all__ = ["CFLAGS", "KernelFallbackWarning", "address", "add_package_root", "compiler", "library_key", "library_name",
-           "cache_dir", "find_or_build", "load", "warn_fallback", "SHIPPED_DIR"]
+__all__ = ["CFLAGS", "KERNELS", "KernelFallbackWarning", "address", "add_package_root", "compiler", "library_key", "library_name",
+           "cache_dir", "find_or_build", "includes", "KernelObject", "load", "load_function",
+           "warn_fallback", "SHIPPED_DIR"]
 
 #: position-independent, optimised, strict ISO C (so no floating-point contraction: the
 #: results match the Python reference's operation order), portable x86-64 code (no
@@ -44,7 +51,14 @@ CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-fno-math-
 LDFLAGS = ("-lm",)
 #: the folder (next to the C source) a shipped library is looked for in first
 SHIPPED_DIR = "_lib"
+#: the ``kernel`` setting of the units with a compiled fast path (the MPC, the dual EKF,
+#: the plant): "reference" (the numpy/Python code, the oracle) or "fast" (compiled C)
+KERNELS = ("reference", "fast")
 
+
+#: a local include (``#include "file"``, resolved relative to the including file); system
+#: includes (``<...>``) are the compiler's and not hashed
+_INCLUDE_RE = re.compile(rb'^[ \t]*#[ \t]*include[ \t]*"([^"]+)"', re.MULTILINE)
 
 #: this package's folder (the module paths of the C sources are relative to it)
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -61,21 +75,54 @@ def add_package_root(root: Path) -> None:
     _ROOTS.insert(0, root)
 
 
+def includes(source: Path) -> list[tuple[str, Path]]:
+    """The files ``source`` includes with ``#include "..."``, recursively (each resolved
+    relative to the file that includes it), in first-seen order, once each: (the name as
+    written, the path). Raises OSError if one cannot be read."""
+    out: list[tuple[str, Path]] = []
+    seen: set[Path] = set()
+
+    def visit(path: Path) -> None:
+        for match in _INCLUDE_RE.finditer(path.read_bytes()):
+            name = match.group(1).decode()
+            inc = (path.parent / name).resolve()
+            if inc in seen:
+                continue
+            seen.add(inc)
+            if not inc.is_file():
+                raise FileNotFoundError(f"{path} includes {name!r}, which is missing ({inc})")
+            out.append((name, inc))
+            visit(inc)
+
+    visit(Path(source))
+    return out
+
+
+def _complete(source: Path) -> bool:
+    """Whether ``source`` and every file it includes exist."""
+    try:
+        includes(source)
+    except OSError:
+        return False
+    return True
+
+
 def _existing_source(source: Path) -> Path | None:
-    """``source``, or the same file under a registered package root; None if none exists."""
-    if source.is_file():
-        return source
+    """``source``, or the same file under a registered package root; None if none exists.
+    A copy with all the headers it includes is preferred to one that misses some."""
+    candidates = [source]
     # the path inside the package: after the last folder named like the package (the
     # module may come from another copy of the package than this one)
     parts = source.parts
     names = [i for i, part in enumerate(parts) if part == _PACKAGE_DIR.name]
-    if not names:
-        return None
-    rel = Path(*parts[names[-1] + 1:])
-    for root in _ROOTS:
-        if (root / rel).is_file():
-            return root / rel
-    return None
+    if names:
+        rel = Path(*parts[names[-1] + 1:])
+        candidates += [root / rel for root in _ROOTS]
+    found = [c for c in candidates if c.is_file()]
+    for candidate in found:
+        if _complete(candidate):
+            return candidate
+    return found[0] if found else None
 
 
 class KernelFallbackWarning(UserWarning):
@@ -91,8 +138,14 @@ def compiler() -> str | None:
 
 
 def library_key(source: Path) -> str:
-    """16 hex digits: the C source, the flags and the machine architecture."""
+    """16 hex digits: the C source, the files it includes (:func:`includes`: each one's
+    name as written and content, so an edited header rebuilds every library that
+    includes it; the key does not depend on where the package is), the flags and the
+    machine architecture. Raises OSError if the source or an included file is missing."""
     h = hashlib.sha256(Path(source).read_bytes())
+    for name, path in includes(source):
+        h.update(b"\0#include " + name.encode() + b"\0")
+        h.update(hashlib.sha256(path.read_bytes()).digest())
     h.update(" ".join(CFLAGS + LDFLAGS).encode())
     h.update(platform.machine().encode())
     return h.hexdigest()[:16]
@@ -122,7 +175,7 @@ def find_or_build(source: Path) -> tuple[Path | None, str]:
     try:
         name = library_name(source)
     except OSError as exc:
-        return None, f"cannot read the kernel source {source}: {exc}"
+        return None, f"cannot read the kernel source {source} or a file it includes: {exc}"
     shipped = source.parent / SHIPPED_DIR / name
     if shipped.is_file():
         return shipped, f"shipped {name}"
@@ -160,6 +213,31 @@ def load(source: Path) -> tuple[ctypes.CDLL | None, str]:
         return None, f"cannot load {path}: {exc}"
 
 
+#: (source, function name) -> (the ctypes function, its library's reason) once loaded
+_FUNCTIONS: dict[tuple[Path, str], tuple[ctypes._CFuncPtr, str]] = {}
+
+
+def load_function(source: Path, name: str, argtypes, restype=ctypes.c_int
+                  ) -> tuple[ctypes._CFuncPtr | None, str]:
+    """The C function ``name`` of the library of ``source`` (:func:`load`) with its
+    argument and result types set, and the reason (e.g. "shipped ..."); or None and why
+    it is not available. Loaded once per process and (source, name); a failure is not
+    kept, so the next call tries again (a compiler installed meanwhile, a package root
+    registered later)."""
+    key = (source, name)
+    hit = _FUNCTIONS.get(key)
+    if hit is not None:
+        return hit
+    lib, why = load(source)
+    if lib is None:
+        return None, why
+    fn = getattr(lib, name)
+    fn.restype = restype
+    fn.argtypes = list(argtypes)
+    _FUNCTIONS[key] = (fn, why)
+    return fn, why
+
+
 def address(arr) -> int:
     """The data address of a C-contiguous numpy array, for a ctypes ``c_void_p``.
 
@@ -170,6 +248,23 @@ def address(arr) -> int:
     if arr.flags.writeable:
         return ctypes.addressof(ctypes.c_char.from_buffer(arr))
     return arr.ctypes.data
+
+
+class KernelObject:
+    """Base of the kernel wrappers (``__slots__`` classes) that keep the addresses of their
+    constant buffers in ``_ptrs`` (:func:`address`; None until first use). They are part
+    of FMU states (pickled, auvftc.fmi.state): pickled without ``_ptrs`` (an address is
+    only valid in its process), which is taken again on first use after unpickling."""
+
+    __slots__ = ()
+
+    def __getstate__(self):
+        return {k: getattr(self, k) for k in self.__slots__ if k != "_ptrs"}
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+        self._ptrs = None
 
 
 _WARNED: set[str] = set()

@@ -3,7 +3,10 @@
 :func:`auvftc.experiments.experiment.run_fmu` (FMUs from
 :func:`auvftc.fmi.build.ensure_built`; the build is not part of the wall time), its time
 split into setup, controller, observer and plant + faults + master, and the FMI calls
-the master makes per step."""
+the master makes per step.
+
+``kernel`` is one flag for the whole run: the controller's, the dual EKF's and the
+plant's ``kernel`` (:data:`KERNEL_UNITS`), each an FMU parameter."""
 
 from __future__ import annotations
 
@@ -17,7 +20,11 @@ import numpy as np
 from .common import E42_CASE, E42_VARIANT, median, scenario_variant
 from .fmu import plant_step_ms
 
-__all__ = ["e4_2_fmus", "bench_e4_2"]
+__all__ = ["e4_2_fmus", "bench_e4_2", "KERNEL_UNITS"]
+
+#: the units whose ``kernel`` parameter ``bench_e4_2(kernel=...)`` sets (the fault unit
+#: has no compiled path: a static map)
+KERNEL_UNITS = ("controller", "observer", "plant")
 
 
 def e4_2_fmus() -> list[str]:
@@ -30,8 +37,9 @@ def e4_2_fmus() -> list[str]:
 def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
                log: Callable[[str], None], kernel: str | None = None) -> dict:
     """One E4.2 run (G5, no drift, AFT MPC-RNN + dual EKF) through the fmpy master;
-    ``kernel`` ("reference" / "fast") overrides the controller's ``kernel`` setting (an
-    FMU parameter). Wall time and the process's CPU time (the FMUs run in it)."""
+    ``kernel`` ("reference" / "fast") overrides the ``kernel`` of the controller, the
+    observer and the plant (:data:`KERNEL_UNITS`; FMU parameters), None keeps their
+    defaults. Wall time and the process's CPU time (the FMUs run in it)."""
     from ..experiments.experiment import RunSpec, run_fmu
     from ..experiments.scenario import load_scenario
     scn = load_scenario("e4_2")
@@ -40,7 +48,10 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
     v = scenario_variant(scn, E42_VARIANT, "MPCRNN", "DualEKF")
     if kernel is not None:
         v = dataclasses.replace(v, controller_settings={**dict(v.controller_settings),
-                                                        "kernel": kernel})
+                                                        "kernel": kernel},
+                                observer_settings={**dict(v.observer_settings),
+                                                   "kernel": kernel})
+        scn = dataclasses.replace(scn, plant={**dict(scn.plant), "kernel": kernel})
     spec = RunSpec(E42_CASE, scn.cases[E42_CASE], 0.0, v, scn.seed)
     stamps: list[float] = []
     pc = time.perf_counter
@@ -56,8 +67,10 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
     stepping = stamps[-1] - stamps[0] + per_step if stamps else wall
     fallbacks = int(np.sum(np.asarray(cols.get("controller.fallback", [0])) > 0.5))
     calls = _fmi_calls_per_step(fmus, spec)
-    plant_ms = plant_step_ms(scn, min(200, scn.steps))
-    out = {"wall_s": wall, "cpu_s": cpu, "kernel": kernel or "default", "steps": scn.steps,
+    plant_ms = plant_step_ms(scn, min(200, scn.steps), kernel)
+    out = {"wall_s": wall, "cpu_s": cpu, "kernel": kernel or "default",
+           "kernel_units": list(KERNEL_UNITS) if kernel is not None else [],
+           "steps": scn.steps,
            "case": E42_CASE, "variant": v.name,
            "fmus": 4, "setup_s": setup, "stepping_s": stepping,
            "teardown_s": max(0.0, wall - setup - stepping),

@@ -53,13 +53,14 @@ def bench_fmu_calls(fmu: Path, rounds: int) -> dict:
             "round_p95_us": p95(rnd), "per_call_us": median(rnd) / 3.0}
 
 
-def plant_step_ms(scn, steps: int) -> float:
-    """Median in-process Plant.step [ms] (RK4, 0.01 s substeps, noise), for the split of
-    the master's time."""
+def plant_step_ms(scn, steps: int, kernel: str | None = None) -> float:
+    """Median in-process Plant.step [ms] (RK4, 0.01 s substeps, noise; ``kernel`` the
+    plant's, None its default), for the split of the master's time."""
     from ..model.plant import Plant, PlantConfig
     from ..model.vehicle import load_vehicle
+    extra = {} if kernel is None else {"kernel": kernel}
     plant = Plant(load_vehicle(scn.plant_model),
-                  PlantConfig(x0=scn.x0, seed=scn.seed, drift_bound=scn.drift_bound))
+                  PlantConfig(x0=scn.x0, seed=scn.seed, drift_bound=scn.drift_bound, **extra))
     tau = np.array([10.0, 5.0, 1.0])
     times = []
     pc = time.perf_counter

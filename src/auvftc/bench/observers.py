@@ -1,5 +1,6 @@
 """Observer step time (``observer`` in bench.json): ``ObserverOutput.step_time`` of the
-KF, the EKF and the dual EKF (recurrent and static derivative), replayed on the
+KF, the EKF and the dual EKF (recurrent and static derivative; their compiled sample,
+the default, and the numpy reference path as ``*_reference``), replayed on the
 measurements and inputs of the recorded E4.2 QP stream."""
 
 from __future__ import annotations
@@ -14,7 +15,11 @@ __all__ = ["bench_observers", "OBSERVER_CASES"]
 #: (row name, observer kind, extra settings)
 OBSERVER_CASES = (("kf", "kf", {}), ("ekf", "ekf", {}),
                   ("dual_ekf_recurrent", "dual_ekf", {"derivative": "recurrent"}),
-                  ("dual_ekf_static", "dual_ekf", {"derivative": "static"}))
+                  ("dual_ekf_static", "dual_ekf", {"derivative": "static"}),
+                  ("dual_ekf_recurrent_reference", "dual_ekf",
+                   {"derivative": "recurrent", "kernel": "reference"}),
+                  ("dual_ekf_static_reference", "dual_ekf",
+                   {"derivative": "static", "kernel": "reference"}))
 
 
 def bench_observers(stream: Stream, log: Callable[[str], None]) -> list[dict]:

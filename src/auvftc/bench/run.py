@@ -121,7 +121,8 @@ E42_WARMUP_STEPS = 10
 
 def _e4_2_fast_and_reference(fmus: Mapping[str, Path], steps: int | None,
                              log: Callable[[str], None]) -> tuple[dict, dict]:
-    """The E4.2 master run with the fast and with the reference controller kernel:
+    """The E4.2 master run with the fast and with the reference kernels (controller,
+    observer and plant, :data:`auvftc.bench.e4_2.KERNEL_UNITS`):
     both warmed up first (the first run of a process pays the imports and the FMU
     extraction), then E42_REPEATS runs of each, alternating; of each kernel the run of
     median wall time."""
@@ -160,7 +161,11 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
     log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
     e42, e42_ref = _e4_2_fast_and_reference(fmus, cfg.e4_2_steps, log)
     e42["reference"] = {k: e42_ref[k] for k in ("wall_s", "cpu_s", "controller_ms_median",
-                                                 "per_step_ms_median", "controller_fallbacks")}
+                                                 "per_step_ms_median", "controller_fallbacks",
+                                                 "observer_ms_median", "controller_s_total",
+                                                 "observer_s_total",
+                                                 "plant_faults_master_s_total",
+                                                 "plant_step_ms_in_process")}
     e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
     e42["cpu_ratio_fast_reference"] = e42["cpu_s"] / max(1e-9, e42_ref["cpu_s"])
     scale = bench_scale(cfg.scale_runs, cfg.scale_steps, tuple(cfg.scale_executors), fmus,

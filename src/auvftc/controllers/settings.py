@@ -26,6 +26,7 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from ..clib import KERNELS  # how MPC-NPL builds and solves its QP (docs/performance.md)
 from ..config import as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix
 from ..errors import ConfigError
 from ..settings import SettingsMixin
@@ -36,9 +37,6 @@ __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKEND
            "NMPC_JACOBIANS", "KERNELS"]
 
 QP_BACKENDS = ("rnn", "osqp", "daqp")
-#: how MPC-NPL builds and solves its QP: "reference" (numpy, the oracle) or "fast" (the
-#: compiled kernels; docs/controllers.md, docs/performance.md)
-KERNELS = ("reference", "fast")
 NMPC_JACOBIANS = ("sensitivity", "fd")
 _X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
 

@@ -24,6 +24,8 @@ from pathlib import Path
 from .. import clib
 from ..controllers.kernel import SOURCE as MPC_KERNEL_SOURCE
 from ..errors import ModelFileError
+from ..model.kernel import SOURCE as PLANT_KERNEL_SOURCE
+from ..observers.kernel import SOURCE as DUAL_EKF_KERNEL_SOURCE
 from ..paths import BUILD_DIR, FMU_SOURCES, MODELS_DIR, PACKAGE_DIR
 from ..qp.rnn_fast import SOURCE as RNN_KERNEL_SOURCE
 from . import archive, native
@@ -57,7 +59,8 @@ def native_library(dest: Path, binary: str = "native") -> tuple[Path | None, str
 
 
 #: the C kernels of the fast path (docs/performance.md) every FMU carries compiled
-KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE)
+KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE, DUAL_EKF_KERNEL_SOURCE,
+                  PLANT_KERNEL_SOURCE)
 
 
 def kernel_libraries() -> tuple[dict[str, Path], str]:
@@ -137,7 +140,7 @@ def ensure_built(names: list[str] | None = None, dest: Path = BUILD_DIR) -> dict
     scripts = {s.stem: s for s in fmu_scripts()}
     names = names or sorted(scripts)
     sources = [*PACKAGE_DIR.rglob("*.py"), *PACKAGE_DIR.rglob("*.c"),
-               *MODELS_DIR.rglob("*.toml"), *scripts.values()]
+               *PACKAGE_DIR.rglob("*.h"), *MODELS_DIR.rglob("*.toml"), *scripts.values()]
     newest_src = max(p.stat().st_mtime for p in sources)
     out = {}
     for name in names:

@@ -87,6 +87,8 @@ OBSERVER_DESCRIPTIONS = {
     "drift_P0": "initial variance of the drift force estimate (drift_aware only)",
     "q_mode": "Q is an intensity, Q_d = (Ad Q Ad^T + Q) Ts/2 (continuous), or the discrete "
               "covariance itself (discrete)",
+    "kernel": "dual EKF sample: fast (compiled C, shipped in the FMU) or reference (numpy); "
+              "sensor FDI and sensitivity = exact always run the reference",
 }
 CONTROLLER_UNITS = {"Ts": "s", "Q": _X_WEIGHT, "R": _U_WEIGHT, "u0": INPUT_UNITS,
                     "du_min": INPUT_UNITS, "du_max": INPUT_UNITS, "x0": STATE_UNITS,

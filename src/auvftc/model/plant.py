@@ -4,6 +4,11 @@ A small class with a step API. The true state is integrated with the input held 
 each communication step (zero-order hold), by fixed-step RK4 with steps of at most
 ``max_step`` (default) or by scipy's adaptive ``solve_ivp`` (``integrator = "solve_ivp"``).
 The drift force and the process force are held over a step too and advanced after it.
+The fixed-step RK4 runs in compiled code by default (``kernel = "fast"``,
+:mod:`auvftc.model.kernel`: the same state to the last bit, docs/performance.md);
+``kernel = "reference"`` is the Python code below, kept as the oracle, and without a C
+compiler the fast path falls back to it with a :class:`~auvftc.clib.KernelFallbackWarning`
+(``Plant.kernel`` / ``Plant.kernel_note`` say which path runs). solve_ivp is unaffected.
 The work of one step is bounded: more than ``max_substeps`` integrator steps (RK4 steps,
 or DOP853 steps) is refused, and a step whose solution does not reach t + h finite is
 refused too (the plant then keeps its state).
@@ -19,9 +24,11 @@ import numpy as np
 from scipy.integrate import DOP853
 
 from . import disturbances as dist
+from ..clib import KERNELS, warn_fallback
 from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
 from .dynamics import NX, f_current, integrate
 from ..errors import ConfigError, InputError, NumericalError
+from .kernel import plant_kernel
 from .vehicle import VehicleParams
 
 #: SPEC §7 initial state [0, 0, pi/15, 0, 0, 0].
@@ -45,7 +52,10 @@ class PlantConfig:
     velocity [m/s]; process_std (3,) body-frame process force std [N, N, N·m] (held per
     step); seed; integrator "rk4" | "solve_ivp"; max_step [s] of RK4; rtol/atol of
     solve_ivp; max_substeps: the most integrator steps one ``step`` may take (RK4 steps
-    of at most max_step, or DOP853 steps), more is refused.
+    of at most max_step, or DOP853 steps), more is refused; kernel: "fast" (default: the
+    RK4 in compiled C, falling back to "reference" with a warning when no C compiler is
+    available) or "reference" (the Python code, the oracle); both give the same state
+    (docs/performance.md). solve_ivp has no compiled path.
     """
 
     x0: np.ndarray = field(default_factory=lambda: frozen(X0_THESIS))
@@ -62,6 +72,7 @@ class PlantConfig:
     rtol: float = 1e-10
     atol: float = 1e-12
     max_substeps: int = MAX_SUBSTEPS
+    kernel: str = "fast"
 
     def __post_init__(self) -> None:
         for name, shape in (("x0", (6,)), ("meas_std", (6,)), ("drift0", (2,)),
@@ -80,6 +91,7 @@ class PlantConfig:
         as_float(self.rtol, "rtol", lo=0.0, lo_open=True)
         as_float(self.atol, "atol", lo=0.0, lo_open=True)
         as_int(self.max_substeps, "max_substeps", lo=1)
+        as_choice(self.kernel, "kernel", KERNELS)
         if not isinstance(self.meas_noise, bool):
             raise ConfigError(f"'meas_noise' must be true or false, got {self.meas_noise!r}")
 
@@ -104,6 +116,16 @@ class Plant:
     def __init__(self, params: VehicleParams, config: PlantConfig | None = None) -> None:
         self.params = params
         self.config = config or PlantConfig()
+        #: the RK4 path that runs ("fast" or "reference") and why
+        self.kernel, self.kernel_note = "reference", f"kernel = {self.config.kernel!r}"
+        self._kernel = None
+        if self.config.kernel == "fast" and self.config.integrator == "rk4":
+            self._kernel, why = plant_kernel(params)
+            if self._kernel is None:
+                warn_fallback("plant RK4", why)
+                self.kernel_note = f"fast kernel unavailable: {why}"
+            else:
+                self.kernel, self.kernel_note = "fast", why
         self.reset()
 
     def reset(self) -> None:
@@ -159,6 +181,10 @@ class Plant:
                 f"{cfg.max_substeps}: refused (use shorter communication steps, or raise "
                 "'max_step' or 'max_substeps')")
         substeps = max(1, math.ceil(n - 1e-9))
+        if self._kernel is not None:
+            x = self._kernel.run(self.x, tau, self.d_c, self.w, current, h, substeps)
+            if x is not None:                  # None: the library is gone (warned)
+                return x
         if current is None:
             return integrate(self.params, self.x, tau, h, d_c=self.d_c, w=self.w,
                              substeps=substeps)

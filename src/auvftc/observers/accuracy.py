@@ -292,11 +292,14 @@ def _timing(params) -> None:
     data = simulate(params, 1000, gamma=FAULT_SETS["G5"])
     print("| observer | median step [ms] | p95 [ms] |")
     print("|---|---|---|")
-    cases = [("KF", KF(params)), ("EKF", EKF(params)),
-             ("dual EKF recurrent", DualEKF(params)),
-             ("dual EKF static", DualEKF(params, DualEKFSettings(derivative="static"))),
-             ("dual EKF drift-aware",
-              DualEKF(params, DualEKFSettings.preset("drift_aware")))]
+    cases = [("KF", KF(params)), ("EKF", EKF(params))]
+    for kernel in ("fast", "reference"):        # the compiled sample and the numpy oracle
+        cases += [(f"dual EKF recurrent ({kernel})", DualEKF(params, DualEKFSettings(
+                      kernel=kernel))),
+                  (f"dual EKF static ({kernel})", DualEKF(params, DualEKFSettings(
+                      derivative="static", kernel=kernel))),
+                  (f"dual EKF drift-aware ({kernel})", DualEKF(params, DualEKFSettings.preset(
+                      "drift_aware", kernel=kernel)))]
     for label, obs in cases:
         st = run(obs, data).step_time[1:]
         print(f"| {label} | {1e3 * np.median(st):.3f} | {1e3 * np.percentile(st, 95):.3f} |")

@@ -87,6 +87,15 @@ tensor T the mixed psi/d terms. C = [I6, 0]. gamma estimation is otherwise uncha
 
 Sample 0 (the first call after reset) updates the prior only: the prior does not depend
 on gamma, so dx-_0/dgamma = 0 and K_gamma = 0.
+
+Compiled fast path (``kernel = "fast"``, the default): one call of
+``observers/kernel/dual_ekf_step.c`` computes the whole sample above (:mod:`.kernel`),
+the same values as the numpy code below to about 1e-16 relative per sample
+(tests/test_fast_observer_plant.py); ``kernel = "reference"`` is the numpy code, kept as
+the oracle. Sensor FDI and ``sensitivity = "exact"`` always run the reference path;
+without a C compiler the fast path falls back to it with a
+:class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say which path
+runs and why. The fault detector and the outputs are Python on both paths.
 """
 
 from __future__ import annotations
@@ -96,10 +105,13 @@ import math
 
 import numpy as np
 
+from ..clib import warn_fallback
 from ..model.dynamics import F, f, hessian_x, jacobians
 from ..errors import NumericalError
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .fdi import FaultDetector
+from .kernel import covers, dual_ekf_kernel
+from .sensor_bank import SensorBank
 from .sensor_fdi import SensorFDI, scaled_noise
 from .settings import DualEKFSettings
 
@@ -151,12 +163,28 @@ class DualEKF(Observer):
         self.detector = FaultDetector(st.fdi, self.Ts)
         # sensor FDI (SPEC §12): None when off (the filter is then unchanged)
         self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
+        self.bank = (SensorBank(self.C, self.R, self.sensor.L_bank, st.sensor_fdi.exclusion_scale,
+                                st.change_rho, st.wrap_heading)
+                     if self.sensor is not None and st.sensor_fdi.isolation == "bank"
+                     else None)
         self.change = st.forgetting == "change_triggered"
         # samples of a fast phase (change-triggered forgetting); the phase after a
         # detection lasts at least one sample, so that it always shows in ``adapting``
         self.hold = int(round(st.change_hold_s / self.Ts))
         self._Z = np.zeros((n + 3, n + 3))  # augmented matrix for the ZOH of (A, Bg)
         self._Zb = np.zeros((4 * n + 3, 4 * n + 3))  # block matrix, recurrent variant
+        #: the path that runs ("fast" or "reference") and why (module docstring)
+        self.kernel, self.kernel_note = "reference", f"kernel = {st.kernel!r}"
+        self._kernel = None
+        if st.kernel == "fast":
+            self._kernel, why = dual_ekf_kernel(p, st, n, Qc, self.hold)
+            if self._kernel is not None:
+                self.kernel, self.kernel_note = "fast", why
+            elif covers(st)[0]:
+                warn_fallback("dual EKF sample", why)
+                self.kernel_note = f"fast kernel unavailable: {why}"
+            else:
+                self.kernel_note = f"reference path: {why}"
 
     def _reset_state(self) -> None:
         st, n = self.settings, self.n
@@ -174,6 +202,7 @@ class DualEKF(Observer):
         self.dP_dgamma = np.zeros((3, n, n))     # d P_k / d gamma_i (recurrent variant only)
         self.detector.reset()
         self.sensor_state = self.sensor.initial() if self.sensor is not None else None
+        self.bank_state = self.bank.initial(x, P) if self.bank is not None else None
         self.fault_detected = (False, False, False)
         self.detection_time = (-1.0, -1.0, -1.0)
         # change-triggered forgetting: the score test's window sums, the first sample
@@ -291,15 +320,23 @@ class DualEKF(Observer):
         """(x-, P-): x- = F(x_{k-1}, u(k-1), gamma-), Q_d = (phi Q_c phi^T + Q_c) Ts/2,
         P- = (phi P phi^T + Q_d) / lambda_x (Algorithm 2 state time update, eq. 4.3a;
         SPEC §3). The drift states of the augmented variant are a random walk."""
-        st, Ts, n, x = self.settings, self.Ts, self.n, self.x
-        Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
-        x_pred = np.empty(n)
-        x_pred[:6] = F(self.params, x[:6], u, Ts, gamma=gamma_pred, d_c=self._d_c(x),
+        P_pred = symmetrize(phi @ self.P @ phi.T + self._Qd(phi)) * (1.0 / self.settings.lambda_x)
+        return self._predict_x(self.x, u, gamma_pred), P_pred
+
+    def _Qd(self, phi: np.ndarray) -> np.ndarray:
+        """Q_d = (phi Q_c phi^T + Q_c) Ts/2 (n, n), the discrete state noise (SPEC §3)."""
+        return (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * self.Ts)
+
+    def _predict_x(self, x: np.ndarray, u: np.ndarray, gamma_pred: np.ndarray) -> np.ndarray:
+        """x- = F(x, u, gamma-) (n,): the discrete model (RK4 or Euler, ``substeps``); the
+        drift states of the augmented variant are a random walk."""
+        st = self.settings
+        x_pred = np.empty(self.n)
+        x_pred[:6] = F(self.params, x[:6], u, self.Ts, gamma=gamma_pred, d_c=self._d_c(x),
                        substeps=st.substeps, method=st.method)
         if self.aug:
             x_pred[6:] = x[6:]
-        P_pred = symmetrize(phi @ self.P @ phi.T + Qd) * (1.0 / st.lambda_x)
-        return x_pred, P_pred
+        return x_pred
 
     def _predict_sensitivity(self, u: np.ndarray, gamma_pred: np.ndarray, phi: np.ndarray,
                              G_gamma: np.ndarray) -> np.ndarray:
@@ -396,10 +433,15 @@ class DualEKF(Observer):
         return float(np.sum(z * z / ev[keep]))
 
     def _change_test(self, P_gamma_pred: np.ndarray, C_gamma: np.ndarray,
-                     R_gamma: np.ndarray, eps: np.ndarray) -> tuple[np.ndarray, dict]:
+                     R_gamma: np.ndarray, eps: np.ndarray, explained: bool = False,
+                     restart: bool = False) -> tuple[np.ndarray, dict]:
         """The windowed score test of change-triggered forgetting (module docstring,
         docs/observers.md): (P_gamma- with the reset added on a detection, the new test
-        state). Suspended (Z = V = 0, T = 0) during a fast phase."""
+        state). Suspended (Z = V = 0, T = 0) during a fast phase. ``explained``: the
+        sensor filter bank isolates one sensor (SPEC §12, SensorFDI.bank_candidate), which
+        explains the innovations: no detection is taken this sample. ``restart``: a
+        sensor was excluded this sample, so the window sums (which hold the innovations
+        of the filter that still used it) restart from zero."""
         st, k, fast_end = self.settings, self.k, self.fast_end
         if k < fast_end:
             return P_gamma_pred, {"change_Z": np.zeros(3), "change_V": np.zeros((3, 3)),
@@ -407,16 +449,69 @@ class DualEKF(Observer):
         _K, _S, S_inv = gain(P_gamma_pred, C_gamma, R_gamma)
         CtS_inv = C_gamma.T @ S_inv
         rho = st.change_rho
-        Z = rho * self.change_Z + CtS_inv @ eps                      # score s_k
-        V = symmetrize(rho * rho * self.change_V + CtS_inv @ C_gamma)  # information J_k
+        Z_prev, V_prev = (0.0, 0.0) if restart else (self.change_Z, self.change_V)
+        Z = rho * Z_prev + CtS_inv @ eps                             # score s_k
+        V = symmetrize(rho * rho * V_prev + CtS_inv @ C_gamma)       # information J_k
         T = self._score_statistic(Z, V)
-        if k > fast_end and T > st.change_threshold:                 # detection
+        if k > fast_end and T > st.change_threshold and not explained:  # detection
             P_gamma_pred = _clip_eig(P_gamma_pred + st.change_reset_sd ** 2 * np.eye(3),
                                      st.pw_min, st.pw_max)
             fast_end = k + max(self.hold, 1)
             Z, V = np.zeros(3), np.zeros((3, 3))
         return P_gamma_pred, {"change_Z": Z, "change_V": V, "change_stat": T,
                               "fast_end": fast_end, "adapting": k < fast_end}
+
+    def _sensor_step(self, y: np.ndarray, u: np.ndarray, gamma_pred: np.ndarray,
+                     phi: np.ndarray | None, x_pred: np.ndarray, P_pred: np.ndarray,
+                     eps: np.ndarray, C_dx: np.ndarray) -> tuple:
+        """The sensor tests and, with ``isolation = "bank"``, the one-channel-out filters
+        (SPEC §12; sensor_fdi, sensor_bank): returns (x-, P-, eps, R, Re, new values,
+        explained, restart). A newly excluded channel hands its filter's prediction to
+        this sample's update (SensorBank.hand_over); ``explained`` (the bank isolates a
+        sensor, or a sensor test fires this sample) and ``restart`` (a channel was
+        excluded this sample) are for the change test (_change_test)."""
+        sensor, st = self.sensor, self.settings
+        # the innovation variances with the actuator estimate's uncertainty (large after
+        # a change detection, when the innovations are the actuator fault's)
+        S_diag = (np.diag(P_pred)[:6] + np.diag(self.R)
+                  + np.einsum("ij,jk,ik->i", C_dx, self.P_gamma, C_dx))
+        flagged, excluded = sensor.flags(self.sensor_state)
+        values, G, actuator_ok, explained, res = {}, None, None, False, None
+        adapting = self.change and self.k < self.fast_end
+        if self.bank is not None:
+            bank_state = self.bank_state
+            if self.change and self.k <= self.fast_end:   # the actuator score restarts
+                bank_state = self.bank.reset_scores(bank_state)   # as the main filter's
+            predict = None
+            if phi is not None:
+                Qd, inv_lx = self._Qd(phi), 1.0 / st.lambda_x
+
+                def predict(x, P):
+                    return (self._predict_x(x, u, gamma_pred),
+                            symmetrize(phi @ P @ phi.T + Qd) * inv_lx)
+            res = self.bank.step(bank_state, y, predict, excluded,
+                                 sensor.gated(eps, S_diag, adapting),
+                                 C_dx if self.change else None)
+            values["bank_state"] = res.state
+            G = res.G
+            if self.change:
+                actuator_ok = res.T < st.change_threshold
+                # a sensor the bank isolates explains a change (_change_test)
+                explained = sensor.bank_candidate(G, actuator_ok, excluded) >= 0
+        dec = sensor.step(self.sensor_state, y, eps, S_diag, self.k * self.Ts, C_dx,
+                          G, actuator_ok, adapting)
+        values["sensor_state"] = dec.state
+        eps = dec.eps
+        restart = bool(np.any(dec.excluded & ~excluded))
+        # a sample on which a sensor test fires is explained by that sensor
+        explained = explained or bool(np.any(dec.alarms))
+        if res is not None:
+            x_pred, P_pred, values["bank_state"], handed = self.bank.hand_over(
+                res, dec.excluded & ~excluded, x_pred, P_pred)
+            if handed:
+                eps = np.where(dec.R_scale > 1.0, 0.0, self._innovation(y, self.C @ x_pred))
+        return (x_pred, P_pred, eps, scaled_noise(self.R, dec.R_scale),
+                scaled_noise(self.Re, dec.R_scale), values, explained, restart)
 
     def _update_parameters(self, gamma_pred: np.ndarray, P_gamma_pred: np.ndarray,
                            C_gamma: np.ndarray, R_gamma: np.ndarray, eps: np.ndarray
@@ -455,6 +550,12 @@ class DualEKF(Observer):
     def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
         """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
         innovation eps = y - C x-, measurement updates of both filters, sensitivities."""
+        if self._kernel is not None:                   # the compiled sample (kernel "fast")
+            values = self._kernel.run(self.x, self.P, self.gamma, self.P_gamma,
+                                      self.dx_dgamma, self.dP_dgamma, self.change_Z,
+                                      self.change_V, y, u, self.k, self.fast_end, first)
+            if values is not None:                     # None: this sample needs scipy's expm
+                return values
         gamma_pred = self.gamma                        # parameter time update: gamma- = gamma
         if first:                                      # sample 0: update of the prior only
             x_pred, P_pred = self.x, self.P
@@ -468,14 +569,11 @@ class DualEKF(Observer):
                               if self.recurrent else None)
         eps = self._innovation(y, self.C @ x_pred)
         R = Re = None
-        sensor = {}
+        sensor, explained, restart = {}, False, False
         if self.sensor is not None:        # flagged sensors out of both updates (SPEC §12)
-            dec = self.sensor.step(self.sensor_state, y, eps,
-                                   np.diag(self.C @ P_pred @ self.C.T) + np.diag(self.R),
-                                   self.k * self.Ts, self.C @ dx_pred_dgamma)
-            eps, R, Re = dec.eps, scaled_noise(self.R, dec.R_scale), scaled_noise(
-                self.Re, dec.R_scale)
-            sensor = {"sensor_state": dec.state}
+            x_pred, P_pred, eps, R, Re, sensor, explained, restart = self._sensor_step(
+                y, u, gamma_pred, None if first else phi, x_pred, P_pred, eps,
+                self.C @ dx_pred_dgamma)
         x_new, P_new, Kx, Sx, Sx_inv = self._update_state(x_pred, P_pred, eps, R)
         C_gamma = self.C @ dx_pred_dgamma              # Algorithm 2: C^w_k = C dx-_k/dgamma
         R_gamma, R_gamma_inv = self._parameter_noise(Sx, R, Re)
@@ -484,7 +582,8 @@ class DualEKF(Observer):
                                           self._forgetting_factor()))
         change = {}
         if self.change:
-            P_gamma_pred, change = self._change_test(P_gamma_pred, C_gamma, R_gamma, eps)
+            P_gamma_pred, change = self._change_test(P_gamma_pred, C_gamma, R_gamma, eps,
+                                                     explained, restart)
         gamma_new, P_gamma_new = self._update_parameters(gamma_pred, P_gamma_pred, C_gamma,
                                                          R_gamma, eps)
         dx_dgamma, dP_dgamma = self._posterior_sensitivity(Kx, Sx_inv, eps, dx_pred_dgamma,

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..model.dynamics import F, jacobians
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
+from .sensor_bank import SensorBank
 from .sensor_fdi import SensorFDI, scaled_noise
 from .settings import EKFSettings
 
@@ -44,33 +45,55 @@ class EKF(Observer):
         self.Qc = np.array(st.Q)
         # sensor FDI (SPEC §12): None when off, so the filter is then exactly Algorithm 1
         self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
+        self.bank = (SensorBank(self.C, self.R, self.sensor.L_bank,
+                                st.sensor_fdi.exclusion_scale, wrap_heading=st.wrap_heading)
+                     if self.sensor is not None and st.sensor_fdi.isolation == "bank"
+                     else None)
 
     def _reset_state(self) -> None:
         self.x = np.array(self.settings.x0, dtype=float)
         self.P = np.array(self.settings.P0, dtype=float)
         self.sensor_state = self.sensor.initial() if self.sensor is not None else None
+        self.bank_state = (self.bank.initial(self.x, self.P) if self.bank is not None
+                           else None)
 
-    def _predict(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _predictor(self, u: np.ndarray):
+        """``predict(x, P) -> (x-, P-)``: the time update with input u, linearised at this
+        filter's estimate (the sensor bank propagates its filters with it)."""
         st, Ts = self.settings, self.Ts
         A = jacobians(self.params, self.x, u)[0]
         phi = expm_small(Ts * A)
         Qd = (phi @ self.Qc @ phi.T + self.Qc) * (0.5 * Ts)
-        x_pred = F(self.params, self.x, u, Ts, substeps=st.substeps, method=st.method)
-        P_pred = symmetrize(phi @ self.P @ phi.T + Qd)
-        return x_pred, P_pred
+
+        def predict(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return (F(self.params, x, u, Ts, substeps=st.substeps, method=st.method),
+                    symmetrize(phi @ P @ phi.T + Qd))
+        return predict
 
     def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
-        if first:
-            x_pred, P_pred = self.x, self.P
-        else:
-            x_pred, P_pred = self._predict(u)
+        predict = None if first else self._predictor(u)
+        x_pred, P_pred = (self.x, self.P) if first else predict(self.x, self.P)
         eps = self._innovation(y, self.C @ x_pred)
         R, extra = self.R, {}
         if self.sensor is not None:        # flagged channels out of the update (SPEC §12)
-            dec = self.sensor.step(self.sensor_state, y, eps,
-                                   np.diag(P_pred) + np.diag(self.R), self.k * self.Ts)
+            S_diag = np.diag(P_pred) + np.diag(self.R)
+            res = G = None
+            if self.bank is not None:
+                res = self.bank.step(self.bank_state, y, predict,
+                                     self.sensor.flags(self.sensor_state)[1],
+                                     self.sensor.gated(eps, S_diag))
+                G = res.G
+            excluded = self.sensor.flags(self.sensor_state)[1]
+            dec = self.sensor.step(self.sensor_state, y, eps, S_diag, self.k * self.Ts,
+                                   bank_G=G)
             eps, R = dec.eps, scaled_noise(self.R, dec.R_scale)
             extra = {"sensor_state": dec.state}
+            if res is not None:
+                x_pred, P_pred, extra["bank_state"], handed = self.bank.hand_over(
+                    res, dec.excluded & ~excluded, x_pred, P_pred)
+                if handed:
+                    eps = np.where(dec.R_scale > 1.0, 0.0,
+                                   self._innovation(y, self.C @ x_pred))
         K, _S, S_inv = gain(P_pred, self.C, R)
         return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, R),
                 "innovation_norm": self._mahalanobis(eps, S_inv), **extra}

@@ -44,8 +44,10 @@ class KF(EKF):
         self.x_lin = np.array(st.x0, dtype=float)
         self.u_lin = np.array(st.u0, dtype=float)
 
-    def _predict(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x_pred = self.Ad @ (self.x - self.x_lin) + self.Bd @ (u - self.u_lin) + self.x_lin
-        P_pred = symmetrize(self.Ad @ self.P @ self.Ad.T + self.Qd)
-        return x_pred, P_pred
+    def _predictor(self, u: np.ndarray):
+        """``predict(x, P) -> (x-, P-)``: the linear time update with input u."""
+        def predict(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            x_pred = self.Ad @ (x - self.x_lin) + self.Bd @ (u - self.u_lin) + self.x_lin
+            return x_pred, symmetrize(self.Ad @ P @ self.Ad.T + self.Qd)
+        return predict
 

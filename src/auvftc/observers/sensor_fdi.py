@@ -56,11 +56,15 @@ import numpy as np
 from ..config import as_bool, as_choice, as_float
 from ..settings import SettingsMixin
 
-__all__ = ["SensorFDISettings", "SensorFDI", "SensorDecision", "RESPONSES", "N_CHANNELS",
-           "chi2_isf", "scaled_noise"]
+__all__ = ["SensorFDISettings", "SensorFDI", "SensorDecision", "RESPONSES", "ISOLATIONS",
+           "N_CHANNELS",
+           "chi2_isf", "scaled_noise", "score_statistic"]
 
 N_CHANNELS = 6
 RESPONSES = ("exclude", "detect")
+#: how a mean alarm is isolated: "bank" (the one-channel-out filters of
+#: :mod:`auvftc.observers.sensor_bank`) or "own" (the alarm's own channel)
+ISOLATIONS = ("bank", "own")
 #: sensor_detection_time of a run without a detection (never NaN)
 NOT_DETECTED = -1.0
 
@@ -80,7 +84,14 @@ class SensorFDISettings(SettingsMixin):
     start_s [s] no flag before it (the filter converging from P0); recovery_s [s] quiet
     time before a flagged channel is re-admitted; bias_window_s [s] averaging time of the
     bias estimate; response: "exclude" (flagged channels out of the update) or "detect";
-    exclusion_scale: factor on an excluded channel's noise variance."""
+    exclusion_scale: factor on an excluded channel's noise variance; isolation: "bank"
+    (a mean alarm is isolated by the one-channel-out filter bank, and beside the dual
+    EKF a change detection that one channel explains is not taken; sensor_bank module)
+    or "own" (the alarm's own channel); bank_window_s [s] the sliding window of the
+    bank's consistency test (longer than ``window_s``: it weighs two hypotheses that
+    may differ only slowly); confirm_s [s] how long the bank's isolation must hold
+    before a mean alarm flags the channel (an actuator fault looks like a sensor fault
+    on the channel it acts on at first, until the integrated channels show it)."""
 
     enabled: bool = False
     alpha: float = 1e-6
@@ -92,6 +103,9 @@ class SensorFDISettings(SettingsMixin):
     bias_window_s: float = 10.0
     response: str = "exclude"
     exclusion_scale: float = 1e10
+    isolation: str = "bank"
+    bank_window_s: float = 10.0
+    confirm_s: float = 2.0
 
     section: ClassVar[str] = "sensor_fdi"
 
@@ -102,13 +116,14 @@ class SensorFDISettings(SettingsMixin):
                                   hi_open=True))
         s(self, "gate_alpha", as_float(self.gate_alpha, f"{w}.gate_alpha", lo=0.0, hi=1.0,
                                        lo_open=True, hi_open=True))
-        for key in ("window_s", "stuck_s", "bias_window_s"):
+        for key in ("window_s", "stuck_s", "bias_window_s", "bank_window_s"):
             s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0, lo_open=True))
-        for key in ("start_s", "recovery_s"):
+        for key in ("start_s", "recovery_s", "confirm_s"):
             s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0))
         s(self, "response", as_choice(self.response, f"{w}.response", RESPONSES))
         s(self, "exclusion_scale", as_float(self.exclusion_scale, f"{w}.exclusion_scale",
                                             lo=1.0))
+        s(self, "isolation", as_choice(self.isolation, f"{w}.isolation", ISOLATIONS))
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,7 +132,9 @@ class SensorDecision:
     innovation with excluded channels set to 0, R_scale (6,) the factor on each channel's
     noise variance (1 used, exclusion_scale excluded), flags (6,) bools, bias (6,) the
     bias estimates of flagged channels [channel units] (0 elsewhere), detection_time [s]
-    of the first flag (-1 none), z (6,) the normalised innovations."""
+    of the first flag (-1 none), z (6,) the normalised innovations, excluded (6,) bools
+    the flagged channels left out of the update beyond a gated sample, alarms (6,) bools
+    the channels a test fired on this sample."""
 
     state: np.ndarray
     eps: np.ndarray
@@ -126,9 +143,11 @@ class SensorDecision:
     bias: np.ndarray
     detection_time: float
     z: np.ndarray
+    excluded: np.ndarray
+    alarms: np.ndarray
 
 
-def _score(Z: np.ndarray, V: np.ndarray) -> float:
+def score_statistic(Z: np.ndarray, V: np.ndarray) -> float:
     """Z' V^+ Z for Z (3,), V (3, 3) symmetric PSD (eigenvalues below 1e-10 of the
     largest dropped: directions without information)."""
     ev, U = np.linalg.eigh(0.5 * (V + V.T))
@@ -137,6 +156,14 @@ def _score(Z: np.ndarray, V: np.ndarray) -> float:
     keep = ev > 1e-10 * ev[-1]
     z = U[:, keep].T @ Z
     return float(np.sum(z * z / ev[keep]))
+
+
+def _normalised(eps: np.ndarray, S_diag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sd, z): the innovation standard deviations sqrt(S_ii) (6,) and the normalised
+    innovations z_i = eps_i / sd_i (0 where sd_i = 0)."""
+    sd = np.sqrt(np.maximum(np.asarray(S_diag, dtype=float), 0.0))
+    z = np.divide(np.asarray(eps, dtype=float), sd, out=np.zeros(N_CHANNELS), where=sd > 0)
+    return sd, z
 
 
 def scaled_noise(R: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -149,12 +176,21 @@ def scaled_noise(R: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return R * np.outer(r, r)
 
 
+#: the per-channel fields of the packed state (SensorFDI)
+_PER_CHANNEL = ("y_prev", "stuck", "flag", "quiet", "bias", "confirm", "excluded",
+                "last_gate")
+
+
 class SensorFDI:
     """The tests of the module docstring for one filter with sample time Ts [s].
 
     Packed state layout (floats): z window (L, 6) as a ring, then per channel the
     previous measurement, the stuck count, the flag, the quiet count, the bias estimate,
-    then the ring position, the samples seen and the first detection time.
+    the bank isolation's confirmation count, whether the channel is excluded (a flag by
+    the mean, variance or stuck test, or a second outlier within the window; a flag by
+    the outlier gate alone excludes only the gated samples), the sample count + 1 of its
+    last gated sample (0: none), then the ring position, the samples seen and the first detection
+    time.
     """
 
     def __init__(self, settings: SensorFDISettings, Ts: float) -> None:
@@ -172,8 +208,13 @@ class SensorFDI:
         self.h_var = np.array([math.inf] + [chi2_isf(st.alpha, n - 1)
                                             for n in range(2, self.L + 1)])
         self.h_bias = math.sqrt(chi2_isf(st.alpha, 1))
+        #: the bank's window [samples] and consistency threshold (the mean test's GLR,
+        #: Bonferroni over its lengths)
+        self.L_bank = max(1, int(round(st.bank_window_s / self.Ts)))
+        self.h_bank = chi2_isf(st.alpha / self.L_bank, 1)
         self.h1, self.h3 = chi2_isf(st.alpha, 1), chi2_isf(st.alpha, 3)
-        self._size = self.L * (N_CHANNELS + 12) + 5 * N_CHANNELS + 3
+        self.n_confirm = max(1, int(round(st.confirm_s / self.Ts)))
+        self._size = self.L * (N_CHANNELS + 12) + len(_PER_CHANNEL) * N_CHANNELS + 3
 
     def initial(self) -> np.ndarray:
         """The packed state before the first sample (no detection: time -1)."""
@@ -181,29 +222,66 @@ class SensorFDI:
         state[-1] = NOT_DETECTED
         return state
 
+    def gated(self, eps: np.ndarray, S_diag: np.ndarray, defer: bool = False) -> np.ndarray:
+        """(6,) bools: the channels whose innovation eps (6,) fails the outlier gate
+        (S_diag (6,) the innovation variances), as :meth:`step` decides them."""
+        z = _normalised(eps, S_diag)[1]
+        return (z * z > self.h_gate) & (not defer)
+
+    def bank_candidate(self, bank_G: np.ndarray, actuator_ok: np.ndarray | None,
+                       excluded: np.ndarray) -> int:
+        """The channel the one-channel-out filters isolate (-1: none): the one whose
+        filter, without it, is consistent (G < h_bank) while every other filter is worse
+        by the chi2(1) quantile h1 (a likelihood ratio between two single-sensor
+        hypotheses), and (beside the dual EKF) shows no actuator change (actuator_ok);
+        bank_G (6,) the filters' statistics, excluded (6,) bools the channels already
+        out. None (an actuator fault, an unmodelled force) or several (not yet
+        separable) give -1."""
+        G = np.where(excluded, np.inf, np.asarray(bank_G, dtype=float))
+        best = int(np.argmin(G))
+        separation = float(np.min(np.delete(G, best))) - G[best]
+        if not (G[best] < self.h_bank and separation > self.h1):
+            return -1
+        return best if actuator_ok is None or bool(actuator_ok[best]) else -1
+
+    def flags(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """((6,) bools, (6,) bools): the channels flagged in a packed state, and those of
+        them excluded from the update (SensorDecision.excluded)."""
+        v = self._views(np.asarray(state, dtype=float))
+        flag = v["flag"] > 0.5
+        return flag, flag & (v["excluded"] > 0.5)
+
     def _views(self, state: np.ndarray) -> dict:
         L6 = self.L * N_CHANNELS
         parts = {"zbuf": state[:L6].reshape(self.L, N_CHANNELS),
                  "abuf": state[L6:L6 + 12 * self.L].reshape(self.L, 12)}
         L6 += 12 * self.L
-        for j, name in enumerate(("y_prev", "stuck", "flag", "quiet", "bias")):
+        for j, name in enumerate(_PER_CHANNEL):
             parts[name] = state[L6 + j * N_CHANNELS:L6 + (j + 1) * N_CHANNELS]
         parts["pos"], parts["seen"], parts["t_det"] = state[-3], state[-2], state[-1]
         return parts
 
     def step(self, state: np.ndarray, y: np.ndarray, eps: np.ndarray, S_diag: np.ndarray,
-             t: float, C_gamma: np.ndarray | None = None) -> SensorDecision:
+             t: float, C_gamma: np.ndarray | None = None,
+             bank_G: np.ndarray | None = None, bank_actuator_ok: np.ndarray | None = None,
+             defer: bool = False) -> SensorDecision:
         """One sample at time t [s]: measurement y (6,), innovation eps (6,) (heading
         wrapped), S_diag (6,) diagonal of the innovation covariance, C_gamma (6, 3) the
-        actuator-fault directions of the dual EKF (None: no actuator hypothesis). Pure:
-        ``state`` is not changed; the new one is in the decision."""
+        actuator-fault directions of the dual EKF (None: no actuator hypothesis),
+        bank_G (6,) the consistency statistics of the one-channel-out filters
+        (sensor_bank; None: a mean alarm names its own channel), bank_actuator_ok (6,)
+        bools: which of them show no actuator change (None: all), defer: the dual EKF's
+        actuator estimate is adapting (a fast phase of change-triggered forgetting): only
+        the stuck test runs, nothing is gated. Pure: ``state`` is not changed; the new
+        one is in the decision."""
         st = self.settings
         new = np.array(state, dtype=float)
         v = self._views(new)
         eps = np.asarray(eps, dtype=float)
-        sd = np.sqrt(np.maximum(np.asarray(S_diag, dtype=float), 0.0))
-        z = np.divide(eps, sd, out=np.zeros(N_CHANNELS), where=sd > 0)
-        gate = z * z > self.h_gate
+        sd, z = _normalised(eps, S_diag)
+        # while the actuator estimate adapts its innovations carry the actuator fault:
+        # only the stuck test (which does not use them) runs, and nothing is gated
+        gate = (z * z > self.h_gate) & (not defer)
         pos, seen = int(v["pos"]), int(v["seen"])
         zbuf = v["zbuf"]
         zbuf[pos] = np.where(gate, 0.0, z)
@@ -219,23 +297,51 @@ class SensorFDI:
             v["abuf"][pos, :3] = C_gamma.T @ (w * used)
             v["abuf"][pos, 3:] = (C_gamma.T @ (w[:, None] * C_gamma)).ravel()
             arecent = v["abuf"][(pos - np.arange(n)) % self.L]
-            T_a = _score(arecent[:, :3].sum(axis=0), arecent[:, 3:].sum(axis=0).reshape(3, 3))
+            T_a = score_statistic(arecent[:, :3].sum(axis=0),
+                                  arecent[:, 3:].sum(axis=0).reshape(3, 3))
             mean_alarm &= sums[-1] ** 2 / n - self.h1 > T_a - self.h3
+        if bank_G is not None:
+            # isolation by the bank (bank_candidate), from a mean alarm on, for
+            # confirm_s in a row; no candidate restarts the count
+            best = self.bank_candidate(bank_G, bank_actuator_ok,
+                                       (v["flag"] > 0.5) & (v["excluded"] > 0.5))
+            candidate = np.zeros(N_CHANNELS, dtype=bool)
+            if best >= 0 and not defer and (mean_alarm.any() or v["confirm"][best] > 0):
+                candidate[best] = True
+            v["confirm"][:] = np.where(candidate, v["confirm"] + 1, 0)
+            mean_alarm = v["confirm"] >= self.n_confirm
         y = np.asarray(y, dtype=float)
         repeat = (y == v["y_prev"]) if seen > 0 else np.zeros(N_CHANNELS, dtype=bool)
         v["stuck"][:] = np.where(repeat, v["stuck"] + 1, 0)
         v["y_prev"][:] = y
-        alarm = (gate | mean_alarm | (nis > self.h_var[n - 1])
-                 | (v["stuck"] >= self.n_stuck))
+        if defer:
+            mean_alarm = nis = np.zeros(N_CHANNELS)
+        # two gated samples within the window are not outliers but a noise increase
+        # (probability ~ L gate_alpha^2 without a fault): the channel is excluded
+        repeated = gate & (v["last_gate"] > 0) & (seen + 1 - v["last_gate"] < self.L)
+        v["last_gate"][:] = np.where(gate, seen + 1, v["last_gate"])
+        persistent = ((mean_alarm > 0) | (nis > self.h_var[n - 1])
+                      | (v["stuck"] >= self.n_stuck) | repeated)
+        alarm = gate | persistent
         flag = v["flag"] > 0.5
+        excluded = v["excluded"] > 0.5
         if t >= st.start_s - 1e-9:
             rising = alarm & ~flag
             if rising.any() and v["t_det"] < 0:
                 new[-1] = float(t)
+            if (persistent & ~excluded).any() and bank_G is not None:
+                # the windows held the innovations of the filter before the exclusion:
+                # the tests restart on those of the filter after it
+                zbuf[:] = 0.0
+                v["abuf"][:] = 0.0
+            # an outlier alone flags the channel but excludes only its own sample
+            excluded = excluded | persistent
             v["bias"][:] = np.where(rising, 0.0, v["bias"])
             flag = flag | alarm
-            # the bias of a flagged channel: exponential mean of its (ungated) innovation
-            upd = flag & ~gate
+            # the bias of a flagged channel: exponential mean of its innovation (of an
+            # excluded channel: always, its innovation is the bias; of a channel flagged
+            # by outliers only: but the gated samples)
+            upd = flag & (excluded | ~gate)
             v["bias"][:] = np.where(upd, v["bias"] + self.beta * (eps - v["bias"]),
                                     v["bias"])
             b_sd = np.sqrt(self.beta / (2.0 - self.beta)) * sd
@@ -243,18 +349,22 @@ class SensorFDI:
             v["quiet"][:] = np.where(flag & calm, v["quiet"] + 1, 0)
             recovered = flag & (v["quiet"] >= self.n_recover)
             flag = flag & ~recovered
+            excluded = excluded & flag
             v["quiet"][:] = np.where(recovered, 0, v["quiet"])
             v["bias"][:] = np.where(flag, v["bias"], 0.0)
         v["flag"][:] = flag
+        v["excluded"][:] = excluded
         new[-3] = (pos + 1) % self.L
         new[-2] = seen + 1
-        exclude = (flag | gate) if st.response == "exclude" else np.zeros(N_CHANNELS, bool)
+        exclude = ((flag & excluded) | gate) if st.response == "exclude" \
+            else np.zeros(N_CHANNELS, bool)
         if t < st.start_s - 1e-9:
             exclude = np.zeros(N_CHANNELS, dtype=bool)
         eps_used = np.where(exclude, 0.0, eps)
         R_scale = np.where(exclude, st.exclusion_scale, 1.0)
         return SensorDecision(new, eps_used, R_scale, flag.copy(), v["bias"].copy(),
-                              float(new[-1]), z)
+                              float(new[-1]), z, flag & excluded,
+                              alarm & (t >= st.start_s - 1e-9))
 
     def outputs(self, state: np.ndarray) -> dict:
         """The observer outputs of a packed state: sensor_fault (6 bools),

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Mapping
 
+from ..clib import KERNELS
 from ..config import as_array, as_bool, as_choice, as_float, as_int, as_symmetric_matrix, load_toml
 from ..model.disturbances import MEAS_STD_THESIS
 from ..errors import ConfigError
@@ -205,6 +206,12 @@ class DualEKFSettings(_SettingsMixin):
 
     fdi: fault detection settings (FDISettings or a table); sensor_fdi: the sensor
     fault tests (SensorFDISettings or a table; SPEC §12; off by default).
+
+    kernel: "fast" (default: each sample in compiled C, falling back to "reference" with
+    a warning when no C compiler is available) or "reference" (the numpy code, kept as
+    the oracle); both give the same estimates to 1e-9 (docs/observers.md). The
+    configurations the compiled sample does not cover run the reference path whatever
+    ``kernel`` says: sensor_fdi enabled and sensitivity "exact".
     """
 
     Ts: float = 0.2
@@ -241,6 +248,7 @@ class DualEKFSettings(_SettingsMixin):
     drift_P0: float = 10.0
     fdi: Any = field(default_factory=FDISettings)
     sensor_fdi: Any = field(default_factory=SensorFDISettings)
+    kernel: str = "fast"
 
     section: ClassVar[str] = "dual_ekf"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {
@@ -291,6 +299,7 @@ class DualEKFSettings(_SettingsMixin):
         s(self, "drift_q", as_float(self.drift_q, f"{w}.drift_q", lo=0.0))
         s(self, "drift0", as_array(self.drift0, f"{w}.drift0", (2,)))
         s(self, "drift_P0", as_float(self.drift_P0, f"{w}.drift_P0", lo=0.0, lo_open=True))
+        s(self, "kernel", as_choice(self.kernel, f"{w}.kernel", KERNELS))
         fdi = self.fdi
         if isinstance(fdi, Mapping):
             fdi = FDISettings.from_dict(fdi, where=f"{w}.fdi")

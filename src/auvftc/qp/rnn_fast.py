@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..clib import load
+from ..clib import load_function
 
 __all__ = ["SOURCE", "fast_library", "STATUS", "INFO_KEYS", "SETTINGS_SIZE"]
 
@@ -42,19 +42,11 @@ INFO_KEYS = ("iterations", "residual", "neural_time", "polished", "polish_attemp
 #: tol, max_iter, check_every, eps_infeasible, lam, polish, shortcut
 SETTINGS_SIZE = 7
 
-_LIB: list = []      # [(function, reason)] once loaded; a failure is not kept (retried)
+#: rnn_fast's arguments: two sizes, then the buffers
+ARGTYPES = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 10
 
 
 def fast_library() -> tuple[object | None, str]:
-    """The C function ``rnn_fast`` (argument types set), or None and why not."""
-    if not _LIB:
-        lib, why = load(SOURCE)
-        fn = None
-        if lib is not None:
-            fn = lib.rnn_fast
-            fn.restype = ctypes.c_int
-            fn.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 10
-        if fn is None:
-            return None, why
-        _LIB.append((fn, why))
-    return _LIB[0]
+    """The C function ``rnn_fast`` (argument types set), or None and why not
+    (loaded once per process, a failure retried: :func:`auvftc.clib.load_function`)."""
+    return load_function(SOURCE, "rnn_fast", ARGTYPES)

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ...clib import address, load
+from ...clib import KernelObject, address, load_function
+from ...model.kernel import pack_vehicle
 from ...model.vehicle import VehicleParams
 
 __all__ = ["SOURCE", "BuildKernel", "build_kernel", "pack_vehicle", "STATUS_REASONS",
@@ -30,36 +31,20 @@ STATUS_REASONS = {1: ("prediction_nonfinite", "held-input prediction is not fini
                   3: ("qp_nonfinite", "QP data is not finite")}
 #: return code: the augmented matrix's norm needs scipy's expm (reference path)
 EXPM_LARGE_NORM = 4
-#: length of the packed vehicle constants (m11, m22, m23, M^-1, D_lin, D_quad)
-VEH_SIZE = 24
 #: length of the fixed part of the input vector (x, u, gamma, d_c, DMC offset)
 IN_FIXED = 21
 
-_LIB: list = []      # [(CDLL, reason)] once loaded; a failure is not kept (retried)
+#: mpc_build's arguments: veh, in, qh, rbar2, N, Nu, substeps, Ts, q_diag, out, work
+ARGTYPES = ([ctypes.c_void_p] * 4 + [ctypes.c_int] * 3 + [ctypes.c_double, ctypes.c_int]
+            + [ctypes.c_void_p] * 2)
 
 
-def _library() -> tuple[ctypes.CDLL | None, str]:
-    if not _LIB:
-        lib, why = load(SOURCE)
-        if lib is not None:
-            fn = lib.mpc_build
-            fn.restype = ctypes.c_int
-            fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int] * 3 + [ctypes.c_double,
-                                                                         ctypes.c_int] + \
-                [ctypes.c_void_p] * 2
-        if lib is None:
-            return None, why
-        _LIB.append((lib, why))
-    return _LIB[0]
+def _function():
+    """The C function ``mpc_build`` and the reason, or None and why (auvftc.clib)."""
+    return load_function(SOURCE, "mpc_build", ARGTYPES)
 
 
-def pack_vehicle(p: VehicleParams) -> np.ndarray:
-    """(24,) m11, m22, m23 [kg, kg, kg m], M^-1 (9, row-major), D_lin (9), D_quad (3)."""
-    return np.concatenate(([p.M[0, 0], p.M[1, 1], p.M[1, 2]], np.ravel(p.M_inv),
-                           np.ravel(p.D_lin), np.ravel(p.D_quad))).astype(float)
-
-
-class BuildKernel:
+class BuildKernel(KernelObject):
     """The compiled QP construction of one controller (fixed N, Nu, Ts, Q, R, vehicle).
 
     ``run(x, u_prev, gamma, d_c, dmc, r_bar)`` -> ``(status, y0 (N, 6), Ad (6, 6),
@@ -71,7 +56,7 @@ class BuildKernel:
 
     # The object is part of a controller's FMU state (pickled, auvftc.fmi.state): the
     # ctypes function is never kept, and the cached addresses of the constant buffers
-    # (``_ptrs``) are dropped when pickled and taken again on first use.
+    # (``_ptrs``) are dropped when pickled and taken again on first use (KernelObject).
     __slots__ = ("N", "Nu", "substeps", "Ts", "q_diag", "_veh", "_qh", "_rbar2", "_work",
                  "_inp", "_sizes", "_n_in", "_ptrs")
 
@@ -90,14 +75,6 @@ class BuildKernel:
         self._inp = np.empty(self._n_in)
         self._ptrs: tuple | None = None
 
-    def __getstate__(self):
-        return {k: getattr(self, k) for k in self.__slots__ if k != "_ptrs"}
-
-    def __setstate__(self, state):
-        for k, v in state.items():
-            object.__setattr__(self, k, v)
-        self._ptrs = None
-
     def run(self, x, u_prev, gamma, d_c, dmc, r_bar):
         ptrs = self._ptrs
         if ptrs is None:
@@ -111,7 +88,7 @@ class BuildKernel:
         inp[15:21] = dmc
         inp[21:] = r_bar.ravel()
         out = np.empty(sum(self._sizes))
-        fn = _library()[0].mpc_build
+        fn = _function()[0]
         status = fn(ptrs[0], ptrs[1], ptrs[2], ptrs[3], self.N, self.Nu, self.substeps,
                     self.Ts, int(self.q_diag), address(out), ptrs[4])
         ny, nd = 6 * self.N, 3 * self.Nu
@@ -134,7 +111,7 @@ def build_kernel(params: VehicleParams, N: int, Nu: int, Ts: float, substeps: in
                  Qh: np.ndarray, q_diag: bool, Rbar2: np.ndarray
                  ) -> tuple[BuildKernel | None, str]:
     """A :class:`BuildKernel`, or None and why the compiled library is not available."""
-    lib, why = _library()
-    if lib is None:
+    fn, why = _function()
+    if fn is None:
         return None, why
     return BuildKernel(params, N, Nu, Ts, substeps, Qh, q_diag, Rbar2), why

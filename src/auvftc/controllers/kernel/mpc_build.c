@@ -17,8 +17,9 @@
 #include <math.h>
 #include <string.h>
 
-/* vehicle constants, packed by the Python wrapper (kernel/__init__.py, VEH_*) */
-enum { V_M11 = 0, V_M22 = 1, V_M23 = 2, V_MI = 3, V_DL = 12, V_DQ = 21, V_SIZE = 24 };
+/* the model (SPEC §1): the vehicle constants V_* (packed by auvftc.model.kernel.pack_vehicle),
+ * auv_model_F (the discrete model F) and auv_jacobian_x (df/dx) */
+#include "../../model/kernel/auv_dynamics.h"
 
 /* return codes (kernel/__init__.py, STATUS_*) */
 enum { OK = 0, PREDICTION_NONFINITE = 1, LINEARIZATION_NONFINITE = 2, QP_NONFINITE = 3,
@@ -29,56 +30,6 @@ enum { OK = 0, PREDICTION_NONFINITE = 1, LINEARIZATION_NONFINITE = 2, QP_NONFINI
 #define EXPM_TARGET 0.25
 #define TAYLOR_DEGREE 10
 #define NAUG 9 /* 6 states + 3 inputs */
-
-static void xdot(const double *k, const double *x, double f1, double f2, double f3,
-                 double *out)
-{
-    /* auvftc.model.dynamics._xdot, same operation order */
-    const double psi = x[2], u = x[3], v = x[4], r = x[5];
-    const double c = cos(psi), s = sin(psi);
-    const double m11 = k[V_M11], m22 = k[V_M22], m23 = k[V_M23];
-    const double *mi = k + V_MI, *dl = k + V_DL, *dq = k + V_DQ;
-    const double a = m22 * v + m23 * r;
-    const double g1 = f1 + a * r - (dl[0] * u + dl[1] * v + dl[2] * r) - dq[0] * fabs(u) * u;
-    const double g2 = f2 - m11 * u * r - (dl[3] * u + dl[4] * v + dl[5] * r)
-                      - dq[1] * fabs(v) * v;
-    const double g3 = (f3 - (a * u - m11 * u * v) - (dl[6] * u + dl[7] * v + dl[8] * r)
-                       - dq[2] * fabs(r) * r);
-    out[0] = c * u - s * v;
-    out[1] = s * u + c * v;
-    out[2] = r;
-    out[3] = mi[0] * g1 + mi[1] * g2 + mi[2] * g3;
-    out[4] = mi[3] * g1 + mi[4] * g2 + mi[5] * g3;
-    out[5] = mi[6] * g1 + mi[7] * g2 + mi[8] * g3;
-}
-
-static void f_full(const double *k, const double *x, const double *tau, const double *gam,
-                   const double *dc, double *out)
-{
-    /* _forces (w = 0) then _xdot */
-    const double c = cos(x[2]), s = sin(x[2]);
-    const double f1 = gam[0] * tau[0] + c * dc[0] + s * dc[1] + 0.0;
-    const double f2 = gam[1] * tau[1] - s * dc[0] + c * dc[1] + 0.0;
-    const double f3 = gam[2] * tau[2] + dc[2] + 0.0;
-    xdot(k, x, f1, f2, f3, out);
-}
-
-static void rk4(const double *k, double *x, const double *tau, const double *gam,
-                const double *dc, double h)
-{
-    /* _rk4_tuple */
-    double k1[6], k2[6], k3[6], k4[6], xs[6];
-    int i;
-    f_full(k, x, tau, gam, dc, k1);
-    for (i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * h * k1[i];
-    f_full(k, xs, tau, gam, dc, k2);
-    for (i = 0; i < 6; i++) xs[i] = x[i] + 0.5 * h * k2[i];
-    f_full(k, xs, tau, gam, dc, k3);
-    for (i = 0; i < 6; i++) xs[i] = x[i] + h * k3[i];
-    f_full(k, xs, tau, gam, dc, k4);
-    for (i = 0; i < 6; i++)
-        x[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-}
 
 static int all_finite(const double *a, int n)
 {
@@ -142,46 +93,9 @@ static int expm9(const double *Z, double *E)
 static void jacobians(const double *k, const double *x, const double *gam, const double *dc,
                       double *A, double *B)
 {
-    const double psi = x[2], u = x[3], v = x[4], r = x[5];
-    const double c = cos(psi), s = sin(psi);
-    const double m11 = k[V_M11], m22 = k[V_M22], m23 = k[V_M23];
-    const double *mi = k + V_MI, *dl = k + V_DL, *dq = k + V_DQ;
-    const double nu_abs[3] = {fabs(u), fabs(v), fabs(r)};
-    double dn[9], dfp[3];
-    int i, j, l;
-    dn[0] = 0.0;
-    dn[1] = -m22 * r;
-    dn[2] = -m22 * v - 2.0 * m23 * r;
-    dn[3] = m11 * r;
-    dn[4] = 0.0;
-    dn[5] = m11 * u;
-    dn[6] = (m22 - m11) * v + m23 * r;
-    dn[7] = (m22 - m11) * u;
-    dn[8] = m23 * u;
-    for (i = 0; i < 3; i++)
-        for (j = 0; j < 3; j++)
-            dn[3 * i + j] += dl[3 * i + j] + (i == j ? 2.0 * dq[i] * nu_abs[i] : 0.0);
-    memset(A, 0, 36 * sizeof(double));
-    A[0 * 6 + 2] = -s * u - c * v;
-    A[1 * 6 + 2] = c * u - s * v;
-    A[0 * 6 + 3] = c;
-    A[0 * 6 + 4] = -s;
-    A[1 * 6 + 3] = s;
-    A[1 * 6 + 4] = c;
-    A[2 * 6 + 5] = 1.0;
-    dfp[0] = -s * dc[0] + c * dc[1];
-    dfp[1] = -c * dc[0] - s * dc[1];
-    dfp[2] = 0.0;
-    for (i = 0; i < 3; i++) {
-        double acc = 0.0;
-        for (l = 0; l < 3; l++) acc += mi[3 * i + l] * dfp[l];
-        A[(3 + i) * 6 + 2] = acc;
-        for (j = 0; j < 3; j++) {
-            double m = 0.0;
-            for (l = 0; l < 3; l++) m += mi[3 * i + l] * dn[3 * l + j];
-            A[(3 + i) * 6 + 3 + j] = -m;
-        }
-    }
+    const double *mi = k + V_MI;
+    int i, j;
+    auv_jacobian_x(k, x, dc, 6, A);
     memset(B, 0, 18 * sizeof(double));
     for (i = 0; i < 3; i++)
         for (j = 0; j < 3; j++) B[(3 + i) * 3 + j] = mi[3 * i + j] * gam[j];
@@ -209,13 +123,12 @@ int mpc_build(const double *veh, const double *in, const double *qh, const doubl
     double *f = H + nd * nd;
     double *Gs = work, *es = work + ny * nd;
     double A[36], B[18], Z[NAUG * NAUG], E[NAUG * NAUG], xs[6];
-    const double hs = Ts / substeps;
     int i, j, l, w, st;
 
     /* 1. free trajectory */
     memcpy(xs, x, sizeof(xs));
     for (i = 0; i < N; i++) {
-        for (st = 0; st < substeps; st++) rk4(veh, xs, u, gam, dc, hs);
+        auv_model_F(veh, xs, u, gam, dc, Ts, substeps, 0, xs);   /* RK4, Ts / substeps */
         for (j = 0; j < 6; j++) y0[6 * i + j] = xs[j];
     }
     if (!all_finite(y0, ny)) return PREDICTION_NONFINITE;

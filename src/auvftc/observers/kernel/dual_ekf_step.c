@@ -1,0 +1,743 @@
+/* One sample of the dual EKF (thesis Algorithm 2, eq. 4.5-4.7, 4.11) in compiled code
+ * (SPEC §3; docs/observers.md, docs/performance.md).
+ *
+ * dual_ekf_step computes what auvftc.observers.dual_ekf.DualEKF._compute computes with numpy
+ * (the reference path, kept as the oracle), for every configuration without sensor FDI and
+ * with sensitivity = "zoh":
+ *   1. the parameter time update gamma- = gamma and the state time update: A = df/dx,
+ *      Bg = df/dgamma at (x_{k-1}, u(k-1), gamma-) (the drift-aware model's extra columns
+ *      with n = 8), and one block exponential giving phi = expm(Ts A), G_gamma (the ZOH of
+ *      Bg) and, for the recurrent derivative, dphi_i = L_expm(Ts A, Ts dA_i) with
+ *      dA_i = T . dx_{k-1}/dgamma_i (eq. 4.11) -- expm_small's algorithm (degree-10 Taylor
+ *      polynomial in Horner form, scaling and squaring, the same s rule), on the block
+ *      structure of the matrix instead of the dense (4n + 3) x (4n + 3) one;
+ *      x- = F(x_{k-1}, u(k-1), gamma-) (RK4 or Euler with substeps),
+ *      P- = (phi P phi' + Q_d) / lambda_x, dx-/dgamma = phi dx/dgamma + G_gamma, dP-/dgamma;
+ *   2. the innovation eps = y - C x- (heading wrapped), the state update (Joseph form);
+ *   3. R_gamma (Re, or Re + C P- C' with weight_noise "full") and its inverse;
+ *   4. forgetting of P_gamma (uniform, directional, change-triggered) with its eigenvalues
+ *      clipped to [pw_min, pw_max]; the windowed score test of change-triggered forgetting;
+ *   5. the parameter update (gamma clipped, Joseph form, eigenvalues clipped) and the
+ *      posterior sensitivities (recurrent: eq. 4.6-4.7; static).
+ * The expressions follow the Python code in the same order; the results differ only by the
+ * rounding of BLAS's / LAPACK's sums and of the 3 x 3 symmetric eigensolver (cyclic Jacobi
+ * here), about 1e-16 relative per sample (tests/test_fast_observer_plant.py: <= 1e-9 over
+ * 1000 samples). C is the measurement matrix [I6, 0] throughout (never the Coriolis
+ * matrix); products with it are taken as the row/column selections they are (exact).
+ *
+ * Pure C11, no Python, no BLAS: compiled with the system compiler (auvftc.clib), loaded with
+ * ctypes by auvftc.observers.kernel.
+ */
+#include <math.h>
+#include <string.h>
+
+#define NMAX 8      /* state dimension: 6, or 8 with the drift augmentation */
+#define NY 6        /* measurements (y = C x + n, C = [I6, 0]) */
+#define NG 3        /* effectiveness parameters gamma */
+#define NDPHI 3     /* dphi_i blocks of the recurrent derivative */
+#define PI 3.14159265358979323846
+
+/* expm_small's limits: above this 1-norm the reference uses scipy (never at Ts = 0.2 s) */
+#define EXPM_MAX_NORM 64.0
+#define EXPM_TARGET 0.25
+#define TAYLOR_DEGREE 10
+/* DualEKF._score_statistic: eigenvalues of V below this fraction of the largest are
+ * directions without information (dropped from the pseudo-inverse) */
+#define PINV_RTOL 1e-10
+/* cyclic Jacobi on 3 x 3: a rotation is skipped once |a_pq| is below this fraction of
+ * sqrt(|a_pp a_qq|) (relative accuracy), and at most this many sweeps are made
+ * (quadratic convergence takes 4-6) */
+#define JACOBI_RTOL 1e-18
+#define JACOBI_SWEEPS 50
+/* above this |theta| the rotation's t = 1 / (2 theta) (theta^2 would overflow) */
+#define JACOBI_THETA_BIG 1e150
+
+/* the model (SPEC §1): the vehicle constants V_* (packed by
+ * auvftc.model.kernel.pack_vehicle), auv_model_F (the discrete model F, dynamics.integrate)
+ * and auv_jacobian_x (df/dx, dynamics.jacobians) */
+#include "../../model/kernel/auv_dynamics.h"
+
+/* the constant real configuration (auvftc.observers.kernel, C_*) */
+enum { C_VEH = 0, C_QC = C_VEH + V_SIZE, C_R = C_QC + NMAX * NMAX, C_RE = C_R + NY * NY,
+       C_TS = C_RE + NY * NY, C_LAMBDA_X, C_LAMBDA_W, C_EXC_REF, C_LAMBDA_SLOW,
+       C_LAMBDA_FAST, C_RHO, C_THRESHOLD, C_RESET_VAR, C_PW_MIN, C_PW_MAX, C_GAMMA_MIN,
+       C_GAMMA_MAX, C_SIZE };
+/* the constant integer configuration (I_*) */
+enum { I_N = 0, I_RECURRENT, I_FORGETTING, I_WEIGHT_FULL, I_EULER, I_SUBSTEPS, I_WRAP,
+       I_HOLD, I_SIZE };
+enum { FORGET_UNIFORM = 0, FORGET_DIRECTIONAL = 1, FORGET_CHANGE = 2 };
+
+/* return codes (auvftc.observers.kernel, STATUS_*) */
+enum { OK = 0, EXPM_NONFINITE = 1, EXPM_LARGE_NORM = 2, S_NOT_PD = 3, R_GAMMA_NOT_PD = 4,
+       S_GAMMA_NOT_PD = 5 };
+
+/* ---- small dense linear algebra (row-major) ------------------------------------------ */
+
+/* C (m x p) = A (m x k) B (k x p) */
+static void mm(const double *A, const double *B, double *C, int m, int k, int p)
+{
+    int i, j, l;
+    for (i = 0; i < m; i++)
+        for (j = 0; j < p; j++) {
+            double acc = 0.0;
+            for (l = 0; l < k; l++) acc += A[i * k + l] * B[l * p + j];
+            C[i * p + j] = acc;
+        }
+}
+
+/* C (m x p) = A (m x k) B', B (p x k) */
+static void mmt(const double *A, const double *B, double *C, int m, int k, int p)
+{
+    int i, j, l;
+    for (i = 0; i < m; i++)
+        for (j = 0; j < p; j++) {
+            double acc = 0.0;
+            for (l = 0; l < k; l++) acc += A[i * k + l] * B[j * k + l];
+            C[i * p + j] = acc;
+        }
+}
+
+/* C (m x p) = A' B, A (k x m), B (k x p) */
+static void mtm(const double *A, const double *B, double *C, int m, int k, int p)
+{
+    int i, j, l;
+    for (i = 0; i < m; i++)
+        for (j = 0; j < p; j++) {
+            double acc = 0.0;
+            for (l = 0; l < k; l++) acc += A[l * m + i] * B[l * p + j];
+            C[i * p + j] = acc;
+        }
+}
+
+/* A = (A + A') / 2 in place (base.symmetrize) */
+static void sym(double *A, int n)
+{
+    int i, j;
+    for (i = 0; i < n; i++)
+        for (j = i + 1; j < n; j++) {
+            const double v = 0.5 * (A[i * n + j] + A[j * n + i]);
+            A[i * n + j] = A[j * n + i] = v;
+        }
+}
+
+/* S^-1 = L^-T L^-1 (n x n) from the Cholesky factor L of the symmetric S, as base.gain
+ * takes it; returns 0 if S is not positive definite (a pivot <= 0). A NaN pivot goes
+ * through, as numpy's cholesky lets it: the NaN reaches the outputs, which the caller
+ * rejects as non-finite (the same report as the reference path's). */
+static int chol_inv(const double *S, double *Sinv, int n)
+{
+    double L[NMAX * NMAX], Li[NMAX * NMAX];
+    int i, j, l;
+    memset(L, 0, sizeof(L));
+    memset(Li, 0, sizeof(Li));
+    for (j = 0; j < n; j++) {
+        double d = S[j * n + j];
+        for (l = 0; l < j; l++) d -= L[j * n + l] * L[j * n + l];
+        if (d <= 0.0) return 0;
+        L[j * n + j] = sqrt(d);
+        for (i = j + 1; i < n; i++) {
+            double a = S[i * n + j];
+            for (l = 0; l < j; l++) a -= L[i * n + l] * L[j * n + l];
+            L[i * n + j] = a / L[j * n + j];
+        }
+    }
+    for (i = 0; i < n; i++) {
+        Li[i * n + i] = 1.0 / L[i * n + i];
+        for (j = 0; j < i; j++) {
+            double a = 0.0;
+            for (l = j; l < i; l++) a += L[i * n + l] * Li[l * n + j];
+            Li[i * n + j] = -a / L[i * n + i];
+        }
+    }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double a = 0.0;
+            for (l = (i > j ? i : j); l < n; l++) a += Li[l * n + i] * Li[l * n + j];
+            Sinv[i * n + j] = a;
+        }
+    return 1;
+}
+
+/* eigenvalues ev (ascending) and eigenvectors V (columns) of the symmetric 3 x 3 A
+ * (numpy.linalg.eigh), by cyclic Jacobi rotations */
+static void eigh3(const double *A0, double *ev, double *V)
+{
+    static const int P[3] = {0, 0, 1}, Q[3] = {1, 2, 2};
+    double A[9];
+    int sweep, r, i, j;
+    memcpy(A, A0, sizeof(A));
+    memset(V, 0, 9 * sizeof(double));
+    V[0] = V[4] = V[8] = 1.0;
+    for (sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
+        int rotated = 0;
+        for (r = 0; r < 3; r++) {
+            const int p = P[r], q = Q[r], o = 3 - p - q;
+            const double apq = A[3 * p + q], app = A[3 * p + p], aqq = A[3 * q + q];
+            double theta, t, c, s, arp, arq;
+            if (apq == 0.0 || fabs(apq) <= JACOBI_RTOL * sqrt(fabs(app * aqq))) continue;
+            rotated = 1;
+            theta = (aqq - app) / (2.0 * apq);
+            if (fabs(theta) > JACOBI_THETA_BIG)
+                t = 0.5 / theta;
+            else
+                t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+            c = 1.0 / sqrt(t * t + 1.0);
+            s = t * c;
+            A[3 * p + p] = app - t * apq;
+            A[3 * q + q] = aqq + t * apq;
+            A[3 * p + q] = A[3 * q + p] = 0.0;
+            arp = A[3 * o + p];
+            arq = A[3 * o + q];
+            A[3 * o + p] = A[3 * p + o] = c * arp - s * arq;
+            A[3 * o + q] = A[3 * q + o] = s * arp + c * arq;
+            for (i = 0; i < 3; i++) {
+                const double vp = V[3 * i + p], vq = V[3 * i + q];
+                V[3 * i + p] = c * vp - s * vq;
+                V[3 * i + q] = s * vp + c * vq;
+            }
+        }
+        if (!rotated) break;
+    }
+    for (i = 0; i < 3; i++) ev[i] = A[3 * i + i];
+    /* ascending order, columns of V with them (insertion sort of three) */
+    for (i = 1; i < 3; i++)
+        for (j = i; j > 0 && ev[j - 1] > ev[j]; j--) {
+            double tmp = ev[j];
+            ev[j] = ev[j - 1];
+            ev[j - 1] = tmp;
+            for (r = 0; r < 3; r++) {
+                tmp = V[3 * r + j];
+                V[3 * r + j] = V[3 * r + j - 1];
+                V[3 * r + j - 1] = tmp;
+            }
+        }
+}
+
+/* dual_ekf._clip_eig: P (3 x 3) symmetrised, its eigenvalues clipped to [lo, hi] */
+static void clip_eig(double *P, double lo, double hi)
+{
+    double ev[3], V[9];
+    int i, j, l;
+    sym(P, 3);
+    eigh3(P, ev, V);
+    if (ev[0] >= lo && ev[2] <= hi) return;
+    for (i = 0; i < 3; i++) ev[i] = ev[i] < lo ? lo : (ev[i] > hi ? hi : ev[i]);
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) {
+            double a = 0.0;
+            for (l = 0; l < 3; l++) a += (V[3 * i + l] * ev[l]) * V[3 * j + l];
+            P[3 * i + j] = a;
+        }
+    sym(P, 3);
+}
+
+/* ---- the block exponential ------------------------------------------------------------ */
+
+/* A matrix of the block form of DualEKF._discretize (order n (1 + nd) + 3):
+ *   [[A, D_1 .. D_nd, B], [0, A, 0 .., 0], .., [0, .., A, 0], [0, .., 0, c I3]]
+ * (nd = 3 for the recurrent derivative, 0 for the static one); sums and products of such
+ * matrices keep the form, so only A, D_i, B and c are stored. */
+typedef struct {
+    double A[NMAX * NMAX], D[NDPHI][NMAX * NMAX], B[NMAX * NG], c;
+} Block;
+
+/* R = X Y: A = Xa Ya, D_i = Xa Y_Di + X_Di Ya, B = Xa Yb + Xb Yc, c = Xc Yc */
+static void block_mul(const Block *X, const Block *Y, Block *R, int n, int nd)
+{
+    double T[NMAX * NMAX];
+    int i, j, l;
+    mm(X->A, Y->A, R->A, n, n, n);
+    for (i = 0; i < nd; i++) {
+        mm(X->A, Y->D[i], R->D[i], n, n, n);
+        mm(X->D[i], Y->A, T, n, n, n);
+        for (j = 0; j < n * n; j++) R->D[i][j] += T[j];
+    }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < NG; j++) {
+            double acc = 0.0;
+            for (l = 0; l < n; l++) acc += X->A[i * n + l] * Y->B[l * NG + j];
+            R->B[i * NG + j] = acc + X->B[i * NG + j] * Y->c;
+        }
+    R->c = X->c * Y->c;
+}
+
+/* E = I + M * f (the Horner step of expm_small; M's blocks scaled, the identity added) */
+static void block_eye_plus(const Block *M, double f, Block *E, int n, int nd)
+{
+    int i, j;
+    for (j = 0; j < n * n; j++) E->A[j] = M->A[j] * f;
+    for (i = 0; i < n; i++) E->A[i * n + i] += 1.0;
+    for (i = 0; i < nd; i++)
+        for (j = 0; j < n * n; j++) E->D[i][j] = M->D[i][j] * f;
+    for (j = 0; j < n * NG; j++) E->B[j] = M->B[j] * f;
+    E->c = 1.0 + M->c * f;
+}
+
+/* dynamics.expm_small of the block matrix Z (in place: Z becomes expm(Z)) */
+static int block_expm(Block *Z, int n, int nd)
+{
+    Block X, E, T;
+    double norm = 0.0, scale;
+    int i, j, b, s = 0, k;
+    /* 1-norm: the largest column sum of |Z| (column blocks: A; D_b over A; B over c I) */
+    for (j = 0; j < n; j++) {
+        double col = 0.0;
+        for (i = 0; i < n; i++) col += fabs(Z->A[i * n + j]);
+        if (col > norm || col != col) norm = col;
+        for (b = 0; b < nd; b++) {
+            double cb = 0.0;
+            for (i = 0; i < n; i++) cb += fabs(Z->D[b][i * n + j]);
+            for (i = 0; i < n; i++) cb += fabs(Z->A[i * n + j]);
+            if (cb > norm || cb != cb) norm = cb;
+        }
+    }
+    for (j = 0; j < NG; j++) {
+        double col = 0.0;
+        for (i = 0; i < n; i++) col += fabs(Z->B[i * NG + j]);
+        col += fabs(Z->c);
+        if (col > norm || col != col) norm = col;
+    }
+    if (!isfinite(norm)) return EXPM_NONFINITE;
+    if (norm > EXPM_MAX_NORM) return EXPM_LARGE_NORM;
+    if (norm > EXPM_TARGET) {
+        s = (int)ceil(log2(norm / EXPM_TARGET));
+        if (s < 0) s = 0;
+    }
+    scale = pow(0.5, s);
+    for (j = 0; j < n * n; j++) X.A[j] = Z->A[j] * scale;
+    for (b = 0; b < nd; b++)
+        for (j = 0; j < n * n; j++) X.D[b][j] = Z->D[b][j] * scale;
+    for (j = 0; j < n * NG; j++) X.B[j] = Z->B[j] * scale;
+    X.c = Z->c * scale;
+    /* E = I + X / 10, then E = I + (X E) / k for k = 9 .. 1 */
+    block_eye_plus(&X, 1.0 / TAYLOR_DEGREE, &E, n, nd);
+    for (k = TAYLOR_DEGREE - 1; k >= 1; k--) {
+        block_mul(&X, &E, &T, n, nd);
+        block_eye_plus(&T, 1.0 / k, &E, n, nd);
+    }
+    for (k = 0; k < s; k++) {
+        block_mul(&E, &E, &T, n, nd);
+        E = T;
+    }
+    *Z = E;
+    return OK;
+}
+
+/* ---- the model (auvftc.model.dynamics; the drift-aware augmentation of dual_ekf) ------ */
+
+/* DualEKF._jacobian: A = df/dx (n x n) and Bg = df/dgamma (n x 3) (dynamics.jacobians,
+ * plus the drift columns M^-1 J(psi)^T[:, :2] when n = 8) */
+static void jacobian(const double *k, const double *x, const double *tau, const double *dc,
+                     int n, double *A, double *Bg)
+{
+    const double c = cos(x[2]), s = sin(x[2]);
+    const double *mi = k + V_MI;
+    int i, j;
+    auv_jacobian_x(k, x, dc, n, A);
+    if (n > 6)
+        for (i = 0; i < 3; i++) {
+            /* M^-1 [[c, s], [-s, c], [0, 0]] */
+            A[(3 + i) * n + 6] = mi[3 * i] * c + mi[3 * i + 1] * -s + mi[3 * i + 2] * 0.0;
+            A[(3 + i) * n + 7] = mi[3 * i] * s + mi[3 * i + 1] * c + mi[3 * i + 2] * 0.0;
+        }
+    memset(Bg, 0, (size_t)n * NG * sizeof(double));
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) Bg[(3 + i) * NG + j] = mi[3 * i + j] * tau[j];
+}
+
+/* DualEKF._hessian: T[(i n + j) n + l] = d2 f_i / dx_j dx_l (dynamics.hessian_x, plus the
+ * mixed psi / drift terms when n = 8) */
+static void hessian(const double *k, const double *x, const double *dc, int n, double *T)
+{
+    const double psi = x[2], u = x[3], v = x[4];
+    const double c = cos(psi), s = sin(psi);
+    const double m11 = k[V_M11], m22 = k[V_M22], m23 = k[V_M23];
+    const double *mi = k + V_MI, *dq = k + V_DQ;
+    double d2n[27], d2f[3];
+    int a, b, j, l;
+#define TT(i, j, l) T[((i) * n + (j)) * n + (l)]
+    memset(T, 0, (size_t)n * n * n * sizeof(double));
+    TT(0, 2, 2) = -c * u + s * v;
+    TT(0, 2, 3) = TT(0, 3, 2) = -s;
+    TT(0, 2, 4) = TT(0, 4, 2) = -c;
+    TT(1, 2, 2) = -s * u - c * v;
+    TT(1, 2, 3) = TT(1, 3, 2) = c;
+    TT(1, 2, 4) = TT(1, 4, 2) = -s;
+    memset(d2n, 0, sizeof(d2n));
+    d2n[0 * 9 + 1 * 3 + 2] = d2n[0 * 9 + 2 * 3 + 1] = -m22;
+    d2n[0 * 9 + 2 * 3 + 2] = -2.0 * m23;
+    d2n[1 * 9 + 0 * 3 + 2] = d2n[1 * 9 + 2 * 3 + 0] = m11;
+    d2n[2 * 9 + 0 * 3 + 1] = d2n[2 * 9 + 1 * 3 + 0] = m22 - m11;
+    d2n[2 * 9 + 0 * 3 + 2] = d2n[2 * 9 + 2 * 3 + 0] = m23;
+    for (a = 0; a < 3; a++) {
+        const double nu = x[3 + a];
+        const double sign = (nu > 0.0) - (nu < 0.0);
+        d2n[a * 9 + a * 3 + a] += 2.0 * dq[a] * sign;
+    }
+    for (a = 0; a < 3; a++)
+        for (j = 0; j < 3; j++)
+            for (l = 0; l < 3; l++) {
+                double acc = 0.0;
+                for (b = 0; b < 3; b++) acc += mi[3 * a + b] * d2n[b * 9 + j * 3 + l];
+                TT(3 + a, 3 + j, 3 + l) = -acc;
+            }
+    d2f[0] = -(c * dc[0] + s * dc[1]);
+    d2f[1] = -(-s * dc[0] + c * dc[1]);
+    d2f[2] = 0.0;
+    for (a = 0; a < 3; a++) {
+        double acc = 0.0;
+        for (b = 0; b < 3; b++) acc += mi[3 * a + b] * d2f[b];
+        TT(3 + a, 2, 2) = acc;
+        if (n > 6) {
+            /* M^-1 [[-s, c], [-c, -s], [0, 0]]: d2f / dpsi dd */
+            const double m6 = mi[3 * a] * -s + mi[3 * a + 1] * -c + mi[3 * a + 2] * 0.0;
+            const double m7 = mi[3 * a] * c + mi[3 * a + 1] * -s + mi[3 * a + 2] * 0.0;
+            TT(3 + a, 2, 6) = TT(3 + a, 6, 2) = m6;
+            TT(3 + a, 2, 7) = TT(3 + a, 7, 2) = m7;
+        }
+    }
+#undef TT
+}
+
+/* dynamics.wrap_angle: a wrapped to (-pi, pi], numpy's floating modulo */
+static double wrap_angle(double a)
+{
+    const double two_pi = 2.0 * PI;
+    double m = fmod(a + PI, two_pi);
+    if (m != 0.0) {
+        if ((two_pi < 0.0) != (m < 0.0)) m += two_pi;
+    } else {
+        m = copysign(0.0, two_pi);
+    }
+    m -= PI;
+    return m == -PI ? PI : m;
+}
+
+/* ---- one sample ----------------------------------------------------------------------- */
+
+/* the state's layout (auvftc.observers.kernel.Layout): x, P, gamma, P_gamma, dx/dgamma,
+ * dP/dgamma, change_Z, change_V */
+typedef struct {
+    int x, P, gamma, Pg, dx, dP, Z, V, size;
+} Layout;
+
+static Layout layout(int n)
+{
+    Layout L;
+    L.x = 0;
+    L.P = L.x + n;
+    L.gamma = L.P + n * n;
+    L.Pg = L.gamma + NG;
+    L.dx = L.Pg + NG * NG;
+    L.dP = L.dx + n * NG;
+    L.Z = L.dP + NG * n * n;
+    L.V = L.Z + NG;
+    L.size = L.V + NG * NG;
+    return L;
+}
+
+/* gain of the parameter filter (base.gain with C_gamma): S = C_gamma P_gamma C_gamma' +
+ * R_gamma (6 x 6), PCt = P_gamma C_gamma' (3 x 6), S^-1; 0 if S is not positive definite */
+static int gain_gamma(const double *Pg, const double *Cg, const double *Rg, double *PCt,
+                      double *Sinv)
+{
+    double S[NY * NY];
+    int i;
+    mmt(Pg, Cg, PCt, NG, NG, NY);
+    mm(Cg, PCt, S, NY, NG, NY);
+    for (i = 0; i < NY * NY; i++) S[i] += Rg[i];
+    sym(S, NY);
+    return chol_inv(S, Sinv, NY);
+}
+
+/*
+ * dual_ekf_step: one sample of DualEKF._compute.
+ *
+ * cfg  (C_SIZE)      vehicle (V_*), Q_c (n x n), R, Re (6 x 6), the scalar settings (C_*)
+ * icfg (I_SIZE)      n, derivative, forgetting, weight_noise, method, substeps,
+ *                    wrap_heading, change_hold samples (I_*)
+ * in   (size + 12)   the state (layout(n)) of sample k - 1, then y (6), u(k-1) (3), k,
+ *                    fast_end, first (1 for sample 0)
+ * out  (size + 4)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),
+ *                    innovation_norm
+ * Returns OK or a STATUS code (the Python wrapper raises NumericalError or, for
+ * EXPM_LARGE_NORM, runs the reference path for this sample).
+ */
+int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *out)
+{
+    const int n = icfg[I_N], recurrent = icfg[I_RECURRENT], forgetting = icfg[I_FORGETTING];
+    const Layout L = layout(n);
+    const double *veh = cfg + C_VEH, *Qc = cfg + C_QC, *R = cfg + C_R, *Re = cfg + C_RE;
+    const double Ts = cfg[C_TS], inv_lx = 1.0 / cfg[C_LAMBDA_X];
+    const double *x0 = in + L.x, *P0 = in + L.P, *g0 = in + L.gamma, *Pg0 = in + L.Pg;
+    const double *dx0 = in + L.dx, *dP0 = in + L.dP, *Z0 = in + L.Z, *V0 = in + L.V;
+    const double *y = in + L.size, *u = y + NY;
+    const double k = u[NG], fast_end_in = u[NG + 1];
+    const int first = u[NG + 2] != 0.0;
+    const int nd = recurrent ? NDPHI : 0;
+    double *xn = out + L.x, *Pn = out + L.P, *gn = out + L.gamma, *Pgn = out + L.Pg;
+    double *dxn = out + L.dx, *dPn = out + L.dP, *Zn = out + L.Z, *Vn = out + L.V;
+    double *tail = out + L.size;
+    double dc[3] = {0.0, 0.0, 0.0};
+    double xp[NMAX], Pp[NMAX * NMAX], dxp[NMAX * NG], dPp[NDPHI][NMAX * NMAX];
+    double eps[NY], Sinv[NY * NY], Kx[NMAX * NY], IKC[NMAX * NMAX];
+    double Cg[NY * NG], Rg[NY * NY], Rginv[NY * NY], Pgp[NG * NG];
+    double T1[NMAX * NMAX], T2[NMAX * NMAX];
+    double fast_end = fast_end_in, change_stat = 0.0, adapting = 0.0;
+    int i, j, l, g;
+
+    if (n > 6) {
+        dc[0] = x0[6];
+        dc[1] = x0[7];
+    }
+
+    /* 1. time updates (parameter: gamma- = gamma; state: Algorithm 2, eq. 4.5, 4.11) */
+    if (first) {
+        memcpy(xp, x0, (size_t)n * sizeof(double));
+        memcpy(Pp, P0, (size_t)n * n * sizeof(double));
+        memset(dxp, 0, sizeof(dxp));
+    } else {
+        Block Z;
+        double A[NMAX * NMAX], Bg[NMAX * NG], Qd[NMAX * NMAX], xF[6];
+        const double *phi, *Gg;
+        int st;
+        jacobian(veh, x0, u, dc, n, A, Bg);
+        for (i = 0; i < n * n; i++) Z.A[i] = A[i] * Ts;
+        for (i = 0; i < n * NG; i++) Z.B[i] = Bg[i] * Ts;
+        Z.c = 0.0;
+        if (recurrent) {
+            double T[NMAX * NMAX * NMAX];
+            hessian(veh, x0, dc, n, T);
+            for (g = 0; g < NG; g++)
+                for (i = 0; i < n * n; i++) {
+                    double acc = 0.0;
+                    for (l = 0; l < n; l++) acc += T[i * n + l] * dx0[l * NG + g];
+                    Z.D[g][i] = acc * Ts;           /* Ts dA_g, dA = T . dx/dgamma */
+                }
+        }
+        st = block_expm(&Z, n, nd);
+        if (st != OK) return st;
+        phi = Z.A;
+        Gg = Z.B;
+        /* _predict_state: Q_d = (phi Q_c phi' + Q_c) Ts / 2, x- = F(...),
+         * P- = sym(phi P phi' + Q_d) / lambda_x */
+        mm(phi, Qc, T1, n, n, n);
+        mmt(T1, phi, Qd, n, n, n);
+        for (i = 0; i < n * n; i++) Qd[i] = (Qd[i] + Qc[i]) * (0.5 * Ts);
+        auv_model_F(veh, x0, u, g0, dc, Ts, icfg[I_SUBSTEPS], icfg[I_EULER], xF);
+        for (i = 0; i < 6; i++) xp[i] = xF[i];
+        for (i = 6; i < n; i++) xp[i] = x0[i];
+        mm(phi, P0, T1, n, n, n);
+        mmt(T1, phi, Pp, n, n, n);
+        for (i = 0; i < n * n; i++) Pp[i] += Qd[i];
+        sym(Pp, n);
+        for (i = 0; i < n * n; i++) Pp[i] *= inv_lx;
+        /* _predict_sensitivity: dx-/dgamma = phi dx/dgamma + G_gamma */
+        mm(phi, dx0, dxp, n, n, NG);
+        for (i = 0; i < n * NG; i++) dxp[i] += Gg[i];
+        /* _predict_covariance_sensitivity: dP-/dgamma_i */
+        if (recurrent) {
+            double PphiT[NMAX * NMAX], QphiT[NMAX * NMAX], a[NMAX * NMAX], q[NMAX * NMAX];
+            mmt(P0, phi, PphiT, n, n, n);
+            mmt(Qc, phi, QphiT, n, n, n);
+            for (g = 0; g < NG; g++) {
+                mm(Z.D[g], PphiT, a, n, n, n);
+                mm(Z.D[g], QphiT, q, n, n, n);
+                mm(phi, dP0 + g * n * n, T1, n, n, n);
+                mmt(T1, phi, T2, n, n, n);
+                for (i = 0; i < n; i++)
+                    for (j = 0; j < n; j++)
+                        dPp[g][i * n + j] = (a[i * n + j] + a[j * n + i] + T2[i * n + j]
+                                             + (q[i * n + j] + q[j * n + i]) * (0.5 * Ts))
+                                            * inv_lx;
+            }
+        }
+    }
+
+    /* 2. the shared innovation eps = y - C x- */
+    for (i = 0; i < NY; i++) eps[i] = y[i] - xp[i];
+    if (icfg[I_WRAP]) eps[2] = wrap_angle(eps[2]);
+
+    /* 3. state filter measurement update: S = C P- C' + R, Kx = P- C' S^-1, Joseph form */
+    {
+        double S[NY * NY], KR[NMAX * NY];
+        for (i = 0; i < NY; i++)
+            for (j = 0; j < NY; j++) S[i * NY + j] = Pp[i * n + j] + R[i * NY + j];
+        sym(S, NY);
+        if (!chol_inv(S, Sinv, NY)) return S_NOT_PD;
+        for (i = 0; i < n; i++)
+            for (j = 0; j < NY; j++) {
+                double acc = 0.0;
+                for (l = 0; l < NY; l++) acc += Pp[i * n + l] * Sinv[l * NY + j];
+                Kx[i * NY + j] = acc;
+            }
+        for (i = 0; i < n; i++) {
+            double acc = 0.0;
+            for (l = 0; l < NY; l++) acc += Kx[i * NY + l] * eps[l];
+            xn[i] = xp[i] + acc;
+        }
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++)
+                IKC[i * n + j] = (i == j ? 1.0 : 0.0) - (j < NY ? Kx[i * NY + j] : 0.0);
+        mm(IKC, Pp, T1, n, n, n);
+        mmt(T1, IKC, Pn, n, n, n);
+        mm(Kx, R, KR, n, NY, NY);
+        mmt(KR, Kx, T1, n, NY, n);
+        for (i = 0; i < n * n; i++) Pn[i] += T1[i];
+        sym(Pn, n);
+
+        /* 4. R_gamma = Re (+ S - R, "full") and its inverse (_parameter_noise) */
+        for (i = 0; i < NY * NY; i++)
+            Rg[i] = Re[i] + (icfg[I_WEIGHT_FULL] ? S[i] - R[i] : 0.0);
+        sym(Rg, NY);
+        if (!chol_inv(Rg, Rginv, NY)) return R_GAMMA_NOT_PD;
+    }
+    /* C_gamma = C dx-/dgamma */
+    memcpy(Cg, dxp, sizeof(Cg));
+
+    /* 5. parameter filter time update: forgetting (_forget) */
+    memcpy(Pgp, Pg0, sizeof(Pgp));
+    if (!first) {
+        double lam = cfg[C_LAMBDA_W];
+        if (forgetting == FORGET_CHANGE)
+            lam = k < fast_end_in ? cfg[C_LAMBDA_FAST] : cfg[C_LAMBDA_SLOW];
+        if (lam < 1.0) {
+            if (forgetting == FORGET_UNIFORM) {
+                for (i = 0; i < NG * NG; i++) Pgp[i] = Pg0[i] / lam;
+            } else {
+                double Ps[9], ev[3], V[9], Lf[9], G[NY * NG], GR[NG * NY], Mx[9], mu[3];
+                double U[9], LU[9], w[3];
+                memcpy(Ps, Pg0, sizeof(Ps));
+                sym(Ps, NG);
+                eigh3(Ps, ev, V);                       /* P_gamma = L L' */
+                for (i = 0; i < NG; i++)
+                    for (j = 0; j < NG; j++)
+                        Lf[i * NG + j] = V[i * NG + j]
+                                         * sqrt(ev[j] > cfg[C_PW_MIN] ? ev[j] : cfg[C_PW_MIN]);
+                mm(Cg, Lf, G, NY, NG, NG);
+                mtm(G, Rginv, GR, NG, NY, NY);
+                mm(GR, G, Mx, NG, NY, NG);
+                sym(Mx, NG);
+                eigh3(Mx, mu, U);
+                for (i = 0; i < NG; i++) {
+                    const double m = mu[i] > 0.0 ? mu[i] : 0.0;
+                    w[i] = 1.0 + (1.0 / lam - 1.0) * (m / (m + cfg[C_EXC_REF]));
+                }
+                mm(Lf, U, LU, NG, NG, NG);
+                for (i = 0; i < NG; i++)
+                    for (j = 0; j < NG; j++) {
+                        double acc = 0.0;
+                        for (l = 0; l < NG; l++) acc += (LU[i * NG + l] * w[l]) * LU[j * NG + l];
+                        Pgp[i * NG + j] = acc;
+                    }
+            }
+        }
+        clip_eig(Pgp, cfg[C_PW_MIN], cfg[C_PW_MAX]);
+    }
+
+    /* 6. the windowed score test of change-triggered forgetting (_change_test) */
+    memset(Zn, 0, NG * sizeof(double));
+    memset(Vn, 0, NG * NG * sizeof(double));
+    if (forgetting == FORGET_CHANGE) {
+        if (k < fast_end_in) {
+            adapting = 1.0;                      /* suspended in a fast phase */
+        } else {
+            double PCt[NG * NY], Sg[NY * NY], CtS[NG * NY], J[9], ev[3], U[9];
+            const double rho = cfg[C_RHO];
+            if (!gain_gamma(Pgp, Cg, Rg, PCt, Sg)) return S_GAMMA_NOT_PD;
+            mtm(Cg, Sg, CtS, NG, NY, NY);
+            mm(CtS, Cg, J, NG, NY, NG);
+            for (i = 0; i < NG; i++) {
+                double acc = 0.0;
+                for (l = 0; l < NY; l++) acc += CtS[i * NY + l] * eps[l];
+                Zn[i] = rho * Z0[i] + acc;                            /* score s_k */
+            }
+            for (i = 0; i < NG * NG; i++) Vn[i] = rho * rho * V0[i] + J[i];  /* J_k */
+            sym(Vn, NG);
+            /* T = Z' V^+ Z (_score_statistic) */
+            eigh3(Vn, ev, U);
+            if (ev[2] > 0.0) {
+                double acc = 0.0;
+                for (j = 0; j < NG; j++) {
+                    double z = 0.0;
+                    if (!(ev[j] > PINV_RTOL * ev[2])) continue;
+                    for (l = 0; l < NG; l++) z += U[l * NG + j] * Zn[l];
+                    acc += z * z / ev[j];
+                }
+                change_stat = acc;
+            }
+            if (k > fast_end_in && change_stat > cfg[C_THRESHOLD]) {       /* detection */
+                const int hold = icfg[I_HOLD] > 1 ? icfg[I_HOLD] : 1;
+                for (i = 0; i < NG; i++) Pgp[i * NG + i] += cfg[C_RESET_VAR];
+                clip_eig(Pgp, cfg[C_PW_MIN], cfg[C_PW_MAX]);
+                fast_end = k + hold;
+                memset(Zn, 0, NG * sizeof(double));
+                memset(Vn, 0, NG * NG * sizeof(double));
+            }
+            adapting = k < fast_end ? 1.0 : 0.0;
+        }
+    }
+
+    /* 7. parameter filter measurement update (_update_parameters) */
+    {
+        double PCt[NG * NY], Sg[NY * NY], Kg[NG * NY], KC[9], I3[9], KR[NG * NY], M1[9];
+        if (!gain_gamma(Pgp, Cg, Rg, PCt, Sg)) return S_GAMMA_NOT_PD;
+        mm(PCt, Sg, Kg, NG, NY, NY);
+        for (i = 0; i < NG; i++) {
+            double acc = 0.0, v;
+            for (l = 0; l < NY; l++) acc += Kg[i * NY + l] * eps[l];
+            v = g0[i] + acc;
+            gn[i] = v < cfg[C_GAMMA_MIN] ? cfg[C_GAMMA_MIN]
+                    : (v > cfg[C_GAMMA_MAX] ? cfg[C_GAMMA_MAX] : v);
+        }
+        mm(Kg, Cg, KC, NG, NY, NG);
+        for (i = 0; i < NG; i++)
+            for (j = 0; j < NG; j++) I3[i * NG + j] = (i == j ? 1.0 : 0.0) - KC[i * NG + j];
+        mm(I3, Pgp, M1, NG, NG, NG);
+        mmt(M1, I3, Pgn, NG, NG, NG);
+        mm(Kg, Rg, KR, NG, NY, NY);
+        mmt(KR, Kg, M1, NG, NY, NG);
+        for (i = 0; i < NG * NG; i++) Pgn[i] += M1[i];
+        sym(Pgn, NG);
+        clip_eig(Pgn, cfg[C_PW_MIN], cfg[C_PW_MAX]);
+    }
+
+    /* 8. posterior sensitivities (_posterior_sensitivity; eq. 4.6-4.7) */
+    mm(IKC, dxp, dxn, n, n, NG);
+    if (recurrent && !first) {
+        double Se[NY], CtSe[NMAX], IKCdP[NMAX * NMAX];
+        for (i = 0; i < NY; i++) {
+            double acc = 0.0;
+            for (l = 0; l < NY; l++) acc += Sinv[i * NY + l] * eps[l];
+            Se[i] = acc;
+        }
+        for (i = 0; i < n; i++) CtSe[i] = i < NY ? Se[i] : 0.0;
+        for (g = 0; g < NG; g++) {
+            mm(IKC, dPp[g], IKCdP, n, n, n);
+            for (i = 0; i < n; i++) {
+                double acc = 0.0;
+                for (l = 0; l < n; l++) acc += IKCdP[i * n + l] * CtSe[l];
+                dxn[i * NG + g] += acc;                  /* dKx/dgamma_g eps, eq. 4.7 */
+            }
+            mmt(IKCdP, IKC, dPn + g * n * n, n, n, n);
+            sym(dPn + g * n * n, n);
+        }
+    } else {
+        memcpy(dPn, dP0, (size_t)NG * n * n * sizeof(double));
+    }
+
+    /* 9. the Mahalanobis norm of the innovation, sqrt(eps' S^-1 eps) */
+    {
+        double acc = 0.0;
+        for (j = 0; j < NY; j++) {
+            double row = 0.0;
+            for (l = 0; l < NY; l++) row += eps[l] * Sinv[l * NY + j];
+            acc += row * eps[j];
+        }
+        tail[3] = sqrt(acc > 0.0 ? acc : 0.0);
+    }
+    tail[0] = change_stat;
+    tail[1] = fast_end;
+    tail[2] = adapting;
+    return OK;
+}
