@@ -2,6 +2,7 @@
 real FMUs that reproduces the in-process library loop exactly."""
 
 import math
+from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -148,3 +149,70 @@ def test_jacobi_adds_one_step_of_delay_per_connection(fmu_path):
         assert np.array_equal(rec["faults"][f"tau.{n}"][1:],
                               rec["controller"][f"tau_cmd.{n}"][:-1]), n
     assert math.isfinite(rec["plant"]["eta.x"][-1])
+
+
+FMI_CALLS = ("setReal", "setInteger", "setBoolean", "getReal", "getInteger", "getBoolean",
+             "doStep")
+
+
+def count_calls(master):
+    """unit -> FMI function -> number of calls, counted from now on (a wrapper around
+    each slave's fmpy method)."""
+    counts = {name: defaultdict(int) for name in master.units}
+    for name, inst in master.units.items():
+        for fn in FMI_CALLS:
+            orig = getattr(inst.slave, fn)
+
+            def wrapped(*args, _orig=orig, _c=counts[name], _fn=fn, **kwargs):
+                _c[_fn] += 1
+                return _orig(*args, **kwargs)
+            setattr(inst.slave, fn, wrapped)
+    return counts
+
+
+def test_master_reads_and_sets_each_type_once_per_unit_and_step(fmu_path):
+    # the loop plus the dual EKF's Boolean 'adapting' into the controller (a Boolean
+    # connection): per unit and step at most one call per FMI function and type
+    outs, ins = io_tables(fmu_path)
+    conns = connections(outs, ins) + expand_connection(
+        "observer.adapting", "controller.adapting", outs, ins)
+    steps = 25
+    with Master(loop_units(fmu_path), conns, 0.2) as master:
+        counts = count_calls(master)
+        recs = []
+        for _ in range(steps):
+            recs.append(master.step())
+            # the batched Integer / Boolean outputs are those read one by one
+            for name, inst in master.units.items():
+                names = master.outputs[name]
+                if name != master.loop_break:
+                    assert recs[-1][name] == [float(v) for v in inst.get(names)], name
+            assert master.units["controller"].get(["adapting"]) == \
+                master.units["observer"].get(["adapting"])
+        per_step = {n: {fn: c / steps for fn, c in cs.items()} for n, cs in counts.items()}
+        # inst.get() above reads one by one: count only the master's own calls
+        for name in master.units:
+            for fn in ("getInteger", "getBoolean", "getReal"):
+                per_step[name].pop(fn, None)
+    expect = {"plant": {"setReal": 1, "doStep": 1}, "faults": {"setReal": 1, "doStep": 1},
+              "observer": {"setReal": 1, "doStep": 1},
+              "controller": {"setReal": 1, "setBoolean": 1, "doStep": 1}}
+    assert per_step == expect
+
+
+def test_master_batches_integer_and_boolean_reads(fmu_path):
+    # one getReal, one getInteger, one getBoolean per unit and step (those with such
+    # outputs): 4 x (doStep + getReal) + 4 setReal + observer and controller each
+    # getInteger + getBoolean = 16 calls per step (28 when read one variable at a time)
+    outs, ins = io_tables(fmu_path)
+    steps = 10
+    with Master(loop_units(fmu_path), connections(outs, ins), 0.2) as master:
+        counts = count_calls(master)
+        for _ in range(steps):
+            master.step()
+    for name in ("observer", "controller"):
+        assert counts[name]["getInteger"] == steps and counts[name]["getBoolean"] == steps
+    for name in ("plant", "faults"):
+        assert counts[name]["getInteger"] == counts[name]["getBoolean"] == 0
+    assert all(counts[n]["getReal"] == steps for n in counts)
+    assert sum(sum(c.values()) for c in counts.values()) == 16 * steps

@@ -204,6 +204,93 @@ def test_fast_controller_pickles_and_continues_identically():
     np.testing.assert_array_equal(a.tau_cmd, b.tau_cmd)
 
 
+def _full_preview(ctrl, x, t):
+    """The reference path's r_bar at (x_hat, t): every point r(t + i Ts) evaluated, the
+    dither at the controller's current levels, the heading aligned (the oracle)."""
+    from auvftc.controllers.mpc import align_heading
+    r = ctrl.reference_preview(t + ctrl._lead)
+    align_heading(r, float(x[2]))
+    return r
+
+
+def _fresh_preview(ctrl, x, t):
+    """The fast preview of a controller without a cache (rebuilt point by point)."""
+    from auvftc.controllers.mpc import align_heading
+    c = MPCNPL(ctrl.params, ctrl.settings)
+    if ctrl.excitation is not None:
+        c.excitation.level[:] = ctrl.excitation.level
+    r, smooth = c.reference_preview_fast(t)
+    align_heading(r, float(x[2]), smooth)
+    return r
+
+
+def test_incremental_preview_equals_the_full_evaluation_over_an_e4_2_run():
+    """E4.2-like closed loop (E4 preset: cosine, N = 20; LOE G5 from t = 10 s), 1000
+    samples at t = k Ts as the units' sample clock: the fast path's r_bar (shifted by one
+    row per sample, one new point) equals the reference path's full evaluation to 1e-12
+    and a preview rebuilt from nothing bit for bit; a jump in t, a repeated t, a reset
+    and a pickled copy (an FMU state) keep it so."""
+    import io
+    from auvftc.fmi.state import _StatePickler, _StateUnpickler
+    from auvftc.model import dynamics
+    p = load_vehicle("thesis_code")
+    ctrl = MPCNPL(p, MPCSettings.preset("E4", kernel="fast"))
+    assert ctrl.kernel == "fast", ctrl.kernel_note
+    Ts = ctrl.Ts
+    x = np.array([0.0, 0.0, np.pi / 15, 0.0, 0.0, 0.0])
+    worst, shifted, k = 0.0, 0, 0
+    ks = [*range(0, 400), *range(450, 700), 699, *range(700, 1050)]   # a jump, a repeat
+    for n, k in enumerate(ks):
+        g = np.ones(3) if k < 50 else np.array([0.25, 0.5, 0.75])
+        t = k * Ts
+        shifted += ctrl._pv_k == k - 1
+        out = ctrl.step(x, g, t)
+        assert not out.fallback
+        r = ctrl.last_info["problem"].r_bar
+        worst = max(worst, float(np.max(np.abs(r - _full_preview(ctrl, x, t)))))
+        if n % 97 == 0:
+            np.testing.assert_array_equal(r, _fresh_preview(ctrl, x, t))
+        if k == 800:
+            ctrl.reset(out.tau_cmd)
+        if k == 900:             # continue on a copy restored from a state
+            buf = io.BytesIO()
+            _StatePickler(buf, None).dump(ctrl)
+            ctrl = _StateUnpickler(io.BytesIO(buf.getvalue()), None).load()
+            assert ctrl._pv_k == k and ctrl._pv_ref is ctrl.reference
+        x = dynamics.integrate(p, x, out.tau_cmd, Ts, gamma=g, substeps=4)
+    assert worst <= 1e-12, worst
+    assert shifted >= len(ks) - 5       # first sample, the jump, the repeat, the reset
+
+
+def test_incremental_preview_with_the_dither_a_heading_wrap_and_off_the_grid():
+    from auvftc.controllers.reference import Waypoints
+    p = load_vehicle("thesis_code")
+    x = np.array([0.2, 0.1, 3.0, 0.0, 0.0, 0.0])
+    # the excitation on (levels rising with a large P_gamma): the dither is added at
+    # the sample-index times to the kept nominal preview
+    on = MPCNPL(p, MPCSettings.preset("E4", kernel="fast", excitation={"enabled": True}))
+    # a heading reference through +-pi within one sample: align_heading must unwrap
+    wrap = MPCNPL(p, MPCSettings.preset("E4", kernel="fast", reference=Waypoints(
+        [0.0, 10.0, 10.2, 40.0], [[0, 0, 2.0], [1, 1, 3.1], [1, 1, -3.1], [2, 2, -2.0]])))
+    for ctrl, kw in ((on, {"Pw_diag": [1e-2] * 3}), (wrap, {})):
+        worst, smooth = 0.0, set()
+        for k in range(120):
+            t = k * ctrl.Ts
+            ctrl.step(x, np.ones(3), t, **kw)
+            r = ctrl.last_info["problem"].r_bar
+            worst = max(worst, float(np.max(np.abs(r - _full_preview(ctrl, x, t)))))
+            smooth.add(ctrl._pv_jumps == 0)
+        assert worst <= 1e-12, worst
+    assert on.excitation_level.tolist() == [1.0, 1.0]
+    assert smooth == {True, False}      # the wrap entered and left the preview
+    # off the sample grid (t != k Ts): the full evaluation, and no cache kept
+    t = 3.3 * wrap.Ts + 1e-3
+    wrap.step(x, np.ones(3), t)
+    np.testing.assert_array_equal(wrap.last_info["problem"].r_bar,
+                                  _full_preview(wrap, x, t))
+    assert wrap._pv_k is None
+
+
 def test_no_compiler_falls_back_to_the_reference_with_a_warning(no_compiler):
     p = load_vehicle("thesis_code")
     with warnings.catch_warnings(record=True) as caught:

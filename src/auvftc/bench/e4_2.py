@@ -66,7 +66,7 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
     setup = max(0.0, stamps[0] - t0 - per_step) if stamps else 0.0
     stepping = stamps[-1] - stamps[0] + per_step if stamps else wall
     fallbacks = int(np.sum(np.asarray(cols.get("controller.fallback", [0])) > 0.5))
-    calls = _fmi_calls_per_step(fmus, spec)
+    calls = _fmi_calls_per_step(fmus, spec, scn)
     plant_ms = plant_step_ms(scn, min(200, scn.steps), kernel)
     out = {"wall_s": wall, "cpu_s": cpu, "kernel": kernel or "default",
            "kernel_units": list(KERNEL_UNITS) if kernel is not None else [],
@@ -88,15 +88,24 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
     return out
 
 
-def _fmi_calls_per_step(fmus: Mapping[str, Path], spec) -> int:
-    """FMI calls the master makes per communication step: per unit one setReal (if it
-    has inputs), one doStep, one getReal, one getInteger/getBoolean per such output."""
+def _fmi_calls_per_step(fmus: Mapping[str, Path], spec, scn) -> int:
+    """FMI calls the master makes per communication step (:class:`auvftc.fmi.master.
+    Master`): per unit one doStep, one getReal, one getInteger if it has Integer outputs
+    and one getBoolean if it has Boolean outputs (each with all the value references of
+    its type), and one setReal / setInteger / setBoolean per type of its connected
+    inputs (the connections of :func:`auvftc.experiments.experiment.loop_connections`)."""
     from fmpy import read_model_description
+    from ..experiments.experiment import loop_connections, model_io
     from ..experiments.scenario import FAULTS_FMU, PLANT_FMU
+    files = {"plant": PLANT_FMU, "faults": FAULTS_FMU, "observer": spec.variant.observer,
+             "controller": spec.variant.controller}
+    types = {}
     n = 0
-    for name in (PLANT_FMU, FAULTS_FMU, spec.variant.observer, spec.variant.controller):
+    for unit, name in files.items():
         md = read_model_description(str(fmus[name]))
-        ins = [v for v in md.modelVariables if v.causality == "input"]
-        outs = [v for v in md.modelVariables if v.causality == "output"]
-        n += (1 if ins else 0) + 2 + sum(v.type in ("Integer", "Boolean") for v in outs)
+        types[unit] = {v.name: v.type for v in md.modelVariables}
+        outs = {v.type for v in md.modelVariables if v.causality == "output"}
+        n += 2 + ("Integer" in outs) + ("Boolean" in outs)
+    conns = loop_connections(scn, spec, model_io(fmus, spec))
+    n += len({(c.dst_unit, types[c.dst_unit][c.dst_var]) for c in conns})
     return n

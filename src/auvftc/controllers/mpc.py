@@ -26,6 +26,14 @@ as the oracle (:meth:`MPCNPL.build_problem`). Without a C compiler the fast path
 back to the reference with a :class:`~auvftc.clib.KernelFallbackWarning`; ``kernel_note``
 says which path runs and why.
 
+Reference preview: the reference path evaluates ``r(t + i Ts)``, i = 1..N, in full at
+every sample (the oracle). The fast path keeps it by sample index: at t = k Ts (the
+units' own sample clock) the preview is ``r((k + i) Ts)``; from sample k - 1 it is shifted
+by one row and only ``r((k + N) Ts)`` is evaluated (:meth:`MPCNPL.reference_preview_fast`),
+any other k (the first sample, a jump, a reset) rebuilds it point by point with the same
+arithmetic, so the preview of sample k does not depend on the path that led there (equal
+to the full evaluation at t + i Ts to rounding of the times, ~1e-16; tests/test_kernel.py).
+
 Heading: the psi components of ``r_bar`` are unwrapped along the preview and shifted by
 one multiple of 2 pi so that the heading error at the current estimate is in
 [-pi, pi]; the same shifted reference is compared with every predicted psi, so the
@@ -108,11 +116,12 @@ def impulse_response_G(Ad: np.ndarray, Bd: np.ndarray, N: int, Nu: int) -> np.nd
     return G
 
 
-def align_heading(r_bar: np.ndarray, psi_now: float) -> None:
+def align_heading(r_bar: np.ndarray, psi_now: float, smooth: bool = False) -> None:
     """In place: unwrap r_bar[:, 2] along the preview, then shift it by a multiple of
-    2 pi so that r_bar[0, 2] - psi_now is in [-pi, pi]."""
+    2 pi so that r_bar[0, 2] - psi_now is in [-pi, pi]. ``smooth``: the caller knows
+    that no step of the column exceeds pi (nothing to unwrap; the check is skipped)."""
     col = r_bar[:, 2]
-    if col.shape[0] > 1 and float(np.max(np.abs(np.diff(col)))) > math.pi:
+    if not smooth and col.shape[0] > 1 and float(np.max(np.abs(np.diff(col)))) > math.pi:
         col[:] = np.unwrap(col)
     col += 2.0 * math.pi * round((psi_now - col[0]) / (2.0 * math.pi))
 
@@ -243,6 +252,14 @@ class MPCNPL(Controller):
             else:
                 self.kernel, self.kernel_note = "fast", why
         self._zeros3, self._zeros6 = np.zeros(3), np.zeros(6)
+        #: the fast path's preview cache (reference_preview_fast): nominal r((k + i) Ts),
+        #: (N, 6), of sample ``_pv_k`` (None: empty), for the reference ``_pv_ref``, with
+        #: the number of steps |psi_{i+1} - psi_i| > pi in it (then align_heading unwraps)
+        self._pv = np.zeros((N, 6))
+        self._pv_k: int | None = None
+        self._pv_ref = None
+        self._pv_jumps = 0
+        self._pv_steps = np.arange(1, N + 1)
         self._solver = make_qp_solver(s.qp_backend, s.qp_settings, self.kernel)
         self._shift_warm = True
         self._maps = self._shift_maps()
@@ -297,6 +314,7 @@ class MPCNPL(Controller):
     # -- state ------------------------------------------------------------------------
     def _reset(self) -> None:
         self._warm = None            # previous QPResult (the QP layer's warm start)
+        self._pv_k = None            # rebuild the fast path's reference preview
         self._plan = np.zeros(self._nd)
         self._pred_next: np.ndarray | None = None   # y(k+1|k) for the DMC offset
 
@@ -384,9 +402,9 @@ class MPCNPL(Controller):
             dmc[2] = dynamics.wrap_angle(dmc[2])
         else:
             dmc = self._zeros6
-        r_bar = self.reference_preview(t + self._lead)
+        r_bar, smooth = self.reference_preview_fast(t)
         if s.wrap_heading:
-            align_heading(r_bar, float(x[2]))
+            align_heading(r_bar, float(x[2]), smooth)
         code, y0, Ad, Bd, G, H, f = self._kernel.run(x, u_prev, g, d_c, dmc, r_bar)
         if code == EXPM_LARGE_NORM:
             return self.build_problem(x, g, t, u_prev)
@@ -394,6 +412,46 @@ class MPCNPL(Controller):
             reason, message = STATUS_REASONS[code]
             raise failure(NumericalError, reason, message)
         return self._problem(u_prev, y0, r_bar, G, Ad, Bd, H, f)
+
+    def reference_preview_fast(self, t: float) -> tuple[np.ndarray, bool]:
+        """The fast path's ``r_bar`` (N, 6) at t = t_k [s] (a new array, before the
+        heading alignment) and whether its psi column has no step > pi (``smooth`` of
+        :func:`align_heading`). With t = k Ts exactly (the sample clock of the units and
+        of the experiment loops) the nominal preview r((k + i) Ts), i = 1..N, is kept
+        from sample to sample: the same k reuses it, k - 1 shifts it by one row and
+        evaluates the new last point, any other k rebuilds it; each point by
+        ``reference.position``, so that a shifted and a rebuilt preview are bit-equal.
+        The excitation dither (levels change every sample) is added to the copy. Off
+        that grid: :meth:`reference_preview` at t + i Ts (as the reference path)."""
+        Ts, N = self.Ts, self.N
+        k = round(t / Ts)
+        ref = self.reference
+        if k * Ts != t or not hasattr(ref, "position"):
+            self._pv_k = None
+            r = self.reference_preview(t + self._lead)
+            return r, False
+        c, pi = self._pv, math.pi
+        if self._pv_k == k and self._pv_ref is ref:
+            pass
+        elif self._pv_k == k - 1 and self._pv_ref is ref:
+            # drop row 0 (and its step to row 1), append r((k + N) Ts)
+            jumps = self._pv_jumps - (N > 1 and abs(c[1, 2] - c[0, 2]) > pi)
+            c[:-1] = c[1:]
+            c[-1, :3] = ref.position((k + N) * Ts)
+            self._pv_jumps = jumps + (N > 1 and abs(c[-1, 2] - c[-2, 2]) > pi)
+        else:
+            for i in range(N):
+                c[i, :3] = ref.position((k + 1 + i) * Ts)
+            self._pv_jumps = int(np.count_nonzero(np.abs(np.diff(c[:, 2])) > pi))
+            self._pv_ref = ref
+        self._pv_k = k
+        r = c.copy()
+        exc = self.excitation
+        if exc is not None and (exc.level[0] != 0.0 or exc.level[1] != 0.0):
+            # the dither moves psi too: align_heading checks the steps itself
+            exc.add(r, (k + self._pv_steps) * Ts)
+            return r, False
+        return r, self._pv_jumps == 0
 
     # -- one sample ------------------------------------------------------------------------
     def _step(self, x: np.ndarray, g: np.ndarray, t: float):

@@ -170,20 +170,34 @@ class Master:
         except BaseException:
             self.close()
             raise
-        # Real outputs first (connected and fed), then Integer/Boolean telemetry
+        # Real outputs first (connected and fed), then Integer/Boolean telemetry. Each
+        # type is read with one call per unit and step (all its value references at
+        # once): the FMI calls, not the values, are what a step pays for
         self.outputs: dict[str, list[str]] = {}
         self._out_refs: dict[str, list[int]] = {}
-        self._other_outs: dict[str, list[tuple[str, int]]] = {}
+        self._int_outs: dict[str, list[int]] = {}
+        self._bool_outs: dict[str, list[int]] = {}
+        #: per unit, the Integer/Boolean outputs in the order of ``self.outputs`` as
+        #: (type, value reference, index into the Integer or the Boolean read)
+        self._other_outs: dict[str, list[tuple[str, int, int]]] = {}
         for n, u in self.units.items():
             outs = [v for v in u.model_description.modelVariables if v.causality == "output"]
             reals = [v for v in outs if v.type == "Real"]
             others = [v for v in outs if v.type in ("Integer", "Boolean")]
             self.outputs[n] = [v.name for v in reals + others]
             self._out_refs[n] = [v.valueReference for v in reals]
-            self._other_outs[n] = [(v.type, v.valueReference) for v in others]
+            self._int_outs[n] = [v.valueReference for v in others if v.type == "Integer"]
+            self._bool_outs[n] = [v.valueReference for v in others if v.type == "Boolean"]
+            index = {"Integer": 0, "Boolean": 0}
+            self._other_outs[n] = []
+            for v in others:
+                self._other_outs[n].append((v.type, v.valueReference, index[v.type]))
+                index[v.type] += 1
         self._in_by_unit: dict[str, list[tuple[Connection, int, int]]] = defaultdict(list)
-        # Integer / Boolean connections (e.g. the dual EKF's adapting flag): fed one by one
-        self._in_other: dict[str, list[tuple[Connection, str, int, int]]] = defaultdict(list)
+        # Integer / Boolean connections (e.g. the dual EKF's adapting flag): per unit one
+        # setInteger and one setBoolean with all such inputs, as for the Reals
+        self._in_other: dict[str, dict[str, list[tuple[Connection, int, int]]]] = \
+            defaultdict(lambda: {"Integer": [], "Boolean": []})
         for c in self.connections:
             src = self.units[c.src_unit].vr(c.src_var)
             dst = self.units[c.dst_unit].vr(c.dst_var)
@@ -191,7 +205,7 @@ class Master:
             if kind == "Real":
                 self._in_by_unit[c.dst_unit].append((c, src, dst))
             else:
-                self._in_other[c.dst_unit].append((c, kind, src, dst))
+                self._in_other[c.dst_unit][kind].append((c, src, dst))
         self._latest: dict[str, dict[int, float]] = {}
         self._latest_all: dict[str, list[float]] = {}
         for name in self.units:
@@ -227,32 +241,43 @@ class Master:
     def _read(self, unit: str) -> list[float]:
         """Read every output of the unit into the feed cache (Reals by value reference,
         Integers and Booleans by (type, value reference)); returns them in the order of
-        ``self.outputs[unit]``."""
+        ``self.outputs[unit]``. At most one getReal, one getInteger and one getBoolean."""
         inst = self.units[unit]
         values = inst.get_reals(self._out_refs[unit])
         latest = dict(zip(self._out_refs[unit], values))
-        for kind, ref in self._other_outs[unit]:
-            value = (inst.slave.getInteger([ref])[0] if kind == "Integer"
-                     else inst.slave.getBoolean([ref])[0])
-            latest[(kind, ref)] = value
-            values.append(float(value))
+        others = self._other_outs[unit]
+        if others:
+            read = {"Integer": inst.slave.getInteger(self._int_outs[unit])
+                    if self._int_outs[unit] else [],
+                    "Boolean": inst.slave.getBoolean(self._bool_outs[unit])
+                    if self._bool_outs[unit] else []}
+            for kind, ref, i in others:
+                value = read[kind][i]
+                latest[(kind, ref)] = value
+                values.append(float(value))
         self._latest[unit] = latest
         self._latest_all[unit] = values
         return values
 
     def _feed(self, unit: str, cache: Mapping[str, dict[int, float]]) -> None:
-        """Set the unit's connected inputs from the cached source outputs."""
+        """Set the unit's connected inputs from the cached source outputs: one setReal,
+        and one setInteger / setBoolean if it has such inputs."""
         links = self._in_by_unit.get(unit)
         if links:
             self.units[unit].set_reals([dst for _, _, dst in links],
                                        [cache[c.src_unit][src] for c, src, _ in links])
-        for c, kind, src, dst in self._in_other.get(unit, ()):
-            value = cache[c.src_unit][(kind, src)]
+        other = self._in_other.get(unit)
+        if other:
             slave = self.units[unit].slave
-            if kind == "Integer":
-                slave.setInteger([dst], [int(value)])
-            else:
-                slave.setBoolean([dst], [bool(value)])
+            ints, bools = other["Integer"], other["Boolean"]
+            if ints:
+                slave.setInteger([dst for _, _, dst in ints],
+                                 [int(cache[c.src_unit][("Integer", src)])
+                                  for c, src, _ in ints])
+            if bools:
+                slave.setBoolean([dst for _, _, dst in bools],
+                                 [bool(cache[c.src_unit][("Boolean", src)])
+                                  for c, src, _ in bools])
 
     def _do_step(self, unit: str, t: float) -> None:
         inst = self.units[unit]
