@@ -112,7 +112,7 @@ from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .fdi import FaultDetector
 from .kernel import covers, dual_ekf_kernel
 from .sensor_bank import SensorBank
-from .sensor_fdi import SensorFDI, scaled_noise
+from .sensor_fdi import SensorFDI, scaled_noise, score_statistic
 from .settings import DualEKFSettings
 
 __all__ = ["DualEKF", "DriftAwareDualEKF"]
@@ -421,16 +421,9 @@ class DualEKF(Observer):
         st = self.settings
         return st.lambda_fast if self.k < self.fast_end else st.lambda_slow
 
-    @staticmethod
-    def _score_statistic(Z: np.ndarray, V: np.ndarray) -> float:
-        """T = Z^T V^+ Z, V^+ the pseudo-inverse of the symmetric V (3, 3): eigenvalues
-        below 1e-10 of the largest (directions without information) are dropped."""
-        ev, U = np.linalg.eigh(V)
-        if not ev[-1] > 0.0:
-            return 0.0
-        keep = ev > 1e-10 * ev[-1]
-        z = U[:, keep].T @ Z
-        return float(np.sum(z * z / ev[keep]))
+    #: T = Z^T V^+ Z of the change test (the same statistic as the sensor tests' actuator
+    #: hypothesis, sensor_fdi.score_statistic)
+    _score_statistic = staticmethod(score_statistic)
 
     def _change_test(self, P_gamma_pred: np.ndarray, C_gamma: np.ndarray,
                      R_gamma: np.ndarray, eps: np.ndarray, explained: bool = False,
@@ -475,7 +468,7 @@ class DualEKF(Observer):
         # a change detection, when the innovations are the actuator fault's)
         S_diag = (np.diag(P_pred)[:6] + np.diag(self.R)
                   + np.einsum("ij,jk,ik->i", C_dx, self.P_gamma, C_dx))
-        flagged, excluded = sensor.flags(self.sensor_state)
+        excluded = sensor.flags(self.sensor_state)[1]       # out of the update
         values, G, actuator_ok, explained, res = {}, None, None, False, None
         adapting = self.change and self.k < self.fast_end
         if self.bank is not None:

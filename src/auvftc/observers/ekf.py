@@ -78,12 +78,11 @@ class EKF(Observer):
         if self.sensor is not None:        # flagged channels out of the update (SPEC §12)
             S_diag = np.diag(P_pred) + np.diag(self.R)
             res = G = None
+            excluded = self.sensor.flags(self.sensor_state)[1]   # out of the update
             if self.bank is not None:
-                res = self.bank.step(self.bank_state, y, predict,
-                                     self.sensor.flags(self.sensor_state)[1],
+                res = self.bank.step(self.bank_state, y, predict, excluded,
                                      self.sensor.gated(eps, S_diag))
                 G = res.G
-            excluded = self.sensor.flags(self.sensor_state)[1]
             dec = self.sensor.step(self.sensor_state, y, eps, S_diag, self.k * self.Ts,
                                    bank_G=G)
             eps, R = dec.eps, scaled_noise(self.R, dec.R_scale)
