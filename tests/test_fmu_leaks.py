@@ -50,9 +50,13 @@ MB = 2 ** 20
 RSS_PER_1000 = 5 * MB
 #: the least RSS bound of a shorter run: RSS moves in steps (one more 1 MiB obmalloc
 #: arena or glibc heap extent from fragmentation: +0.9 MB seen once in 600 leak-free
-#: AUVPlant cycles), so 200 cycles cannot be held to 200/1000 of 5 MB; the allocated-block
-#: and object counts below are what catch a small leak in the quick run
-RSS_FLOOR = 2 * MB
+#: AUVPlant cycles; with the compiled plant kernel loaded, one step of +2.0 to +2.4 MB
+#: within cycles 30-180 in some runs and none in others, and flat afterwards: +0.04,
+#: +0.02, -0.01 MB in the next three windows of 150 cycles, so a plateau, not a leak), so
+#: 200 cycles cannot be held to 200/1000 of 5 MB; the allocated-block and object counts
+#: below are what catch a small leak in the quick run (the 1000-cycle run keeps the
+#: issue's 5 MB)
+RSS_FLOOR = 3 * MB
 WARMUP = 50
 #: Python-level bounds per measured cycle: allocated blocks (measured without a leak:
 #: -194..+208 over 950 cycles, caches settling; with the _CONSTS leak +44,600..+45,000)
