@@ -111,7 +111,7 @@ from ..errors import NumericalError
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
 from .fdi import FaultDetector
 from .kernel import covers, dual_ekf_kernel
-from .sensor_bank import SensorBank
+from .sensor_bank import bank_for
 from .sensor_fdi import SensorFDI, scaled_noise, score_statistic
 from .settings import DualEKFSettings
 
@@ -163,10 +163,7 @@ class DualEKF(Observer):
         self.detector = FaultDetector(st.fdi, self.Ts)
         # sensor FDI (SPEC §12): None when off (the filter is then unchanged)
         self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
-        self.bank = (SensorBank(self.C, self.R, self.sensor.L_bank, st.sensor_fdi.exclusion_scale,
-                                st.change_rho, st.wrap_heading)
-                     if self.sensor is not None and st.sensor_fdi.isolation == "bank"
-                     else None)
+        self.bank = bank_for(self.sensor, self.C, self.R, st.wrap_heading, st.change_rho)
         self.change = st.forgetting == "change_triggered"
         # samples of a fast phase (change-triggered forgetting); the phase after a
         # detection lasts at least one sample, so that it always shows in ``adapting``
@@ -499,10 +496,8 @@ class DualEKF(Observer):
         # a sample on which a sensor test fires is explained by that sensor
         explained = explained or bool(np.any(dec.alarms))
         if res is not None:
-            x_pred, P_pred, values["bank_state"], handed = self.bank.hand_over(
-                res, dec.excluded & ~excluded, x_pred, P_pred)
-            if handed:
-                eps = np.where(dec.R_scale > 1.0, 0.0, self._innovation(y, self.C @ x_pred))
+            x_pred, P_pred, eps, values["bank_state"] = self.bank.hand_over(
+                res, dec.excluded & ~excluded, x_pred, P_pred, eps, y, dec.R_scale)
         return (x_pred, P_pred, eps, scaled_noise(self.R, dec.R_scale),
                 scaled_noise(self.Re, dec.R_scale), values, explained, restart)
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..model.dynamics import F, jacobians
 from .base import Observer, expm_small, gain, joseph_update, symmetrize
-from .sensor_bank import SensorBank
+from .sensor_bank import bank_for
 from .sensor_fdi import SensorFDI, scaled_noise
 from .settings import EKFSettings
 
@@ -45,10 +45,7 @@ class EKF(Observer):
         self.Qc = np.array(st.Q)
         # sensor FDI (SPEC §12): None when off, so the filter is then exactly Algorithm 1
         self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
-        self.bank = (SensorBank(self.C, self.R, self.sensor.L_bank,
-                                st.sensor_fdi.exclusion_scale, wrap_heading=st.wrap_heading)
-                     if self.sensor is not None and st.sensor_fdi.isolation == "bank"
-                     else None)
+        self.bank = bank_for(self.sensor, self.C, self.R, st.wrap_heading)
 
     def _reset_state(self) -> None:
         self.x = np.array(self.settings.x0, dtype=float)
@@ -88,11 +85,8 @@ class EKF(Observer):
             eps, R = dec.eps, scaled_noise(self.R, dec.R_scale)
             extra = {"sensor_state": dec.state}
             if res is not None:
-                x_pred, P_pred, extra["bank_state"], handed = self.bank.hand_over(
-                    res, dec.excluded & ~excluded, x_pred, P_pred)
-                if handed:
-                    eps = np.where(dec.R_scale > 1.0, 0.0,
-                                   self._innovation(y, self.C @ x_pred))
+                x_pred, P_pred, eps, extra["bank_state"] = self.bank.hand_over(
+                    res, dec.excluded & ~excluded, x_pred, P_pred, eps, y, dec.R_scale)
         K, _S, S_inv = gain(P_pred, self.C, R)
         return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, R),
                 "innovation_norm": self._mahalanobis(eps, S_inv), **extra}

@@ -40,7 +40,7 @@ from ..model.dynamics import wrap_angle
 from .base import gain, joseph_update, symmetrize
 from .sensor_fdi import N_CHANNELS, score_statistic, scaled_noise
 
-__all__ = ["SensorBank", "BankResult"]
+__all__ = ["SensorBank", "BankResult", "bank_for"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,10 +128,7 @@ class SensorBank:
             excl = out.copy()
             excl[i] = True
             R_i = scaled_noise(self.R, np.where(excl, self.scale, 1.0))
-            eps = y - C @ x_pred
-            if self.wrap:
-                eps[2] = wrap_angle(eps[2])
-            eps = np.where(excl, 0.0, eps)
+            eps = np.where(excl, 0.0, self._innovation(y, x_pred))
             K, S, S_inv = gain(P_pred, C, R_i)
             v["x"][i] = x_pred + K @ eps
             v["P"][i] = joseph_update(P_pred, K, C, R_i)
@@ -150,20 +147,30 @@ class SensorBank:
         return BankResult(new, G, T, x_pred_all, P_pred_all)
 
     def hand_over(self, res: BankResult, new_excluded: np.ndarray, x_pred: np.ndarray,
-                  P_pred: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        """(x-, P-, bank state, handed): after this sample's decision, with
-        new_excluded (6,) bools the channels excluded from this sample on. One such
-        channel hands its filter's prediction (which never used the channel) to the
-        main filter's update, so that what the fault pushed into the estimate before the
-        flag is dropped (handed = True; the caller recomputes its innovation); after any
-        new exclusion every filter restarts from the main filter's prediction."""
+                  P_pred: np.ndarray, eps: np.ndarray, y: np.ndarray, R_scale: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(x-, P-, eps, bank state) after this sample's decision: new_excluded (6,)
+        bools the channels excluded from this sample on, eps (6,) the decision's
+        innovation, y (6,) the measurement, R_scale (6,) the decision's noise factors
+        (> 1: out of the update). One such channel hands its filter's prediction (which
+        never used the channel) to the main filter's update, so that what the fault
+        pushed into the estimate before the flag is dropped, and the innovation is taken
+        again from it; after any new exclusion every filter restarts from the main
+        filter's prediction."""
         if not np.any(new_excluded):
-            return x_pred, P_pred, res.state, False
-        handed = int(np.sum(new_excluded)) == 1
-        if handed:
+            return x_pred, P_pred, eps, res.state
+        if int(np.sum(new_excluded)) == 1:
             i = int(np.flatnonzero(new_excluded)[0])
             x_pred, P_pred = res.x_pred[i], res.P_pred[i]
-        return x_pred, P_pred, self.restart(res.state, x_pred, P_pred), handed
+            eps = np.where(R_scale > 1.0, 0.0, self._innovation(y, x_pred))
+        return x_pred, P_pred, eps, self.restart(res.state, x_pred, P_pred)
+
+    def _innovation(self, y: np.ndarray, x_pred: np.ndarray) -> np.ndarray:
+        """y - C x- (6,), the heading component wrapped (as the observers')."""
+        eps = y - self.C @ x_pred
+        if self.wrap:
+            eps[2] = wrap_angle(eps[2])
+        return eps
 
     def restart(self, state: np.ndarray, x: np.ndarray, P: np.ndarray) -> np.ndarray:
         """A copy of the packed state with every filter at (x (n,), P (n, n)) and its
@@ -183,3 +190,14 @@ class SensorBank:
         v["Z"][:], v["V"][:] = 0.0, 0.0
         return new
 
+
+
+def bank_for(sensor, C: np.ndarray, R: np.ndarray, wrap_heading: bool,
+             rho: float = 0.96) -> "SensorBank | None":
+    """The bank of an observer with sensor FDI ``sensor`` (a SensorFDI, or None when
+    off), measurement matrix C (6, n), noise R (6, 6), heading wrapping, and the change
+    test's window factor rho (dual EKF); None unless ``isolation = "bank"``."""
+    if sensor is None or sensor.settings.isolation != "bank":
+        return None
+    return SensorBank(C, R, sensor.L_bank, sensor.settings.exclusion_scale, rho,
+                      wrap_heading)
