@@ -98,3 +98,31 @@ def test_excluded_channels_are_out_of_every_filter_and_of_the_statistic():
     # filter 1 and filter 0 both lack channel 1; filter 0 lacks channel 0 too
     ref = _kf_without(1, A, Q, R, ys)
     assert np.max(np.abs(xs[:, 1, :] - ref)) < 1e-9
+
+
+def test_hand_over_takes_the_bank_prediction_only_for_an_undated_fault():
+    """A new exclusion by the mean test (undated) replaces the main filter's prediction
+    by the bank's filter without the channel; one by the stuck test (dated) keeps the
+    main filter's (the bank's filter may have dead-reckoned what only that channel
+    measures); every filter restarts from the prediction that is kept."""
+    rng, A, Q, R = _model(3)
+    ys = _data(rng, A, Q, R, n=40)
+    bank = SensorBank(np.eye(N), R, L, SCALE, wrap_heading=False)
+    state = bank.initial(np.zeros(N), np.eye(N))
+    for k, y in enumerate(ys):
+        res = bank.step(state, y, None if k == 0 else (lambda x, P: (A @ x, A @ P @ A.T + Q)),
+                        np.zeros(N, bool), np.zeros(N, bool))
+        state = res.state
+    x_main, P_main = np.full(N, 7.0), 2.0 * np.eye(N)
+    new = np.arange(N) == 0
+    R_scale = np.where(new, SCALE, 1.0)
+    y = ys[-1]
+    x, P, eps, st = bank.hand_over(res, new, new, x_main, P_main, np.zeros(N), y, R_scale)
+    assert np.array_equal(x, res.x_pred[0]) and np.array_equal(P, res.P_pred[0])
+    assert eps[0] == 0.0 and np.allclose(eps[1:], (y - res.x_pred[0])[1:])
+    assert np.array_equal(bank.views(st)["x"][3], res.x_pred[0])
+    x, P, eps, st = bank.hand_over(res, new, np.zeros(N, bool), x_main, P_main,
+                                   np.zeros(N), y, R_scale)
+    assert np.array_equal(x, x_main) and np.array_equal(P, P_main) and not eps.any()
+    assert np.array_equal(bank.views(st)["x"][3], x_main)
+    assert not bank.views(st)["z"].any()

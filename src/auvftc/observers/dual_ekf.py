@@ -488,8 +488,13 @@ class DualEKF(Observer):
                 actuator_ok = res.T < st.change_threshold
                 # a sensor the bank isolates explains a change (_change_test)
                 explained = sensor.bank_candidate(G, actuator_ok, excluded) >= 0
+        # the main filter's own change statistic (last sample's) significant: an
+        # actuator loss moves a velocity innovation at once and the positions only
+        # later, and until they show it a sensor on that velocity explains the data as
+        # well; the sensor tests an actuator fault can trigger wait (SensorFDI.step)
+        ambiguous = self.change and self.change_stat >= st.change_threshold
         dec = sensor.step(self.sensor_state, y, eps, S_diag, self.k * self.Ts, C_dx,
-                          G, actuator_ok, adapting)
+                          G, actuator_ok, adapting, ambiguous)
         values["sensor_state"] = dec.state
         eps = dec.eps
         restart = bool(np.any(dec.excluded & ~excluded))
@@ -497,7 +502,8 @@ class DualEKF(Observer):
         explained = explained or bool(np.any(dec.alarms))
         if res is not None:
             x_pred, P_pred, eps, values["bank_state"] = self.bank.hand_over(
-                res, dec.excluded & ~excluded, x_pred, P_pred, eps, y, dec.R_scale)
+                res, dec.excluded & ~excluded, dec.undated, x_pred, P_pred, eps, y,
+                dec.R_scale)
         return (x_pred, P_pred, eps, scaled_noise(self.R, dec.R_scale),
                 scaled_noise(self.Re, dec.R_scale), values, explained, restart)
 

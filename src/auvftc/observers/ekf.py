@@ -86,7 +86,8 @@ class EKF(Observer):
             extra = {"sensor_state": dec.state}
             if res is not None:
                 x_pred, P_pred, eps, extra["bank_state"] = self.bank.hand_over(
-                    res, dec.excluded & ~excluded, x_pred, P_pred, eps, y, dec.R_scale)
+                    res, dec.excluded & ~excluded, dec.undated, x_pred, P_pred, eps, y,
+                    dec.R_scale)
         K, _S, S_inv = gain(P_pred, self.C, R)
         return {"x": x_pred + K @ eps, "P": joseph_update(P_pred, K, self.C, R),
                 "innovation_norm": self._mahalanobis(eps, S_inv), **extra}

@@ -146,20 +146,25 @@ class SensorBank:
         v["pos"][0], v["seen"][0] = (pos + 1) % L, seen + 1
         return BankResult(new, G, T, x_pred_all, P_pred_all)
 
-    def hand_over(self, res: BankResult, new_excluded: np.ndarray, x_pred: np.ndarray,
-                  P_pred: np.ndarray, eps: np.ndarray, y: np.ndarray, R_scale: np.ndarray
+    def hand_over(self, res: BankResult, new_excluded: np.ndarray, undated: np.ndarray,
+                  x_pred: np.ndarray, P_pred: np.ndarray, eps: np.ndarray, y: np.ndarray,
+                  R_scale: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x-, P-, eps, bank state) after this sample's decision: new_excluded (6,)
-        bools the channels excluded from this sample on, eps (6,) the decision's
+        bools the channels excluded from this sample on, undated (6,) those of them whose
+        fault the test does not date (the mean test), eps (6,) the decision's
         innovation, y (6,) the measurement, R_scale (6,) the decision's noise factors
-        (> 1: out of the update). One such channel hands its filter's prediction (which
-        never used the channel) to the main filter's update, so that what the fault
-        pushed into the estimate before the flag is dropped, and the innovation is taken
-        again from it; after any new exclusion every filter restarts from the main
-        filter's prediction."""
+        (> 1: out of the update). One undated such channel hands its filter's prediction
+        (which never used the channel) to the main filter's update, so that what the
+        fault pushed into the estimate before the flag is dropped, and the innovation is
+        taken again from it. A dated fault (stuck, noise) has been absorbed for a few
+        samples only, while the filter without the channel may have dead-reckoned what
+        only that channel measures (a position) since its last restart: the main
+        filter's prediction stays. After any new exclusion every filter restarts from
+        the main filter's prediction."""
         if not np.any(new_excluded):
             return x_pred, P_pred, eps, res.state
-        if int(np.sum(new_excluded)) == 1:
+        if int(np.sum(new_excluded)) == 1 and np.any(new_excluded & undated):
             i = int(np.flatnonzero(new_excluded)[0])
             x_pred, P_pred = res.x_pred[i], res.P_pred[i]
             eps = np.where(R_scale > 1.0, 0.0, self._innovation(y, x_pred))
@@ -183,11 +188,14 @@ class SensorBank:
         return new
 
     def reset_scores(self, state: np.ndarray) -> np.ndarray:
-        """A copy of the packed state with the actuator score sums cleared (during a
-        fast phase and after a change detection, as the main filter's)."""
+        """A copy of the packed state with the actuator score sums and the innovation
+        windows cleared (during a fast phase and after a change detection, as the main
+        filter's: the innovations of the adaptation carry the actuator fault, and would
+        make every filter look inconsistent, or one consistent, for a window's length
+        after it)."""
         new = np.array(state, dtype=float)
         v = self.views(new)
-        v["Z"][:], v["V"][:] = 0.0, 0.0
+        v["z"][:], v["Z"][:], v["V"][:] = 0.0, 0.0, 0.0
         return new
 
 

@@ -91,7 +91,10 @@ class SensorFDISettings(SettingsMixin):
     bank's consistency test (longer than ``window_s``: it weighs two hypotheses that
     may differ only slowly); confirm_s [s] how long the bank's isolation must hold
     before a mean alarm flags the channel (an actuator fault looks like a sensor fault
-    on the channel it acts on at first, until the integrated channels show it)."""
+    on the channel it acts on at first, until the integrated channels show it);
+    confirm_ambiguous_s [s] the same while the dual EKF's own change statistic is
+    significant (both hypotheses explain the data: the candidate must outlast the
+    seconds an actuator loss needs to show in the positions, measured <= 2.2 s in E5)."""
 
     enabled: bool = False
     alpha: float = 1e-6
@@ -106,6 +109,7 @@ class SensorFDISettings(SettingsMixin):
     isolation: str = "bank"
     bank_window_s: float = 10.0
     confirm_s: float = 2.0
+    confirm_ambiguous_s: float = 3.0
 
     section: ClassVar[str] = "sensor_fdi"
 
@@ -118,7 +122,7 @@ class SensorFDISettings(SettingsMixin):
                                        lo_open=True, hi_open=True))
         for key in ("window_s", "stuck_s", "bias_window_s", "bank_window_s"):
             s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0, lo_open=True))
-        for key in ("start_s", "recovery_s", "confirm_s"):
+        for key in ("start_s", "recovery_s", "confirm_s", "confirm_ambiguous_s"):
             s(self, key, as_float(getattr(self, key), f"{w}.{key}", lo=0.0))
         s(self, "response", as_choice(self.response, f"{w}.response", RESPONSES))
         s(self, "exclusion_scale", as_float(self.exclusion_scale, f"{w}.exclusion_scale",
@@ -134,7 +138,9 @@ class SensorDecision:
     bias estimates of flagged channels [channel units] (0 elsewhere), detection_time [s]
     of the first flag (-1 none), z (6,) the normalised innovations, excluded (6,) bools
     the flagged channels left out of the update beyond a gated sample, alarms (6,) bools
-    the channels a test fired on this sample."""
+    the channels a test fired on this sample, undated (6,) bools the channels excluded
+    from this sample on by the mean test (a fault of unknown age: the filter bank's
+    estimate without the channel replaces the main filter's, SensorBank.hand_over)."""
 
     state: np.ndarray
     eps: np.ndarray
@@ -145,6 +151,7 @@ class SensorDecision:
     z: np.ndarray
     excluded: np.ndarray
     alarms: np.ndarray
+    undated: np.ndarray
 
 
 def score_statistic(Z: np.ndarray, V: np.ndarray) -> float:
@@ -178,7 +185,7 @@ def scaled_noise(R: np.ndarray, scale: np.ndarray) -> np.ndarray:
 
 #: the per-channel fields of the packed state (SensorFDI)
 _PER_CHANNEL = ("y_prev", "stuck", "flag", "quiet", "bias", "confirm", "excluded",
-                "last_gate")
+                "last_gate", "prev_gate")
 
 
 class SensorFDI:
@@ -186,11 +193,12 @@ class SensorFDI:
 
     Packed state layout (floats): z window (L, 6) as a ring, then per channel the
     previous measurement, the stuck count, the flag, the quiet count, the bias estimate,
-    the bank isolation's confirmation count, whether the channel is excluded (a flag by
-    the mean, variance or stuck test, or a second outlier within the window; a flag by
-    the outlier gate alone excludes only the gated samples), the sample count + 1 of its
-    last gated sample (0: none), then the ring position, the samples seen and the first detection
-    time.
+    the bank isolation's confirmation count, whether and why the channel is excluded
+    (0 not; 1 for a mean shift, by the mean or the stuck test; 2 for its noise, by the
+    variance test or a third outlier within the window; a flag by the outlier gate
+    alone excludes only the gated samples), the sample count + 1 of its last and of its
+    last but one gated sample (0: none), then the ring position, the samples seen and
+    the first detection time.
     """
 
     def __init__(self, settings: SensorFDISettings, Ts: float) -> None:
@@ -214,6 +222,7 @@ class SensorFDI:
         self.h_bank = chi2_isf(st.alpha / self.L_bank, 1)
         self.h1, self.h3 = chi2_isf(st.alpha, 1), chi2_isf(st.alpha, 3)
         self.n_confirm = max(1, int(round(st.confirm_s / self.Ts)))
+        self.n_confirm_ambiguous = max(1, int(round(st.confirm_ambiguous_s / self.Ts)))
         self._size = self.L * (N_CHANNELS + 12) + len(_PER_CHANNEL) * N_CHANNELS + 3
 
     def initial(self) -> np.ndarray:
@@ -264,7 +273,7 @@ class SensorFDI:
     def step(self, state: np.ndarray, y: np.ndarray, eps: np.ndarray, S_diag: np.ndarray,
              t: float, C_gamma: np.ndarray | None = None,
              bank_G: np.ndarray | None = None, bank_actuator_ok: np.ndarray | None = None,
-             defer: bool = False) -> SensorDecision:
+             defer: bool = False, actuator_alarm: bool = False) -> SensorDecision:
         """One sample at time t [s]: measurement y (6,), innovation eps (6,) (heading
         wrapped), S_diag (6,) diagonal of the innovation covariance, C_gamma (6, 3) the
         actuator-fault directions of the dual EKF (None: no actuator hypothesis),
@@ -272,8 +281,11 @@ class SensorFDI:
         (sensor_bank; None: a mean alarm names its own channel), bank_actuator_ok (6,)
         bools: which of them show no actuator change (None: all), defer: the dual EKF's
         actuator estimate is adapting (a fast phase of change-triggered forgetting): only
-        the stuck test runs, nothing is gated. Pure: ``state`` is not changed; the new
-        one is in the decision."""
+        the stuck test runs, nothing is gated; actuator_alarm: the dual EKF's change
+        statistic is significant: nothing is gated (a large innovation is that fault's
+        as much as an outlier's) and the bank's isolation must hold for
+        confirm_ambiguous_s. Pure: ``state`` is not changed; the new one is in the
+        decision."""
         st = self.settings
         new = np.array(state, dtype=float)
         v = self._views(new)
@@ -281,10 +293,14 @@ class SensorFDI:
         sd, z = _normalised(eps, S_diag)
         # while the actuator estimate adapts its innovations carry the actuator fault:
         # only the stuck test (which does not use them) runs, and nothing is gated
-        gate = (z * z > self.h_gate) & (not defer)
+        # with an actuator alarm a large innovation is that fault's as much as an
+        # outlier's (a loss of X effectiveness moves u by many sigma within a second)
+        gate = (z * z > self.h_gate) & (not defer) & (not actuator_alarm)
         pos, seen = int(v["pos"]), int(v["seen"])
         zbuf = v["zbuf"]
-        zbuf[pos] = np.where(gate, 0.0, z)
+        # nor do they enter the windows, which would otherwise hold the actuator fault
+        # for a window's length after the fast phase
+        zbuf[pos] = np.where(gate | defer, 0.0, z)
         n = min(seen + 1, self.L)
         recent = zbuf[(pos - np.arange(n)) % self.L]          # newest first, (n, 6)
         sums = np.cumsum(recent, axis=0)
@@ -293,7 +309,7 @@ class SensorFDI:
         mean_alarm = glr > self.h_mean
         if C_gamma is not None:             # the actuator hypothesis on the same window
             w = np.divide(1.0, sd * sd, out=np.zeros(N_CHANNELS), where=sd > 0)
-            used = np.where(gate, 0.0, eps)
+            used = np.where(gate | defer, 0.0, eps)
             v["abuf"][pos, :3] = C_gamma.T @ (w * used)
             v["abuf"][pos, 3:] = (C_gamma.T @ (w[:, None] * C_gamma)).ravel()
             arecent = v["abuf"][(pos - np.arange(n)) % self.L]
@@ -309,22 +325,34 @@ class SensorFDI:
             if best >= 0 and not defer and (mean_alarm.any() or v["confirm"][best] > 0):
                 candidate[best] = True
             v["confirm"][:] = np.where(candidate, v["confirm"] + 1, 0)
-            mean_alarm = v["confirm"] >= self.n_confirm
+            mean_alarm = v["confirm"] >= (self.n_confirm_ambiguous if actuator_alarm
+                                          else self.n_confirm)
         y = np.asarray(y, dtype=float)
         repeat = (y == v["y_prev"]) if seen > 0 else np.zeros(N_CHANNELS, dtype=bool)
         v["stuck"][:] = np.where(repeat, v["stuck"] + 1, 0)
         v["y_prev"][:] = y
         if defer:
             mean_alarm = nis = np.zeros(N_CHANNELS)
-        # two gated samples within the window are not outliers but a noise increase
-        # (probability ~ L gate_alpha^2 without a fault): the channel is excluded
-        repeated = gate & (v["last_gate"] > 0) & (seen + 1 - v["last_gate"] < self.L)
+        # three gated samples within the window are not outliers but a noise increase
+        # (probability ~ L^2/2 gate_alpha^3 without a fault; 1.2e-4 per sample with 1 %
+        # outliers, against 0.4 % for two, each exclusion a dead reckoning of the channel
+        # for recovery_s at least): the channel is excluded
+        repeated = gate & (v["prev_gate"] > 0) & (seen + 1 - v["prev_gate"] < self.L)
+        v["prev_gate"][:] = np.where(gate, v["last_gate"], v["prev_gate"])
         v["last_gate"][:] = np.where(gate, seen + 1, v["last_gate"])
-        persistent = ((mean_alarm > 0) | (nis > self.h_var[n - 1])
-                      | (v["stuck"] >= self.n_stuck) | repeated)
+        stuck = v["stuck"] >= self.n_stuck
+        persistent = (mean_alarm > 0) | (nis > self.h_var[n - 1]) | stuck | repeated
         alarm = gate | persistent
         flag = v["flag"] > 0.5
         excluded = v["excluded"] > 0.5
+        # excluded for its noise (the variance test, repeated outliers; value 2) or for a
+        # mean shift (the mean or the stuck test; value 1)
+        for_noise = v["excluded"] > 1.5
+        # the stuck and the variance tests date the fault within their window (a frozen
+        # value or more noise, absorbed over a few samples); a mean shift may have been
+        # absorbed for as long as it took to grow
+        undated = (persistent & ~excluded & (mean_alarm > 0) & ~stuck
+                   & (t >= st.start_s - 1e-9))
         if t >= st.start_s - 1e-9:
             rising = alarm & ~flag
             if rising.any() and v["t_det"] < 0:
@@ -334,26 +362,33 @@ class SensorFDI:
                 # the tests restart on those of the filter after it
                 zbuf[:] = 0.0
                 v["abuf"][:] = 0.0
+            shift = (mean_alarm > 0) | stuck
+            for_noise = np.where(excluded, for_noise, persistent & ~shift) & ~shift
             # an outlier alone flags the channel but excludes only its own sample
             excluded = excluded | persistent
             v["bias"][:] = np.where(rising, 0.0, v["bias"])
             flag = flag | alarm
             # the bias of a flagged channel: exponential mean of its innovation (of an
             # excluded channel: always, its innovation is the bias; of a channel flagged
-            # by outliers only: but the gated samples)
-            upd = flag & (excluded | ~gate)
+            # by outliers only or excluded for its noise: but the gated samples)
+            upd = flag & ((excluded & ~for_noise) | ~gate)
             v["bias"][:] = np.where(upd, v["bias"] + self.beta * (eps - v["bias"]),
                                     v["bias"])
             b_sd = np.sqrt(self.beta / (2.0 - self.beta)) * sd
-            calm = ~alarm & (np.abs(v["bias"]) <= self.h_bias * b_sd)
+            # a lone outlier does not hold a channel out (re-admitted, the gate takes
+            # such samples one by one), but keeps it flagged: the flag clears once no
+            # sample has been gated for recovery_s either
+            calm = ~persistent & (np.abs(v["bias"]) <= self.h_bias * b_sd)
             v["quiet"][:] = np.where(flag & calm, v["quiet"] + 1, 0)
-            recovered = flag & (v["quiet"] >= self.n_recover)
+            readmitted = flag & (v["quiet"] >= self.n_recover)
+            no_gate = (v["last_gate"] <= 0) | (seen + 1 - v["last_gate"] >= self.n_recover)
+            recovered = readmitted & no_gate
             flag = flag & ~recovered
-            excluded = excluded & flag
+            excluded = excluded & ~readmitted
             v["quiet"][:] = np.where(recovered, 0, v["quiet"])
             v["bias"][:] = np.where(flag, v["bias"], 0.0)
         v["flag"][:] = flag
-        v["excluded"][:] = excluded
+        v["excluded"][:] = np.where(excluded, np.where(for_noise, 2.0, 1.0), 0.0)
         new[-3] = (pos + 1) % self.L
         new[-2] = seen + 1
         exclude = ((flag & excluded) | gate) if st.response == "exclude" \
@@ -364,7 +399,7 @@ class SensorFDI:
         R_scale = np.where(exclude, st.exclusion_scale, 1.0)
         return SensorDecision(new, eps_used, R_scale, flag.copy(), v["bias"].copy(),
                               float(new[-1]), z, flag & excluded,
-                              alarm & (t >= st.start_s - 1e-9))
+                              alarm & (t >= st.start_s - 1e-9), undated)
 
     def outputs(self, state: np.ndarray) -> dict:
         """The observer outputs of a packed state: sensor_fault (6 bools),
