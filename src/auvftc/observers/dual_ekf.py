@@ -492,9 +492,9 @@ class DualEKF(Observer):
         # actuator loss moves a velocity innovation at once and the positions only
         # later, and until they show it a sensor on that velocity explains the data as
         # well; the sensor tests an actuator fault can trigger wait (SensorFDI.step)
-        ambiguous = self.change and self.change_stat >= st.change_threshold
+        actuator_alarm = self.change and self.change_stat >= st.change_threshold
         dec = sensor.step(self.sensor_state, y, eps, S_diag, self.k * self.Ts, C_dx,
-                          G, actuator_ok, adapting, ambiguous)
+                          G, actuator_ok, adapting, actuator_alarm)
         values["sensor_state"] = dec.state
         eps = dec.eps
         restart = bool(np.any(dec.excluded & ~excluded))
