@@ -17,6 +17,7 @@ from auvftc.model.plant import PlantConfig
 from auvftc.model.vehicle import load_vehicle
 from auvftc.observers import EKF, KF, DualEKF, DualEKFSettings
 from auvftc.observers.accuracy import FAULT_SETS, simulate
+from observer_fmu import lockstep
 
 P = load_vehicle()
 TS = 0.2
@@ -151,19 +152,13 @@ def test_dual_ekf_fmu_outputs_adapting_and_change_stat(fmu_path):
     data = simulate(P, 130, gamma=(1.0, 1.0, 1.0), config=PlantConfig(seed=4))
     obs = DualEKF(P, ST)
     fmu = FMUInstance(fmu_path("DualEKF"), "chg")
-    states, inputs = ["x", "y", "psi", "u", "v", "r"], ["X", "Y", "N"]
     try:
         assert fmu.initialize({"forgetting": "change_triggered", "change_hold_s": 20.0,
                                "change_rho": 0.96, "change_threshold": 16.27,
                                "lambda_slow": 1.0, "lambda_fast": 0.97,
                                "change_reset_sd": 0.1}) == OK, fmu.messages()
-        for k in range(len(data.t)):
-            u = data.u[k - 1] if k else data.u[0]
-            fmu.set({**{f"y.{s}": v for s, v in zip(states, data.y[k])},
-                     **{f"u.{n}": v for n, v in zip(inputs, u)}})
-            assert fmu.do_step(TS, k * TS) == OK
-            out = obs.step(data.y[k], u)
-            got = fmu.get(["adapting", "change_stat", "Pw_diag[1]", "gamma_hat[3]"])
+        for k, got, out in lockstep(fmu, obs, data, ["adapting", "change_stat", "Pw_diag[1]",
+                                                     "gamma_hat[3]"], TS):
             assert got == [out.adapting, out.change_stat, out.Pw_diag[0],
                            out.gamma_hat[2]], k
         assert not got[0] and got[1] > 0.0          # after the initial fast phase

@@ -313,6 +313,7 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
                 put(f"observer.Pw_diag[{i}]", val)
             put("observer.adapting", est.adapting)
             put("observer.change_stat", est.change_stat)
+            put("observer.drift_selected", est.drift_selected)
         for n, val in zip(INPUT_NAMES, u):
             put(f"controller.tau_cmd.{n}", val)
         put("controller.solve_time", out.solve_time)

@@ -85,10 +85,17 @@ OBSERVER_DESCRIPTIONS = {
     "drift_q": "random-walk intensity of the estimated drift force (drift_aware only)",
     "drift0": "initial estimate of the {c} drift force (drift_aware only)",
     "drift_P0": "initial variance of the drift force estimate (drift_aware only)",
+    "drift_select": "run the filter without drift states beside the drift-aware one and "
+                    "output the one the innovations favour (drift_aware only)",
+    "drift_select_rho": "exponential window of the drift hypothesis's log-likelihood ratio",
+    "drift_select_threshold": "hysteresis of the drift hypothesis: |log-likelihood ratio| "
+                              "[nats] at which the selection switches",
+    "drift_select_min_s": "time without a fast phase before the drift hypothesis may change "
+                          "the selection",
     "q_mode": "Q is an intensity, Q_d = (Ad Q Ad^T + Q) Ts/2 (continuous), or the discrete "
               "covariance itself (discrete)",
     "kernel": "dual EKF sample: fast (compiled C, shipped in the FMU) or reference (numpy); "
-              "sensor FDI and sensitivity = exact always run the reference",
+              "sensor FDI, sensitivity = exact and drift_select always run the reference",
 }
 CONTROLLER_UNITS = {"Ts": "s", "Q": _X_WEIGHT, "R": _U_WEIGHT, "u0": INPUT_UNITS,
                     "du_min": INPUT_UNITS, "du_max": INPUT_UNITS, "x0": STATE_UNITS,
@@ -252,6 +259,10 @@ class DualObserverSlave(ObserverSlave):
         self.real_scalar("change_stat", lambda: self.change_stat, OUTPUT, "1",
                          "score test statistic T = Z' V^+ Z of change-triggered forgetting "
                          "(0 during a fast phase and for the other forgetting modes)")
+        self.drift_selected = bool(self.binder.default.drift_aware)
+        self.boolean("drift_selected", lambda: self.drift_selected, OUTPUT,
+                     "the outputs are the drift-aware filter's (drift_aware; with "
+                     "drift_select false while the drift-free filter's are)")
 
     def _publish_extra(self, out):
         self.Pw_diag[:] = out.Pw_diag
@@ -261,6 +272,7 @@ class DualObserverSlave(ObserverSlave):
         self.detected[:] = [bool(b) for b in out.fault_detected]
         self.adapting = bool(out.adapting)
         self.change_stat = float(out.change_stat)
+        self.drift_selected = bool(out.drift_selected)
 
 
 REFERENCE_KINDS = ("", "setpoint", "cosine", "waypoints")

@@ -65,7 +65,9 @@ class ObserverOutput:
     change_stat: its score-test statistic T = Z' V^+ Z (0.0 in a fast phase, for KF/EKF
     and the other modes); sensor_fault (6,) bools, sensor_bias_hat (6,) [channel units]
     and sensor_detection_time [s] (-1.0: none) of the sensor FDI (SPEC §12; False, zeros
-    and -1.0 when it is off); step_time [s] wall time of the step
+    and -1.0 when it is off); drift_selected: the drift-aware model's estimate is output
+    (the dual EKF with drift_aware; with drift_select, False while the drift-free
+    filter's is); step_time [s] wall time of the step
     (perf_counter); t [s] sample time t_k; k the sample index.
     """
 
@@ -80,6 +82,7 @@ class ObserverOutput:
     d_hat: np.ndarray = field(default_factory=lambda: _ro(_ZERO3))
     adapting: bool = False
     change_stat: float = 0.0
+    drift_selected: bool = False
     sensor_fault: tuple = (False,) * 6
     sensor_bias_hat: np.ndarray = field(default_factory=lambda: _ro((0.0,) * 6))
     sensor_detection_time: float = NOT_DETECTED

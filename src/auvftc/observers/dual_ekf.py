@@ -182,6 +182,15 @@ class DualEKF(Observer):
                 self.kernel_note = f"fast kernel unavailable: {why}"
             else:
                 self.kernel_note = f"reference path: {why}"
+        # the drift hypothesis (drift_select): the same filter without the drift states,
+        # weighed against this one by the log-likelihood of the innovations
+        self.want_logdet = bool(st.drift_select)
+        self.drift_min_samples = max(int(round(st.drift_select_min_s / self.Ts)), 1)
+        self.alt = None
+        if st.drift_select:
+            self.alt = DualEKF(p, dataclasses.replace(st, drift_aware=False, drift_select=False,
+                                                      kernel="reference"))
+            self.alt.want_logdet = True
 
     def _reset_state(self) -> None:
         st, n = self.settings, self.n
@@ -209,6 +218,13 @@ class DualEKF(Observer):
         self.change_stat = 0.0
         self.fast_end = self.hold if self.change else 0
         self.adapting = self.change and self.hold > 0
+        # drift hypothesis: windowed log-likelihood ratio (drift-aware minus drift-free)
+        # and which filter's estimate is output (the drift-aware one until the data say)
+        self.drift_llr = 0.0
+        self.drift_evidence = 0                  # samples since the last fast phase
+        self.drift_selected = self.aug
+        if self.alt is not None:
+            self.alt.reset()
 
     # -- model pieces -----------------------------------------------------------------
     def _d_c(self, x: np.ndarray) -> np.ndarray:
@@ -542,6 +558,47 @@ class DualEKF(Observer):
 
     # -- one sample -------------------------------------------------------------------
     def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
+        """One sample (no side effects): Algorithm 2 (:meth:`_compute_filter`) and, with
+        ``drift_select``, the drift-free filter's sample and the drift hypothesis:
+
+            l = -(eps^T S^-1 eps + ln det S) / 2      (each filter's innovation, S = C P- C^T + R)
+            L_k = rho L_{k-1} + l_drift - l_free      (held in the drift-aware filter's fast phases)
+            drift-aware output once L_k > h, drift-free once L_k < -h (h the threshold),
+            decided only after drift_select_min_s without a fast phase
+
+        (rho = drift_select_rho, h = drift_select_threshold; docs/observers.md "Drift
+        hypothesis")."""
+        values = self._compute_filter(y, u, first)
+        if self.alt is None:
+            return values
+        st, alt = self.settings, self.alt
+        alt.k = self.k
+        alt_values = alt._compute_filter(y, u, first)
+        # held during the drift-aware filter's fast phases: after an actuator fault its
+        # drift states absorb part of the transient; the drift-free filter's own fast
+        # phases count (a drift it cannot explain keeps triggering them)
+        held = first or values.get("adapting", False)
+        llr, evidence = self.drift_llr, 0
+        if not held:
+            l_drift = -0.5 * (values["innovation_norm"] ** 2 + values["innovation_logdet"])
+            l_free = -0.5 * (alt_values["innovation_norm"] ** 2 + alt_values["innovation_logdet"])
+            llr = st.drift_select_rho * llr + (l_drift - l_free)
+            evidence = self.drift_evidence + 1
+        # a decision needs drift_select_min_s of samples since the last fast phase: the
+        # first ones after it carry the transient the phase was for
+        h, selected = st.drift_select_threshold, self.drift_selected
+        if evidence >= self.drift_min_samples:
+            selected = True if llr > h else (False if llr < -h else selected)
+        return {**values, "alt_values": alt_values, "drift_llr": llr,
+                "drift_evidence": evidence, "drift_selected": selected}
+
+    def _check_finite(self, values: dict) -> None:
+        alt_values = values.get("alt_values")
+        super()._check_finite({k: v for k, v in values.items() if k != "alt_values"})
+        if alt_values is not None:
+            self.alt._check_finite(alt_values)
+
+    def _compute_filter(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
         """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
         innovation eps = y - C x-, measurement updates of both filters, sensitivities."""
         if self._kernel is not None:                   # the compiled sample (kernel "fast")
@@ -582,20 +639,28 @@ class DualEKF(Observer):
                                                          R_gamma, eps)
         dx_dgamma, dP_dgamma = self._posterior_sensitivity(Kx, Sx_inv, eps, dx_pred_dgamma,
                                                            dP_pred_dgamma, first)
-        return {"x": x_new, "P": P_new, "gamma": gamma_new, "P_gamma": P_gamma_new,
-                "dx_dgamma": dx_dgamma, "dP_dgamma": dP_dgamma,
-                "innovation_norm": self._mahalanobis(eps, Sx_inv), **change, **sensor}
+        out = {"x": x_new, "P": P_new, "gamma": gamma_new, "P_gamma": P_gamma_new,
+               "dx_dgamma": dx_dgamma, "dP_dgamma": dP_dgamma,
+               "innovation_norm": self._mahalanobis(eps, Sx_inv), **change, **sensor}
+        if self.want_logdet:                           # the drift hypothesis's likelihood
+            out["innovation_logdet"] = float(np.linalg.slogdet(Sx)[1])
+        return out
 
     def _commit(self, values: dict) -> None:
+        alt_values = values.pop("alt_values", None)
         super()._commit(values)
         self.fault_detected, self.detection_time = self.detector.step(
             self.k * self.Ts, self.gamma, np.diag(self.P_gamma))
+        if alt_values is not None:
+            self.alt._commit(alt_values)
 
     def _output_fields(self) -> dict:
         def ro(a):
             a = np.array(a, dtype=float)
             a.setflags(write=False)
             return a
+        if self.alt is not None and not self.drift_selected:
+            return {**self.alt._output_fields(), "drift_selected": False}
         # output names are a contract (ObserverOutput, fmi/units.py): Pw_diag = diag(P_gamma)
         sensor = self.sensor.outputs(self.sensor_state) if self.sensor is not None else {}
         return {**sensor, "x_hat": ro(self.x[:6]), "gamma_hat": ro(self.gamma),
@@ -603,7 +668,8 @@ class DualEKF(Observer):
                 "fault_detected": tuple(self.fault_detected),
                 "detection_time": tuple(self.detection_time),
                 "d_hat": ro(self._d_c(self.x)),
-                "adapting": bool(self.adapting), "change_stat": float(self.change_stat)}
+                "adapting": bool(self.adapting), "change_stat": float(self.change_stat),
+                "drift_selected": bool(self.drift_selected)}
 
 
 class DriftAwareDualEKF(DualEKF):

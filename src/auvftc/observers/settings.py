@@ -202,7 +202,13 @@ class DualEKFSettings(_SettingsMixin):
 
     Drift-aware variant: drift_aware (augment the state with the NED drift force
     [d_cx, d_cy], random walk), drift_q its intensity [N^2/s], drift0 (2,) initial
-    value [N], drift_P0 its initial variance [N^2].
+    value [N], drift_P0 its initial variance [N^2]. drift_select (drift_aware and
+    change_triggered forgetting only, no sensor FDI): run beside it the same filter
+    without the drift states and output the one the data favour (a windowed
+    log-likelihood ratio of their innovations, held during the drift-aware filter's fast
+    phases; drift_select_rho its exponential window, drift_select_threshold [nats] the
+    hysteresis, drift_select_min_s [s] the time without a fast phase before the
+    selection may change; docs/observers.md "Drift hypothesis").
 
     fdi: fault detection settings (FDISettings or a table); sensor_fdi: the sensor
     fault tests (SensorFDISettings or a table; SPEC §12; off by default).
@@ -246,6 +252,10 @@ class DualEKFSettings(_SettingsMixin):
     drift_q: float = 1.0
     drift0: Any = (0.0, 0.0)
     drift_P0: float = 10.0
+    drift_select: bool = False
+    drift_select_rho: float = 0.995
+    drift_select_threshold: float = 5.0
+    drift_select_min_s: float = 10.0
     fdi: Any = field(default_factory=FDISettings)
     sensor_fdi: Any = field(default_factory=SensorFDISettings)
     kernel: str = "fast"
@@ -299,6 +309,23 @@ class DualEKFSettings(_SettingsMixin):
         s(self, "drift_q", as_float(self.drift_q, f"{w}.drift_q", lo=0.0))
         s(self, "drift0", as_array(self.drift0, f"{w}.drift0", (2,)))
         s(self, "drift_P0", as_float(self.drift_P0, f"{w}.drift_P0", lo=0.0, lo_open=True))
+        s(self, "drift_select", _bool(self.drift_select, f"{w}.drift_select"))
+        s(self, "drift_select_rho", as_float(self.drift_select_rho, f"{w}.drift_select_rho",
+                                             lo=0.0, hi=1.0, lo_open=True, hi_open=True))
+        s(self, "drift_select_threshold", as_float(self.drift_select_threshold,
+                                                   f"{w}.drift_select_threshold", lo=0.0))
+        s(self, "drift_select_min_s", as_float(self.drift_select_min_s,
+                                               f"{w}.drift_select_min_s", lo=0.0))
+        if self.drift_select and not self.drift_aware:
+            raise ConfigError(f"'{w}.drift_select' = true needs '{w}.drift_aware' = true "
+                              f"(it weighs the drift-aware filter against one without drift)")
+        if self.drift_select and self.forgetting != "change_triggered":
+            raise ConfigError(f"'{w}.drift_select' = true needs '{w}.forgetting' = "
+                              f"'change_triggered' (its fast phases hold the likelihood "
+                              f"ratio over an actuator fault), got {self.forgetting!r}")
+        if self.drift_select and self.sensor_fdi.enabled:
+            raise ConfigError(f"'{w}.drift_select' = true needs '{w}.sensor_fdi.enabled' = "
+                              f"false (each filter would keep its own sensor exclusions)")
         s(self, "kernel", as_choice(self.kernel, f"{w}.kernel", KERNELS))
         fdi = self.fdi
         if isinstance(fdi, Mapping):

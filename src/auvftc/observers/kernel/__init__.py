@@ -98,7 +98,10 @@ class Layout:
 
 def covers(settings) -> tuple[bool, str]:
     """Whether the compiled sample covers these DualEKFSettings, and if not why: sensor
-    FDI (SPEC §12) and ``sensitivity = "exact"`` run the reference path."""
+    FDI (SPEC §12), ``sensitivity = "exact"`` and ``drift_select`` (which needs the
+    innovation covariance) run the reference path."""
+    if settings.drift_select:
+        return False, "drift_select needs the innovation covariance (no compiled path)"
     if settings.sensor_fdi.enabled:
         return False, "sensor_fdi.enabled has no compiled path"
     if settings.sensitivity == "exact":
