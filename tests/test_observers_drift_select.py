@@ -161,6 +161,27 @@ def test_reset_restores_both_filters():
     np.testing.assert_array_equal(np.array(first), np.array(again))
 
 
+def test_a_non_finite_drift_free_sample_holds_both_filters():
+    """A sample on which the drift-free filter fails is refused as a whole: both filters
+    and the ratio keep their state, the status says why, the next sample runs."""
+    data = data_for(0.0, steps=40)
+    obs = DualEKF(P, SELECT)
+    for k in range(30):
+        obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
+    before = (obs.gamma.copy(), obs.alt.gamma.copy(), obs.alt.P.copy(), obs.drift_llr)
+    real = obs.alt._compute_filter
+    obs.alt._compute_filter = lambda y, u, first: {**real(y, u, first),
+                                                   "gamma": np.full(3, np.nan)}
+    out = obs.step(data.y[30], data.u[29])
+    assert not out.ok and "'gamma' became non-finite" in out.status
+    np.testing.assert_array_equal(obs.gamma, before[0])
+    np.testing.assert_array_equal(obs.alt.gamma, before[1])
+    np.testing.assert_array_equal(obs.alt.P, before[2])
+    assert obs.drift_llr == before[3]
+    del obs.alt._compute_filter
+    assert obs.step(data.y[31], data.u[30]).ok
+
+
 def test_dual_ekf_fmu_drift_select_output(fmu_path):
     """The DualEKF FMU: parameters drift_select*, output 'drift_selected' equal to the
     library's at every step; true (drift-aware) at the start, false at the end."""

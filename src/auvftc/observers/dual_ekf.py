@@ -593,10 +593,11 @@ class DualEKF(Observer):
                 "drift_evidence": evidence, "drift_selected": selected}
 
     def _check_finite(self, values: dict) -> None:
-        alt_values = values.get("alt_values")
+        if "alt_values" not in values:                 # the usual sample: nothing to split
+            super()._check_finite(values)
+            return
         super()._check_finite({k: v for k, v in values.items() if k != "alt_values"})
-        if alt_values is not None:
-            self.alt._check_finite(alt_values)
+        self.alt._check_finite(values["alt_values"])
 
     def _compute_filter(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
         """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
