@@ -86,7 +86,8 @@ OBSERVER_DESCRIPTIONS = {
     "drift0": "initial estimate of the {c} drift force (drift_aware only)",
     "drift_P0": "initial variance of the drift force estimate (drift_aware only)",
     "drift_select": "run the filter without drift states beside the drift-aware one and "
-                    "output the one the innovations favour (drift_aware only)",
+                    "output the one the innovations favour (drift_aware and change_triggered "
+                    "forgetting only)",
     "drift_select_rho": "exponential window of the drift hypothesis's log-likelihood ratio",
     "drift_select_threshold": "hysteresis of the drift hypothesis: |log-likelihood ratio| "
                               "[nats] at which the selection switches",

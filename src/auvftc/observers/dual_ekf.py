@@ -92,8 +92,8 @@ Compiled fast path (``kernel = "fast"``, the default): one call of
 ``observers/kernel/dual_ekf_step.c`` computes the whole sample above (:mod:`.kernel`),
 the same values as the numpy code below to about 1e-16 relative per sample
 (tests/test_fast_observer_plant.py); ``kernel = "reference"`` is the numpy code, kept as
-the oracle. Sensor FDI and ``sensitivity = "exact"`` always run the reference path;
-without a C compiler the fast path falls back to it with a
+the oracle. Sensor FDI, ``sensitivity = "exact"`` and ``drift_select`` always run the
+reference path; without a C compiler the fast path falls back to it with a
 :class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say which path
 runs and why. The fault detector and the outputs are Python on both paths.
 """
@@ -661,7 +661,7 @@ class DualEKF(Observer):
             a.setflags(write=False)
             return a
         if self.alt is not None and not self.drift_selected:
-            return {**self.alt._output_fields(), "drift_selected": False}
+            return self.alt._output_fields()           # its drift_selected is False
         # output names are a contract (ObserverOutput, fmi/units.py): Pw_diag = diag(P_gamma)
         sensor = self.sensor.outputs(self.sensor_state) if self.sensor is not None else {}
         return {**sensor, "x_hat": ro(self.x[:6]), "gamma_hat": ro(self.gamma),
