@@ -200,8 +200,12 @@ def test_loopback_scheduler_and_two_workers_give_the_same_results(
     names = sorted(p.name for p in built.values() if p.stem in
                    ("AUVPlant", "ActuatorFaults", "ExtendedKalmanFilter", "DualEKF",
                     "MPCRNN"))
-    for paths in per_worker.values():
-        # each FMU once, in the worker's own local directory, not the client's files
+    # Dask does not promise every worker a task of so small a study (under load one
+    # worker took all of them, 1 CI run in 5): a worker that ran any holds each FMU
+    # once, in its own local directory, not the client's files; one at least ran them
+    ran = [paths for paths in per_worker.values() if paths]
+    assert ran
+    for paths in ran:
         assert sorted(Path(p).name for p in paths) == names
         assert all(str(work) in p for p in paths)
 
