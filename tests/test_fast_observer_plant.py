@@ -109,6 +109,43 @@ def test_fast_dual_ekf_equals_the_reference(stream, name):
         assert rising.size >= 1 and rising[0] * 0.2 >= ONSET, rising   # a detection
 
 
+def test_fast_drift_hypothesis_equals_the_reference(stream):
+    """drift_select on the compiled path (both filters, ln det S from the kernel's
+    Cholesky factor) against the reference path: both filters' states, the ratio and
+    the selection at every sample. A detection of the drift-aware filter at 30 s
+    (injected into both, before the drift-free filter's own at 64.2 s) is forced on the
+    drift-free filter, which runs that sample on the reference path."""
+    params, x0, ys, us = stream
+    fast, ref = pair(params, {"drift_aware": True, "forgetting": "change_triggered",
+                              "drift_select": True, "x0": list(x0)})
+    assert fast.kernel == fast.alt.kernel == "fast" and ref.alt.kernel == "reference"
+    k0, hold = 150, fast.hold
+    for obs in (fast, ref):
+        real = obs._compute_filter
+
+        def detect_at_k0(y, u, first, obs=obs, real=real):
+            values = real(y, u, first)
+            return {**values, "fast_end": k0 + hold, "adapting": True} \
+                if obs.k == k0 else values
+        obs._compute_filter = detect_at_k0
+    worst = dict.fromkeys(STATE_KEYS, 0.0)
+    selected = []
+    for k in range(len(ys)):
+        a, b = fast.step(ys[k], us[k]), ref.step(ys[k], us[k])
+        assert a.status == b.status == "ok", (k, a.status, b.status)
+        assert a.drift_selected == b.drift_selected, k
+        for obs_a, obs_b in ((fast, ref), (fast.alt, ref.alt)):
+            for key, d in max_diff(obs_a, obs_b).items():
+                worst[key] = max(worst[key], d)
+        assert abs(fast.drift_llr - ref.drift_llr) <= OBSERVER_TOL * max(1.0, abs(ref.drift_llr))
+        np.testing.assert_allclose(a.gamma_hat, b.gamma_hat, rtol=0, atol=OBSERVER_TOL)
+        if k == k0:
+            assert fast.alt.fast_end == ref.alt.fast_end == k0 + hold     # forced
+        selected.append(a.drift_selected)
+    assert all(d <= OBSERVER_TOL for d in worst.values()), worst
+    assert selected[0] and not selected[-1]          # no drift here: the drift-free filter
+
+
 @pytest.mark.parametrize("table, why", [
     ({"sensor_fdi": {"enabled": True}}, "sensor_fdi"),
     ({"sensitivity": "exact"}, "exact"),

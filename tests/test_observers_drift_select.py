@@ -21,8 +21,8 @@ from observer_fmu import lockstep
 P = load_vehicle()
 TS = 0.2
 SELECT = DualEKFSettings(drift_aware=True, drift_select=True, forgetting="change_triggered")
-# the two hypotheses on their own, both on the reference path as inside the selection
-AWARE = dataclasses.replace(SELECT, drift_select=False, kernel="reference")
+# the two hypotheses on their own, on the compiled path as inside the selection
+AWARE = dataclasses.replace(SELECT, drift_select=False)
 FREE = dataclasses.replace(AWARE, drift_aware=False)
 
 
@@ -64,10 +64,10 @@ def test_settings_defaults_and_validation():
                      ("drift_select", "yes")]:
         with pytest.raises(ConfigError, match=key):
             DualEKFSettings.from_dict({**base, key: bad})
-    # no compiled path: both filters run the reference code (they need ln det S)
+    # both filters on the compiled path (tests/test_fast_observer_plant.py: = reference)
     obs = DualEKF(P, SELECT)
-    assert obs.kernel == "reference" and "drift_select" in obs.kernel_note
-    assert obs.alt.kernel == "reference" and not obs.alt.settings.drift_aware
+    assert obs.kernel == "fast" and obs.alt.kernel == "fast", obs.kernel_note
+    assert not obs.alt.settings.drift_aware
 
 
 def test_without_drift_selects_the_drift_free_filter():
@@ -119,6 +119,43 @@ def test_ratio_held_during_the_drift_aware_fast_phases():
         (held if sel_obs.adapting else moved).append(sel_obs.drift_llr - before)
     assert len(held) >= 199 and np.all(np.array(held) == 0.0)
     assert len(moved) >= 150 and np.count_nonzero(moved) == len(moved)
+
+
+def test_a_drift_aware_detection_starts_a_fast_phase_in_both_filters():
+    """G5 from 60 s (after the initial fast phase). With the drift-free filter's own
+    test blinded (statistic 0), it still adapts from the drift-aware filter's detection
+    sample on, with its P_gamma reset there; the other way round, the drift-free
+    filter's detections leave the drift-aware filter alone."""
+    data = simulate(P, 500, gamma=FAULT_SETS["G5"], onset=60.0,
+                    config=PlantConfig(seed=3, drift_sigma=0.0, drift_bound=50.0))
+    hold = 100                                                     # change_hold_s / Ts
+    ref = dataclasses.replace(SELECT, kernel="reference")   # the Python test, patchable
+    obs = DualEKF(P, ref)
+    obs.alt._score_statistic = lambda Z, V: 0.0
+    main, alt, alt_end, pw_jump = [], [], [], []
+    for k in range(len(data.t)):
+        before = np.diag(obs.alt.P_gamma).copy()
+        obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
+        main.append(obs.adapting)
+        alt.append(obs.alt.adapting)
+        alt_end.append(obs.alt.fast_end)
+        pw_jump.append(np.diag(obs.alt.P_gamma) / before)
+    main = np.array(main)
+    k_det = int(np.flatnonzero(~main[:-1] & main[1:])[0]) + 1      # first detection
+    assert 60.0 <= data.t[k_det] <= 65.0, data.t[k_det]
+    np.testing.assert_array_equal(alt, main)
+    assert alt_end[k_det] == k_det + hold
+    # the reset: P_gamma grows there (measured x95..x1200), never before (lambda = 1)
+    assert (pw_jump[k_det] > 50.0).all() and (pw_jump[k_det - 1] <= 1.0 + 1e-9).all()
+
+    obs = DualEKF(P, ref)
+    obs._score_statistic = lambda Z, V: 0.0              # the drift-aware test blinded
+    alt = []
+    for k in range(len(data.t)):
+        obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
+        assert obs.adapting == (k < hold), k                       # the initial phase only
+        alt.append(obs.alt.adapting)
+    assert any(alt[hold:])                                         # its own detection
 
 
 def test_no_decision_within_min_s_of_a_fast_phase():

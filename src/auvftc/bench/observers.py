@@ -1,7 +1,8 @@
 """Observer step time (``observer`` in bench.json): ``ObserverOutput.step_time`` of the
-KF, the EKF and the dual EKF (recurrent and static derivative; their compiled sample,
-the default, and the numpy reference path as ``*_reference``), replayed on the
-measurements and inputs of the recorded E4.2 QP stream."""
+KF, the EKF and the dual EKF (recurrent and static derivative, and the drift-aware one
+with the drift hypothesis, two filters per sample; their compiled sample, the default,
+and the numpy reference path as ``*_reference``), replayed on the measurements and
+inputs of the recorded E4.2 QP stream."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from .qp import Stream
 
 __all__ = ["bench_observers", "OBSERVER_CASES"]
 
+#: the drift hypothesis as in the variant "AFT MPC-RNN + active fault diagnosis"
+DRIFT_SELECT = {"drift_aware": True, "forgetting": "change_triggered", "drift_select": True}
 #: (row name, observer kind, extra settings)
 OBSERVER_CASES = (("kf", "kf", {}), ("ekf", "ekf", {}),
                   ("dual_ekf_recurrent", "dual_ekf", {"derivative": "recurrent"}),
@@ -19,7 +22,10 @@ OBSERVER_CASES = (("kf", "kf", {}), ("ekf", "ekf", {}),
                   ("dual_ekf_recurrent_reference", "dual_ekf",
                    {"derivative": "recurrent", "kernel": "reference"}),
                   ("dual_ekf_static_reference", "dual_ekf",
-                   {"derivative": "static", "kernel": "reference"}))
+                   {"derivative": "static", "kernel": "reference"}),
+                  ("dual_ekf_drift_select", "dual_ekf", DRIFT_SELECT),
+                  ("dual_ekf_drift_select_reference", "dual_ekf",
+                   {**DRIFT_SELECT, "kernel": "reference"}))
 
 
 def bench_observers(stream: Stream, log: Callable[[str], None]) -> list[dict]:

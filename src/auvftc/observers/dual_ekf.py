@@ -92,8 +92,9 @@ Compiled fast path (``kernel = "fast"``, the default): one call of
 ``observers/kernel/dual_ekf_step.c`` computes the whole sample above (:mod:`.kernel`),
 the same values as the numpy code below to about 1e-16 relative per sample
 (tests/test_fast_observer_plant.py); ``kernel = "reference"`` is the numpy code, kept as
-the oracle. Sensor FDI, ``sensitivity = "exact"`` and ``drift_select`` always run the
-reference path; without a C compiler the fast path falls back to it with a
+the oracle. Sensor FDI and ``sensitivity = "exact"`` always run the reference path
+(and the drift-free filter of ``drift_select`` on a sample with a forced detection);
+without a C compiler the fast path falls back to it with a
 :class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say which path
 runs and why. The fault detector and the outputs are Python on both paths.
 """
@@ -187,9 +188,11 @@ class DualEKF(Observer):
         self.want_logdet = bool(st.drift_select)
         self.drift_min_samples = max(int(round(st.drift_select_min_s / self.Ts)), 1)
         self.alt = None
+        #: take a detection this sample whatever the test says (set by the drift-aware
+        #: filter on its drift-free one, see _compute)
+        self.forced_change = False
         if st.drift_select:
-            self.alt = DualEKF(p, dataclasses.replace(st, drift_aware=False, drift_select=False,
-                                                      kernel="reference"))
+            self.alt = DualEKF(p, dataclasses.replace(st, drift_aware=False, drift_select=False))
             self.alt.want_logdet = True
 
     def _reset_state(self) -> None:
@@ -459,7 +462,8 @@ class DualEKF(Observer):
         Z = rho * Z_prev + CtS_inv @ eps                             # score s_k
         V = symmetrize(rho * rho * V_prev + CtS_inv @ C_gamma)       # information J_k
         T = self._score_statistic(Z, V)
-        if k > fast_end and T > st.change_threshold and not explained:  # detection
+        detected = k > fast_end and T > st.change_threshold and not explained
+        if detected or self.forced_change:       # forced: the drift hypothesis (_compute)
             P_gamma_pred = _clip_eig(P_gamma_pred + st.change_reset_sd ** 2 * np.eye(3),
                                      st.pw_min, st.pw_max)
             fast_end = k + max(self.hold, 1)
@@ -566,6 +570,9 @@ class DualEKF(Observer):
             drift-aware output once L_k > h, drift-free once L_k < -h (h the threshold),
             decided only after drift_select_min_s without a fast phase
 
+        A detection of the drift-aware filter's change test is one of the drift-free
+        filter's too (its P_gamma reset and fast phase) unless that one is adapting.
+
         (rho = drift_select_rho, h = drift_select_threshold; docs/observers.md "Drift
         hypothesis")."""
         values = self._compute_filter(y, u, first)
@@ -574,6 +581,19 @@ class DualEKF(Observer):
         st, alt = self.settings, self.alt
         alt.k = self.k
         alt_values = alt._compute_filter(y, u, first)
+        # a change the drift-aware filter detects starts a fast phase in the drift-free
+        # one too: the hypotheses differ in the drift, not in whether gamma changed
+        # (alone, the drift-free filter missed the re-detection after a fault inside the
+        # initial fast phase and froze an error). Not the other way: under drift the
+        # drift-free filter's own detections are the drift's.
+        if (values.get("fast_end", self.fast_end) > self.fast_end
+                and alt_values.get("fast_end", alt.fast_end) == alt.fast_end
+                and self.k >= alt.fast_end):
+            alt.forced_change = True
+            try:
+                alt_values = alt._compute_filter(y, u, first)
+            finally:
+                alt.forced_change = False
         # held during the drift-aware filter's fast phases: after an actuator fault its
         # drift states absorb part of the transient; the drift-free filter's own fast
         # phases count (a drift it cannot explain keeps triggering them)
@@ -602,10 +622,13 @@ class DualEKF(Observer):
     def _compute_filter(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
         """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
         innovation eps = y - C x-, measurement updates of both filters, sensitivities."""
-        if self._kernel is not None:                   # the compiled sample (kernel "fast")
+        # the compiled sample (kernel "fast"); a forced detection (the drift hypothesis's,
+        # a few samples of a run) takes the reference path, whose change test has it
+        if self._kernel is not None and not self.forced_change:
             values = self._kernel.run(self.x, self.P, self.gamma, self.P_gamma,
                                       self.dx_dgamma, self.dP_dgamma, self.change_Z,
-                                      self.change_V, y, u, self.k, self.fast_end, first)
+                                      self.change_V, y, u, self.k, self.fast_end, first,
+                                      self.want_logdet)
             if values is not None:                     # None: this sample needs scipy's expm
                 return values
         gamma_pred = self.gamma                        # parameter time update: gamma- = gamma

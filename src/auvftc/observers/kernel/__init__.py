@@ -6,7 +6,8 @@ of :meth:`auvftc.observers.dual_ekf.DualEKF._compute` -- the time updates with t
 exponential (phi, G_gamma and the recurrent dphi_i), the state update, R_gamma, the
 forgetting of P_gamma, the score test of change-triggered forgetting, the parameter
 update and the posterior sensitivities -- which the numpy reference path computes with
-about forty numpy calls (kept unchanged as the oracle; ``kernel = "reference"``). The
+about forty numpy calls (kept unchanged as the oracle; ``kernel = "reference"``), and
+ln det S of the state filter's innovation covariance (the drift hypothesis). The
 configurations with sensor FDI or ``sensitivity = "exact"`` have no compiled path
 (:func:`covers`). The library is compiled once per source hash (:mod:`auvftc.clib`);
 :func:`dual_ekf_kernel` returns None and the reason when it cannot be had, and the
@@ -49,8 +50,8 @@ I_FIELDS = ("n", "recurrent", "forgetting", "weight_full", "euler", "substeps", 
 FORGETTING_CODES = {"uniform": 0, "directional": 1, "change_triggered": 2}
 #: input after the state: y (6), u(k-1) (3), k, fast_end, first
 IN_EXTRA = NY + NG + 3
-#: output after the state: change_stat, fast_end, adapting, innovation_norm
-OUT_EXTRA = 4
+#: output after the state: change_stat, fast_end, adapting, innovation_norm, ln det S
+OUT_EXTRA = 5
 #: return code: the block matrix's norm needs scipy's expm (the sample runs the reference)
 EXPM_LARGE_NORM = 2
 _NOT_PD = "Matrix is not positive definite"       # numpy's LinAlgError text
@@ -98,10 +99,7 @@ class Layout:
 
 def covers(settings) -> tuple[bool, str]:
     """Whether the compiled sample covers these DualEKFSettings, and if not why: sensor
-    FDI (SPEC §12), ``sensitivity = "exact"`` and ``drift_select`` (which needs the
-    innovation covariance) run the reference path."""
-    if settings.drift_select:
-        return False, "drift_select needs the innovation covariance (no compiled path)"
+    FDI (SPEC §12) and ``sensitivity = "exact"`` run the reference path."""
     if settings.sensor_fdi.enabled:
         return False, "sensor_fdi.enabled has no compiled path"
     if settings.sensitivity == "exact":
@@ -113,8 +111,9 @@ class DualEKFKernel(KernelObject):
     """The compiled sample of one dual EKF (fixed settings, vehicle and state dimension).
 
     ``run(x, P, gamma, P_gamma, dx_dgamma, dP_dgamma, change_Z, change_V, y, u, k,
-    fast_end, first)`` -> the values dict of ``DualEKF._compute`` (the same keys, views
-    into one fresh array), or None when this sample needs scipy's matrix exponential or
+    fast_end, first, logdet=False)`` -> the values dict of ``DualEKF._compute_filter``
+    (the same keys, views into one fresh array; ``innovation_logdet`` with ``logdet``),
+    or None when this sample needs scipy's matrix exponential or
     the library cannot be had (a state restored in a process without a compiler; warned
     once): the caller then runs the reference path. Raises NumericalError with the reference
     path's message for a matrix that is not positive definite or a non-finite matrix
@@ -155,7 +154,7 @@ class DualEKFKernel(KernelObject):
         self._ptrs: tuple | None = None
 
     def run(self, x, P, gamma, P_gamma, dx_dgamma, dP_dgamma, change_Z, change_V, y, u,
-            k: int, fast_end: int, first: bool) -> dict | None:
+            k: int, fast_end: int, first: bool, logdet: bool = False) -> dict | None:
         ptrs = self._ptrs
         if ptrs is None:
             ptrs = self._ptrs = tuple(address(a) for a in (self._cfg, self._icfg,
@@ -189,6 +188,8 @@ class DualEKFKernel(KernelObject):
                   "dx_dgamma": out[L.dx:L.dP].reshape(n, NG),
                   "dP_dgamma": out[L.dP:L.Z].reshape(NG, n, n),
                   "innovation_norm": float(out[e + 3])}
+        if logdet:
+            values["innovation_logdet"] = float(out[e + 4])
         if self.change:
             values.update(change_Z=out[L.Z:L.V], change_V=out[L.V:L.size].reshape(NG, NG),
                           change_stat=float(out[e]), fast_end=int(out[e + 1]),

@@ -121,10 +121,11 @@ static void sym(double *A, int n)
 }
 
 /* S^-1 = L^-T L^-1 (n x n) from the Cholesky factor L of the symmetric S, as base.gain
- * takes it; returns 0 if S is not positive definite (a pivot <= 0). A NaN pivot goes
- * through, as numpy's cholesky lets it: the NaN reaches the outputs, which the caller
- * rejects as non-finite (the same report as the reference path's). */
-static int chol_inv(const double *S, double *Sinv, int n)
+ * takes it, and ln det S = 2 sum ln L_jj into *logdet unless it is NULL; returns 0 if S
+ * is not positive definite (a pivot <= 0). A NaN pivot goes through, as numpy's
+ * cholesky lets it: the NaN reaches the outputs, which the caller rejects as non-finite
+ * (the same report as the reference path's). */
+static int chol_inv(const double *S, double *Sinv, int n, double *logdet)
 {
     double L[NMAX * NMAX], Li[NMAX * NMAX];
     int i, j, l;
@@ -140,6 +141,11 @@ static int chol_inv(const double *S, double *Sinv, int n)
             for (l = 0; l < j; l++) a -= L[i * n + l] * L[j * n + l];
             L[i * n + j] = a / L[j * n + j];
         }
+    }
+    if (logdet) {
+        double acc = 0.0;
+        for (j = 0; j < n; j++) acc += log(L[j * n + j]);
+        *logdet = 2.0 * acc;
     }
     for (i = 0; i < n; i++) {
         Li[i * n + i] = 1.0 / L[i * n + i];
@@ -447,7 +453,7 @@ static int gain_gamma(const double *Pg, const double *Cg, const double *Rg, doub
     mm(Cg, PCt, S, NY, NG, NY);
     for (i = 0; i < NY * NY; i++) S[i] += Rg[i];
     sym(S, NY);
-    return chol_inv(S, Sinv, NY);
+    return chol_inv(S, Sinv, NY, NULL);
 }
 
 /*
@@ -458,8 +464,9 @@ static int gain_gamma(const double *Pg, const double *Cg, const double *Rg, doub
  *                    wrap_heading, change_hold samples (I_*)
  * in   (size + 12)   the state (layout(n)) of sample k - 1, then y (6), u(k-1) (3), k,
  *                    fast_end, first (1 for sample 0)
- * out  (size + 4)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),
- *                    innovation_norm
+ * out  (size + 5)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),
+ *                    innovation_norm, ln det S of the state filter's innovation
+ *                    covariance (the drift hypothesis's likelihood)
  * Returns OK or a STATUS code (the Python wrapper raises NumericalError or, for
  * EXPM_LARGE_NORM, runs the reference path for this sample).
  */
@@ -483,7 +490,7 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
     double eps[NY], Sinv[NY * NY], Kx[NMAX * NY], IKC[NMAX * NMAX];
     double Cg[NY * NG], Rg[NY * NY], Rginv[NY * NY], Pgp[NG * NG];
     double T1[NMAX * NMAX], T2[NMAX * NMAX];
-    double fast_end = fast_end_in, change_stat = 0.0, adapting = 0.0;
+    double fast_end = fast_end_in, change_stat = 0.0, adapting = 0.0, logdet = 0.0;
     int i, j, l, g;
 
     if (n > 6) {
@@ -564,7 +571,7 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
         for (i = 0; i < NY; i++)
             for (j = 0; j < NY; j++) S[i * NY + j] = Pp[i * n + j] + R[i * NY + j];
         sym(S, NY);
-        if (!chol_inv(S, Sinv, NY)) return S_NOT_PD;
+        if (!chol_inv(S, Sinv, NY, &logdet)) return S_NOT_PD;
         for (i = 0; i < n; i++)
             for (j = 0; j < NY; j++) {
                 double acc = 0.0;
@@ -590,7 +597,7 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
         for (i = 0; i < NY * NY; i++)
             Rg[i] = Re[i] + (icfg[I_WEIGHT_FULL] ? S[i] - R[i] : 0.0);
         sym(Rg, NY);
-        if (!chol_inv(Rg, Rginv, NY)) return R_GAMMA_NOT_PD;
+        if (!chol_inv(Rg, Rginv, NY, NULL)) return R_GAMMA_NOT_PD;
     }
     /* C_gamma = C dx-/dgamma */
     memcpy(Cg, dxp, sizeof(Cg));
@@ -739,5 +746,6 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
     tail[0] = change_stat;
     tail[1] = fast_end;
     tail[2] = adapting;
+    tail[4] = logdet;
     return OK;
 }
