@@ -53,6 +53,36 @@ def test_gate_zero_below_sd_off_full_after_ramp_forced_by_adapting():
     assert e.update(np.array([1e-6, 1e-3, 1e-6]), False).tolist() == [0.0, 1.0]
 
 
+def test_xy_amplitude_follows_gamma_hat_through_the_ramp_with_its_floor():
+    """xy_scale = "gamma_hat": the x/y target is the gate's times
+    clip(max(gamma_hat_1, gamma_hat_2), xy_scale_min, 1); the heading's is not scaled;
+    the level reaches it through the same rate limit."""
+    full = np.full(3, 0.02 ** 2)
+    e = gate(ramp_s=0.0, xy_scale="gamma_hat", xy_scale_min=0.3)
+    for g, want in [([0.5, 0.8, 0.1], 0.8), ([0.1, 0.2, 1.0], 0.3), ([1.1, 0.2, 0.1], 1.0),
+                    ([0.45, 0.3, 1.0], 0.45)]:
+        assert e.update(full, False, np.array(g)).tolist() == [1.0, want], g
+    # adapting: full gate, the x/y scale at its floor whatever gamma_hat says
+    assert e.update(full, True, np.array([0.9, 0.1, 0.1])).tolist() == [1.0, 0.3]
+    assert e.update(np.zeros(3), False, np.array([1.0, 1.0, 1.0])).tolist() == [0.0, 0.0]
+    assert e.update(full, False, None).tolist() == [1.0, 1.0]    # no estimate: unscaled
+    e = gate(xy_scale="gamma_hat")                 # ramp 2 s: 0.1 per sample, up to 0.45
+    levels = [e.update(full, False, np.array([0.45, 0.2, 1.0]))[1] for _ in range(6)]
+    assert levels == pytest.approx([0.1, 0.2, 0.3, 0.4, 0.45, 0.45], abs=1e-12)
+    assert gate(ramp_s=0.0, xy_scale_min=0.3).update(         # "fixed" (the default)
+        full, False, np.array([0.1] * 3)).tolist() == [1.0, 1.0]
+    # the controller hands its gamma_hat to the gate
+    ctrl = MPCNPL(load_vehicle(), MPCSettings.preset(
+        "E4", excitation={"enabled": True, "ramp_s": 0.0, "xy_scale": "gamma_hat"}))
+    ctrl.step(X, np.array([0.5, 0.6, 1.0]), 0.0, Pw_diag=full)
+    assert ctrl.excitation_level.tolist() == [1.0, 0.6]
+    for table, needle in [({"xy_scale": "gamma"}, "xy_scale"),
+                          ({"xy_scale_min": 1.5}, "xy_scale_min"),
+                          ({"xy_scale_min": -0.1}, "xy_scale_min")]:
+        with pytest.raises(ConfigError, match=needle):
+            MPCSettings.from_dict({"preset": "E4", "excitation": table})
+
+
 def test_velocity_references_are_the_derivatives_of_the_added_signals():
     ctrl = MPCNPL(load_vehicle(), MPCSettings.preset("E4", excitation=ON))
     ctrl.excitation.level[:] = (0.7, 0.9)
@@ -115,25 +145,30 @@ def test_gate_inputs_are_checked_and_settings_validated():
 @pytest.mark.parametrize("fmu_name, kind", [("MPCRNN", "mpc"), ("NMPC", "nmpc")])
 def test_controller_fmu_with_excitation_reproduces_library(fmu_path, fmu_name, kind):
     cls, scls = (MPCNPL, MPCSettings) if kind == "mpc" else (NMPC, NMPCSettings)
-    ctrl = cls(load_vehicle(), scls.preset("E4", excitation={"enabled": True, "ramp_s": 1.0}))
+    # the x/y amplitude follows gamma_hat_2 = 1 - 0.015 k (floor 0.7, the floor while adapting)
+    ctrl = cls(load_vehicle(), scls.preset("E4", excitation={
+        "enabled": True, "ramp_s": 1.0, "xy_scale": "gamma_hat", "xy_scale_min": 0.7}))
     fmu = FMUInstance(fmu_path(fmu_name), "exc")
     try:
-        text = 'preset = "E4"\nexcitation = {enabled = true, ramp_s = 1.0}\n'
+        text = ('preset = "E4"\nexcitation = {enabled = true, ramp_s = 1.0, '
+                'xy_scale = "gamma_hat", xy_scale_min = 0.7}\n')
         assert fmu.initialize({"settings": text}) == OK and not fmu.messages()
         for k in range(24):
             pw = [0.02 ** 2, 0.0, 0.0] if 4 <= k < 12 else [1e-6, 0.0, 0.0]
             adapting = k >= 18
-            x = X + 0.01 * k
+            x, g = X + 0.01 * k, np.array([0.5, 1.0 - 0.015 * k, 0.75])
             fmu.set({**{f"x_hat.{s}": v for s, v in zip("x y psi u v r".split(), x)},
-                     **{f"gamma_hat[{i + 1}]": g for i, g in enumerate(G)},
+                     **{f"gamma_hat[{i + 1}]": v for i, v in enumerate(g)},
                      **{f"Pw_diag[{i + 1}]": v for i, v in enumerate(pw)},
                      "adapting": adapting})
             assert fmu.do_step(TS, k * TS) == OK
-            out = ctrl.step(x, G, k * TS, Pw_diag=pw, adapting=adapting)
+            out = ctrl.step(x, g, k * TS, Pw_diag=pw, adapting=adapting)
             assert fmu.get(["tau_cmd.X", "tau_cmd.Y", "tau_cmd.N"]) == out.tau_cmd.tolist(), k
             level = fmu.get(["excitation_level.psi", "excitation_level.xy"])
             assert level == ctrl.excitation_level.tolist(), k
-        assert level == [1.0, 1.0]
+            if 8 <= k < 12:                            # past the ramp: gamma_hat_2
+                assert level == [1.0, pytest.approx(g[1], abs=1e-12)], k
+        assert level == [1.0, 0.7]
     finally:
         fmu.terminate()
 

@@ -194,10 +194,11 @@ def test_cli_run_default_never_overwrites(tmp_path, capsys, monkeypatch, fmus):
 
 @pytest.mark.slow
 def test_drift_hypothesis_master_equals_in_process(fmus):
-    """e4_2_afd_drift_select (the DualEKF FMU with drift_select), its AFD variant, G4
-    without drift, 70 s: the FMU loop equals the in-process loop to 1e-12, across the
-    switch from the drift-aware to the drift-free filter's estimate (56.8 s, seed 1)."""
-    scn = short("e4_2_afd_drift_select", 70.0, cases={"G4": (0.1, 0.1, 0.1)}, drift=(0.0,))
+    """e4_2_afd's AFD variant (the DualEKF FMU with drift_select, the MPCRNN FMU with the
+    effectiveness-scaled dither), G4 without drift, 70 s: the FMU loop equals the
+    in-process loop to 1e-12, across the switch from the drift-aware to the drift-free
+    filter's estimate (56.8 s, seed 1)."""
+    scn = short("e4_2_afd", 70.0, cases={"G4": (0.1, 0.1, 0.1)}, drift=(0.0,))
     spec = next(s for s in run_specs(scn) if "active fault diagnosis" in s.variant.name)
     a = run_fmu(scn, spec, fmus)                                         # ~4 s together
     b = run_in_process(scn, spec)

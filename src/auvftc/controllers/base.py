@@ -152,7 +152,7 @@ class Controller(ABC):
         t = float(t)
         self.d_hat = d
         if self.excitation is not None:
-            self.excitation.update(pw, adapt)
+            self.excitation.update(pw, adapt, g)
         t0 = time.perf_counter()
         self.last_info = {}
         try:

@@ -27,10 +27,19 @@ preview::
     sigma_psi = sqrt(Pw_diag_3), sigma_xy = sqrt(max(Pw_diag_1, Pw_diag_2))
                                                         (gating "per_channel")
     target = clip((sigma - sd_off) / (sd_on - sd_off), 0, 1),   1 while adapting
+    target_xy *= clip(max(gamma_hat_1, gamma_hat_2), xy_scale_min, 1)
+                 (xy_scale "gamma_hat" only; xy_scale_min while adapting)
     l(k) = l(k-1) + clip(target - l(k-1), -Ts / ramp_s, Ts / ramp_s),   l(-1) = 0
 
 so the dither is exactly zero while sigma < sd_off (and after a reset), reaches its full
 level within ``ramp_s`` once sigma >= sd_on, and never jumps the reference.
+
+Why the x/y amplitude may follow gamma_hat: the dither's body force F is set by the
+reference motion, the commanded one is F / gamma, and the information on gamma_i grows
+with the square of the commanded force, so sigma_gamma_i ~ gamma_i / F_i. An amplitude
+proportional to the estimated effectiveness gives a healthy channel the force it needs
+and a weak one (whose commands cost 1 / gamma more) no more than it needs
+(docs/controllers.md "Effectiveness-scaled dither").
 """
 
 from __future__ import annotations
@@ -46,9 +55,10 @@ from ..errors import ConfigError, InputError
 from ..settings import SettingsMixin
 
 __all__ = ["ExcitationSettings", "Excitation", "excitation_from", "schroeder_phases",
-           "GATINGS"]
+           "GATINGS", "XY_SCALES"]
 
 GATINGS = ("max", "per_channel")
+XY_SCALES = ("fixed", "gamma_hat")
 
 
 def schroeder_phases(n: int) -> tuple[float, ...]:
@@ -78,7 +88,10 @@ class ExcitationSettings(SettingsMixin):
     [rad] (empty phases: Schroeder's). sd_on, sd_off: the standard deviation of gamma_hat
     at which the dither is fully on / off (sd_off < sd_on); ramp_s [s]: time for a full
     level change (0: none); gating: "max" (sqrt of the largest Pw_diag entry gates
-    both) or "per_channel" (Pw_diag_3 gates the heading, Pw_diag_1,2 the x/y dither).
+    both) or "per_channel" (Pw_diag_3 gates the heading, Pw_diag_1,2 the x/y dither);
+    xy_scale: "fixed" (the x/y amplitude is xy_rms) or "gamma_hat" (xy_rms times
+    clip(max(gamma_hat_1, gamma_hat_2), xy_scale_min, 1), through the same ramp, and
+    xy_rms times xy_scale_min while adapting); xy_scale_min in [0, 1]: its floor.
     """
 
     enabled: bool = False
@@ -92,6 +105,8 @@ class ExcitationSettings(SettingsMixin):
     sd_off: float = 0.006
     ramp_s: float = 2.0
     gating: str = "max"
+    xy_scale: str = "fixed"
+    xy_scale_min: float = 0.0
 
     section: ClassVar[str] = "excitation"
 
@@ -99,6 +114,9 @@ class ExcitationSettings(SettingsMixin):
         s, w = object.__setattr__, self.section
         s(self, "enabled", as_bool(self.enabled, f"{w}.enabled"))
         s(self, "gating", as_choice(self.gating, f"{w}.gating", GATINGS))
+        s(self, "xy_scale", as_choice(self.xy_scale, f"{w}.xy_scale", XY_SCALES))
+        s(self, "xy_scale_min", as_float(self.xy_scale_min, f"{w}.xy_scale_min",
+                                         lo=0.0, hi=1.0))
         for axis in ("psi", "xy"):
             rms = as_float(getattr(self, f"{axis}_rms"), f"{w}.{axis}_rms", lo=0.0)
             omegas = _list(getattr(self, f"{axis}_omegas"), f"{w}.{axis}_omegas", True)
@@ -161,23 +179,34 @@ class Excitation:
         self.target = np.zeros(2)
 
     # -- gate ------------------------------------------------------------------------
-    def targets(self, Pw_diag: np.ndarray, adapting: bool) -> np.ndarray:
-        """(heading, x/y) target levels in [0, 1] for one sample."""
+    def targets(self, Pw_diag: np.ndarray, adapting: bool,
+                gamma_hat: Any = None) -> np.ndarray:
+        """(heading, x/y) target levels in [0, 1] for one sample; ``gamma_hat`` (3,) is
+        used with ``xy_scale = "gamma_hat"`` only (None: no scaling)."""
         s = self.settings
         if adapting:
-            return np.ones(2)
-        var = np.maximum(np.asarray(Pw_diag, dtype=float), 0.0)
-        if s.gating == "max":
-            v = np.full(2, float(np.max(var)))
+            target = np.ones(2)
         else:
-            v = np.array([var[2], max(var[0], var[1])])
-        ramp = np.clip((np.sqrt(v) - s.sd_off) / (s.sd_on - s.sd_off), 0.0, 1.0)
-        # the ends compared as variances, so that Pw_diag = sd_on^2 is exactly full on
-        return np.where(v >= s.sd_on ** 2, 1.0, np.where(v <= s.sd_off ** 2, 0.0, ramp))
+            var = np.maximum(np.asarray(Pw_diag, dtype=float), 0.0)
+            if s.gating == "max":
+                v = np.full(2, float(np.max(var)))
+            else:
+                v = np.array([var[2], max(var[0], var[1])])
+            ramp = np.clip((np.sqrt(v) - s.sd_off) / (s.sd_on - s.sd_off), 0.0, 1.0)
+            # the ends compared as variances, so that Pw_diag = sd_on^2 is exactly full on
+            target = np.where(v >= s.sd_on ** 2, 1.0,
+                              np.where(v <= s.sd_off ** 2, 0.0, ramp))
+        if s.xy_scale == "gamma_hat" and gamma_hat is not None:
+            # while adapting gamma_hat is what the filter is re-learning (just after a
+            # fault it is still the healthy value): the floor, not gamma_hat
+            g = 0.0 if adapting else max(float(gamma_hat[0]), float(gamma_hat[1]))
+            target[1] *= min(max(g, s.xy_scale_min), 1.0)
+        return target
 
-    def update(self, Pw_diag: np.ndarray, adapting: bool) -> np.ndarray:
+    def update(self, Pw_diag: np.ndarray, adapting: bool,
+               gamma_hat: Any = None) -> np.ndarray:
         """Advance the levels by one sample (rate-limited towards the targets)."""
-        target = self.targets(Pw_diag, adapting)
+        target = self.targets(Pw_diag, adapting, gamma_hat)
         level = self.level.copy()
         for i in range(2):
             diff = target[i] - level[i]
