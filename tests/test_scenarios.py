@@ -192,6 +192,32 @@ def test_cli_run_default_never_overwrites(tmp_path, capsys, monkeypatch, fmus):
     assert code == 2 and "--force" in io.err
 
 
+@pytest.mark.parametrize("case, seed, limits", [
+    # the drift hypothesis removes G4's bias (the first tuning of the variant, a fixed
+    # 0.08 m dither without it: 0.0045 / 0.0072 / 0.0045 on this seed)
+    ("G4", 1, (0.003, 0.003, 0.01)),
+    # the drift-free filter shares the drift-aware one's detections (without that it
+    # missed the re-detection after the fault: gamma_3 0.0237 on this seed)
+    ("G6", 14, (0.015, 0.015, 0.015)),
+])
+def test_afd_variant_estimates_gamma_in_closed_loop(case, seed, limits):
+    """e4_2_afd's variant "AFT MPC-RNN + active fault diagnosis", in process, 200 s
+    without drift: the final |gamma_hat - gamma| within the limits on every channel
+    (issue 13's criterion is 0.02; measured 0.0007 / 0.0003 / 0.0047 and 0.0056 /
+    0.0025 / 0.0088), with the drift-free filter's estimate out at the end."""
+    scn = load_scenario("e4_2_afd")
+    scn = dataclasses.replace(scn, runs=1, seed=seed, cases={case: scn.cases[case]},
+                              drift=(0.0,))
+    spec = next(s for s in run_specs(scn)
+                if s.variant.name == "AFT MPC-RNN + active fault diagnosis")
+    cols = run_in_process(scn, spec)                                # ~1 s
+    assert cols["t"][-1] == pytest.approx(scn.T - scn.Ts)
+    err = np.abs([cols[f"observer.gamma_hat[{i}]"][-1] - g
+                  for i, g in enumerate(scn.cases[case], start=1)])
+    assert (err <= np.array(limits)).all(), err
+    assert cols["observer.drift_selected"][-1] == 0.0
+
+
 @pytest.mark.slow
 def test_drift_hypothesis_master_equals_in_process(fmus):
     """e4_2_afd's AFD variant (the DualEKF FMU with drift_select, the MPCRNN FMU with the
