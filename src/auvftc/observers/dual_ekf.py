@@ -580,20 +580,18 @@ class DualEKF(Observer):
             return values
         st, alt = self.settings, self.alt
         alt.k = self.k
-        alt_values = alt._compute_filter(y, u, first)
         # a change the drift-aware filter detects starts a fast phase in the drift-free
-        # one too: the hypotheses differ in the drift, not in whether gamma changed
-        # (alone, the drift-free filter missed the re-detection after a fault inside the
-        # initial fast phase and froze an error). Not the other way: under drift the
-        # drift-free filter's own detections are the drift's.
-        if (values.get("fast_end", self.fast_end) > self.fast_end
-                and alt_values.get("fast_end", alt.fast_end) == alt.fast_end
-                and self.k >= alt.fast_end):
-            alt.forced_change = True
-            try:
-                alt_values = alt._compute_filter(y, u, first)
-            finally:
-                alt.forced_change = False
+        # one too (unless it is adapting already): the hypotheses differ in the drift,
+        # not in whether gamma changed (alone, the drift-free filter missed the
+        # re-detection after a fault inside the initial fast phase and froze an error).
+        # Not the other way: under drift the drift-free filter's own detections are the
+        # drift's.
+        alt.forced_change = (values.get("fast_end", self.fast_end) > self.fast_end
+                             and self.k >= alt.fast_end)
+        try:
+            alt_values = alt._compute_filter(y, u, first)
+        finally:
+            alt.forced_change = False
         # held during the drift-aware filter's fast phases: after an actuator fault its
         # drift states absorb part of the transient; the drift-free filter's own fast
         # phases count (a drift it cannot explain keeps triggering them)
