@@ -38,7 +38,8 @@ SAFE_BUILTINS = frozenset({"set", "frozenset", "slice", "complex", "range", "byt
                             "object", "dict", "list", "tuple", "int", "float", "bool",
                             "str", "bytes"})
 #: the only non-auvftc callables a state may name (numpy arrays, scalars, dtypes and
-#: random generators); anything else is refused when a state is deserialised
+#: random generators), and auvftc's random stream; anything else is refused when a state
+#: is deserialised
 SAFE_GLOBALS = frozenset({
     ("numpy", "ndarray"), ("numpy", "dtype"),
     ("numpy._core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "_reconstruct"),
@@ -54,6 +55,10 @@ SAFE_GLOBALS = frozenset({
     ("numpy.random._generator", "Generator"), ("numpy.random.mtrand", "RandomState"),
     ("collections", "OrderedDict"), ("collections", "deque"),
     ("copyreg", "_reconstructor"), (f"{PACKAGE}.fmi.state", "_mappingproxy"),
+    # auvftc's random streams (the plant's disturbances, the sensor faults) pickle as
+    # their PCG64 position only; auvftc classes are admitted anyway, named here because
+    # every state holds them
+    (f"{PACKAGE}.model.random", "Stream"),
 })
 
 

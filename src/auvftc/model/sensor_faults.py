@@ -16,8 +16,9 @@ plant's noise) at time t [s] and the fault active for onset <= t < onset + durat
 
 The fault signal is ``f_i = faulty_i - y_i`` (what the metrics compare estimates with);
 before onset and after onset + duration it is 0 and the channel is healthy. Every random
-draw comes from the channel's own generator (numpy SeedSequence of (seed, channel)), so
-the realisation of one channel does not depend on the faults of the others. A sample
+draw comes from the channel's own stream (:class:`auvftc.model.random.Stream` seeded with
+numpy's SeedSequence of [seed, channel]; SPEC §1 "Random streams"), so the realisation of
+one channel does not depend on the faults of the others. A sample
 that starts within ONSET_TOLERANCE of an onset counts as at the onset (as for actuator
 faults, SPEC §2).
 """
@@ -35,6 +36,7 @@ from ..errors import ConfigError
 from .disturbances import MEAS_STD_THESIS
 from .dynamics import STATE_NAMES
 from .faults import ONSET_TOLERANCE
+from .random import stream
 
 __all__ = ["SENSOR_FAULT_TYPES", "SENSOR_CHANNELS", "SensorFault", "SensorFaultState",
            "sensor_fault_from_dict", "sensor_faults_from_table", "initial_state",
@@ -108,7 +110,8 @@ def sensor_faults_from_table(table: Mapping[str, Any], where: str = "sensors"
 @dataclass(frozen=True, eq=False)
 class SensorFaultState:
     """What the fault model remembers between samples: held (6,) the frozen values,
-    frozen (6,) bools (held is set), rngs: one numpy Generator per channel."""
+    frozen (6,) bools (held is set), rngs: one random stream
+    (:class:`auvftc.model.random.Stream`) per channel."""
 
     held: np.ndarray
     frozen: np.ndarray
@@ -116,9 +119,9 @@ class SensorFaultState:
 
 
 def initial_state(seed: int) -> SensorFaultState:
-    """The state before the first sample; one generator per channel from ``seed``."""
-    rngs = tuple(np.random.default_rng(np.random.SeedSequence([int(seed), i]))
-                 for i in range(len(SENSOR_CHANNELS)))
+    """The state before the first sample; one stream per channel i from ``seed``: that of
+    ``numpy.random.SeedSequence([seed, i])``."""
+    rngs = tuple(stream([int(seed), i]) for i in range(len(SENSOR_CHANNELS)))
     return SensorFaultState(np.zeros(6), np.zeros(6, dtype=bool), rngs)
 
 
@@ -127,9 +130,9 @@ def apply_sensor_faults(y: np.ndarray, t: float, faults: Sequence[SensorFault],
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, SensorFaultState]:
     """One sample (SPEC §12): healthy measurement y (6,) at time t [s] -> (faulty y (6,),
     fault signal f = faulty - y (6,), active (6,) bools, new state). ``meas_std`` (6,)
-    the channels' healthy noise std (for "noise"). The generators of ``state`` advance
-    (one normal draw for "noise", one uniform and one sign for "outlier", per active
-    sample); held values are copied, never changed in place."""
+    the channels' healthy noise std (for "noise"). The streams of ``state`` advance (one
+    normal draw for "noise", two uniforms -- the hit, then the sign -- for "outlier", per
+    active sample); held values are copied, never changed in place."""
     out = np.array(y, dtype=float)
     held = state.held.copy()
     frozen = state.frozen.copy()
