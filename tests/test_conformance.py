@@ -5,7 +5,8 @@ Checks: fmpy validation; model description (units declared, descriptions, no dir
 feedthrough, capability flags); two instances in one process; reset; FMU state round trip
 (in memory and serialised); every SPEC §10 bad-input case (NaN, +inf and -inf on every
 input, out-of-range and inconsistent parameters, missing files, bad step sizes), each
-answered with fmi2Discard or fmi2Error, a message naming the variable and no NaN output;
+answered with fmi2Error (never fmi2Discard, on which fmpy retries the step for ever), a
+message naming the variable and no NaN output;
 and ``fmpy.simulate_fmu`` on the FMU alone.
 """
 
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 from auvftc.fmi.build import fmu_scripts, validate
-from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.fmi.host import ERROR, OK, FMUInstance
 
 NAMES = [s.stem for s in fmu_scripts()]
 TS = 0.2
@@ -196,7 +197,7 @@ def test_state_round_trip(instance, name):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_non_finite_inputs_are_discarded_and_named(instance, name):
+def test_non_finite_inputs_are_refused_and_named(instance, name):
     inst = instance(name)
     ins, outs = io(inst)
     drive(inst, 0, 2)
@@ -206,7 +207,7 @@ def test_non_finite_inputs_are_discarded_and_named(instance, name):
             before = inst.get(outs)
             n_msgs = len(inst.messages())
             inst.set({var: bad})
-            assert inst.do_step(TS, k * TS) in (DISCARD, ERROR), (var, bad)
+            assert inst.do_step(TS, k * TS) == ERROR, (var, bad)
             new = inst.messages()[n_msgs:]
             assert any(var in m for m in new), (var, new)
             after = inst.get(outs)
@@ -226,7 +227,7 @@ def test_bad_parameters_are_refused_and_named(instance, name):
         assert errors and any(needle in m for m in errors), (params, errors)
         ins, outs = io(inst)
         inst.set(stimulus(ins, 0))
-        assert inst.do_step(TS, 0.0) in (DISCARD, ERROR), params
+        assert inst.do_step(TS, 0.0) == ERROR, params
         assert all(math.isfinite(float(v)) for v in inst.get(outs)), params
 
 
@@ -238,7 +239,7 @@ def test_bad_step_sizes_are_refused(instance, name):
     bad_steps = [0.0, -TS, math.nan, math.inf]   # any positive finite h is a valid step
     for h in bad_steps:
         before = inst.get(outs)
-        assert inst.do_step(h, 0.0) in (DISCARD, ERROR), h
+        assert inst.do_step(h, 0.0) == ERROR, h
         assert inst.get(outs) == before
     assert any("step" in m for m in inst.messages())
     assert inst.do_step(TS, 0.0) == OK

@@ -11,7 +11,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Terminated)
 
 from auvftc.fmi.build import fmu_scripts
 from auvftc.fmi.host import DISCARD, ERROR, OK
@@ -140,16 +140,17 @@ def test_every_non_ok_status_is_explained_by_the_instance_that_produced_it(
         bad = units[1]
         vr = bad.vars["x_hat.x"].valueReference
         assert bad.status(bad.slave.setReal, [vr], [float("nan")]) == ERROR
-        assert bad.step() == DISCARD
+        assert bad.step() == ERROR                      # the step is refused: fmi2Error
         assert any("x_hat.x" in m for m in _errors(bad, ERROR))
-        assert _errors(bad, DISCARD) or _errors(bad, ERROR)
+        assert any("refused" in m and "x_hat.x" in m for m in _errors(bad, ERROR))
+        assert bad.slave.getBooleanStatus(fmi2Terminated) is False  # never a discard
         for other in (units[0], units[2], plant):
             assert other.step() == OK
             assert not [e for e in other.log if e[1] >= DISCARD], other.log
             assert all(inst == other.name for inst, *_ in other.log)
-        # a plant step of a non-positive size: discarded and said by the plant
-        assert plant.step(0.2, -1.0) == DISCARD
-        assert _errors(plant, DISCARD) or _errors(plant, ERROR)
+        # a plant step of a non-positive size: refused (fmi2Error) and said by the plant
+        assert plant.step(0.2, -1.0) == ERROR
+        assert any("step size -1.0 must be positive" in m for m in _errors(plant, ERROR))
         assert not [e for e in units[0].log if e[1] >= DISCARD]
     finally:
         for u in units + [plant]:
@@ -167,6 +168,7 @@ def test_invalid_parameters_fail_initialisation_with_the_variable_named(fmu_dir,
         assert u.status(u.slave.setReal, [vr], [-5.0]) == OK          # a negative mass
         assert u.status(u.slave.exitInitializationMode) == ERROR
         assert any("M[1,1]" in m for m in _errors(u, ERROR))
-        assert u.step() in (DISCARD, ERROR)                # never OK with bad parameters
+        assert u.step() == ERROR                           # never OK with bad parameters
+        assert any("refused" in m and "M[1,1]" in m for m in _errors(u, ERROR))
     finally:
         u.free()

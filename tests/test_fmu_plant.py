@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.fmi.host import ERROR, OK, FMUInstance
 from auvftc.model.vehicle import load_vehicle
 
 TRUE = ["eta.x", "eta.y", "eta.psi", "nu.u", "nu.v", "nu.r"]
@@ -110,13 +110,13 @@ def test_reset_returns_to_initial_state_and_same_seed_same_noise(plant):
 
 
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
-def test_non_finite_tau_is_discarded_and_named(plant, value):
+def test_non_finite_tau_is_refused_and_named(plant, value):
     fmu = plant({"meas_noise": False})
     fmu.set(dict(zip(TAU, [50.0, 0.0, 0.0])))
     assert fmu.do_step(0.2, 0.0) == OK
     before = fmu.get(TRUE + MEAS)
     fmu.set({"tau.Y": value})
-    assert fmu.do_step(0.2, 0.2) in (DISCARD, ERROR)
+    assert fmu.do_step(0.2, 0.2) == ERROR
     assert any("tau.Y" in m for m in fmu.messages())
     after = fmu.get(TRUE + MEAS)
     assert after == before and all(math.isfinite(v) for v in after)
@@ -134,12 +134,12 @@ def test_non_finite_tau_is_discarded_and_named(plant, value):
     ({"meas_std.x": -1.0}, "meas_std"),
     ({"x0.psi": math.nan}, "x0"),
 ])
-def test_bad_parameters_give_discard_with_message(plant, params, needle):
+def test_bad_parameters_refuse_steps_with_message(plant, params, needle):
     fmu = plant(params)
     errors = fmu.messages()
     assert errors and any(needle in m for m in errors), errors
     fmu.set(dict(zip(TAU, [1.0, 1.0, 1.0])))
-    assert fmu.do_step(0.2, 0.0) in (DISCARD, ERROR)
+    assert fmu.do_step(0.2, 0.0) == ERROR
     assert all(math.isfinite(v) for v in fmu.get(TRUE + MEAS))
 
 
@@ -166,7 +166,7 @@ def test_units_descriptions_and_no_feedthrough(fmu_path):
         assert out.dependencies == [], out.variable.name
 
 
-def test_huge_step_is_discarded_quickly_naming_max_substeps(plant):
+def test_huge_step_is_refused_quickly_naming_max_substeps(plant):
     """Bounded work (SPEC §10): h = 1e9 s would need 1e11 RK4 steps; refused at once."""
     import time
     from auvftc.model.plant import MAX_SUBSTEPS
@@ -176,7 +176,7 @@ def test_huge_step_is_discarded_quickly_naming_max_substeps(plant):
     started = time.perf_counter()
     status = fmu.do_step(1e9, 0.0)
     elapsed = time.perf_counter() - started
-    assert status == DISCARD and elapsed < 1.0, (status, elapsed)
+    assert status == ERROR and elapsed < 1.0, (status, elapsed)   # fmi2Error, not Discard
     assert any("max_substeps" in m and str(MAX_SUBSTEPS) in m for m in fmu.messages())
     assert fmu.get(TRUE + MEAS) == before
     assert fmu.do_step(0.2, 0.0) == OK                    # the plant goes on
@@ -186,21 +186,21 @@ def test_max_substeps_parameter_of_the_plant(plant):
     fmu = plant({"max_substeps": 20}, "rk4")              # 20 RK4 steps of 0.01 s
     assert fmu.status == OK and fmu.get(["max_substeps"]) == [20]
     assert fmu.do_step(0.2, 0.0) == OK
-    assert fmu.do_step(0.25, 0.2) == DISCARD              # 25 steps > 20
+    assert fmu.do_step(0.25, 0.2) == ERROR                # 25 steps > 20
     assert any("'max_substeps' = 20" in m for m in fmu.messages())
     # solve_ivp: its DOP853 steps are counted; a long step needing more is refused
     ivp = plant({"integrator": "solve_ivp", "max_substeps": 3}, "ivp")
     ivp.set(dict(zip(TAU, inputs(0))))
-    assert ivp.do_step(100.0, 0.0) == DISCARD
+    assert ivp.do_step(100.0, 0.0) == ERROR
     assert any("solve_ivp" in m and "'max_substeps' = 3" in m for m in ivp.messages())
     assert all(math.isfinite(v) for v in ivp.get(TRUE + MEAS))
     for bad in (0, -1):
         fmu = plant({"max_substeps": bad}, f"bad{-bad}")
         assert any("max_substeps" in m for m in fmu.messages()), bad
-        assert fmu.do_step(0.2, 0.0) in (DISCARD, ERROR)
+        assert fmu.do_step(0.2, 0.0) == ERROR
 
 
-def test_solve_ivp_step_that_does_not_advance_is_discarded(plant):
+def test_solve_ivp_step_that_does_not_advance_is_refused(plant):
     """With tau = 1e300 scipy's step size underflows and solve_ivp hands back its start
     value as if it had advanced: a plant step that does not reach t + h is never OK."""
     fmu = plant({"integrator": "solve_ivp", "meas_noise": False})
@@ -208,7 +208,7 @@ def test_solve_ivp_step_that_does_not_advance_is_discarded(plant):
     assert fmu.do_step(0.2, 0.0) == OK
     before = fmu.get(TRUE + MEAS)
     fmu.set({"tau.X": 1e300})
-    assert fmu.do_step(0.2, 0.2) == DISCARD
+    assert fmu.do_step(0.2, 0.2) == ERROR
     assert any("did not advance" in m and "solve_ivp" in m for m in fmu.messages())
     after = fmu.get(TRUE + MEAS)
     assert after == before and all(math.isfinite(v) for v in after)

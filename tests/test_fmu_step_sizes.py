@@ -39,7 +39,7 @@ import pytest
 
 from auvftc.controllers import CONTROLLERS
 from auvftc.fmi.build import fmu_scripts
-from auvftc.fmi.host import DISCARD, ERROR, OK, FMUInstance
+from auvftc.fmi.host import ERROR, OK, FMUInstance
 from auvftc.fmi.slave import DEFAULT_EXPERIMENT, DEFAULT_STEP_SIZE, DEFAULT_STOP_TIME
 from auvftc.model.plant import MAX_SUBSTEPS
 from auvftc.model.vehicle import load_vehicle
@@ -230,7 +230,7 @@ def test_samples_follow_the_start_time_and_controllers_see_their_instants(make, 
 
 
 @pytest.mark.parametrize("name", DISCRETE)
-def test_huge_step_is_discarded_quickly_naming_max_substeps(make, name):
+def test_huge_step_is_refused_quickly_naming_max_substeps(make, name):
     inst = make(name)
     ins, outs = io(inst)
     inst.set(signal(ins, 0))
@@ -239,7 +239,7 @@ def test_huge_step_is_discarded_quickly_naming_max_substeps(make, name):
     started = time.perf_counter()
     status = inst.do_step(1e9)
     elapsed = time.perf_counter() - started
-    assert status == DISCARD and elapsed < 1.0, (status, elapsed)
+    assert status == ERROR and elapsed < 1.0, (status, elapsed)   # fmi2Error, not Discard
     assert any("max_substeps" in m and str(MAX_SUBSTEPS) in m for m in inst.messages())
     assert inst.get(outs) == before                      # nothing taken
     assert inst.do_step(TS) == OK and inst.get(["sample_count"]) == [2]
@@ -248,7 +248,7 @@ def test_huge_step_is_discarded_quickly_naming_max_substeps(make, name):
 def test_max_substeps_parameter_bounds_the_samples_of_one_step(make, fmu_path):
     inst = make("ExtendedKalmanFilter", {"max_substeps": 2})
     assert inst.get(["max_substeps"]) == [2]
-    assert inst.do_step(3 * TS) == DISCARD                 # 3 samples > 2
+    assert inst.do_step(3 * TS) == ERROR                   # 3 samples > 2
     assert any("'max_substeps' = 2" in m for m in inst.messages())
     assert inst.get(["sample_count"]) == [0]
     assert inst.do_step(2 * TS) == OK and inst.get(["sample_count"]) == [2]
@@ -257,7 +257,7 @@ def test_max_substeps_parameter_bounds_the_samples_of_one_step(make, fmu_path):
         try:
             bad_inst.initialize({"max_substeps": bad})
             assert any("max_substeps" in m for m in bad_inst.messages()), bad
-            assert bad_inst.do_step(TS) in (DISCARD, ERROR)
+            assert bad_inst.do_step(TS) == ERROR
         finally:
             bad_inst.terminate()
 

@@ -12,10 +12,20 @@ inside any FMI call into fmi2Fatal. This base class adds what the contract needs
   :class:`auvftc.fmi.state.FMUState`), so rollback masters work;
 * bad input never raises into the host. A non-finite input value is rejected by its
   setter (the last good value is kept) and logged as an error naming the variable; the
-  next ``fmi2DoStep`` then answers fmi2Discard. An invalid parameter set is detected
-  when initialisation ends (pythonfmu cannot fail ``fmi2ExitInitializationMode``), logged
-  naming the parameter, and every ``fmi2DoStep`` answers fmi2Discard until fixed.
-  Outputs keep their last good (finite) values.
+  next ``fmi2DoStep`` is refused. An invalid parameter set is detected when
+  initialisation ends (pythonfmu cannot fail ``fmi2ExitInitializationMode``), logged
+  naming the parameter, and every ``fmi2DoStep`` is refused until the instance is reset.
+  Outputs keep their last good (finite) values;
+* a step the unit cannot take (a step size that is not positive and finite, a step past
+  the bound on work ``max_substeps``, a step whose computation fails) is refused too,
+  with a log line naming the reason, before anything changes.
+
+A refused step makes :meth:`AuvftcSlave.do_step` return False: auvftc's native binary
+(``fmi/native/bridge.py``) answers it with **fmi2Error**, the FMI 2.0 answer to "the
+simulation cannot go on", on which a master stops (fmpy's ``simulate_fmu`` raises)
+instead of retrying the step as it retries an fmi2Discard. pythonfmu's own binary (win64,
+``auvftc build --binary pythonfmu``) answers every False with fmi2Discard and then
+reports fmi2Terminated = true (docs/interop.md, "The native layer").
 
 Slave scripts register variables through :meth:`AuvftcSlave.reals` and friends,
 implement ``configure()`` (build library objects from parameters) and
@@ -204,11 +214,12 @@ class AuvftcSlave(Fmi2Slave):
     def register_max_substeps(self, what: str) -> None:
         """The Integer parameter ``max_substeps`` (default :data:`MAX_SUBSTEPS`): the most
         internal steps (``what``) one doStep may take; a doStep that would need more is
-        discarded with a message, so no communication step makes the unit hang."""
+        refused at once with a message (fmi2Error), so no communication step makes the
+        unit hang."""
         self.max_substeps = MAX_SUBSTEPS
         self.integer("max_substeps", lambda: self.max_substeps, PARAM,
                      f"most {what} one doStep may take (>= 1); a doStep needing more is "
-                     "discarded with a message",
+                     "refused with a message",
                      lambda v: setattr(self, "max_substeps", int(v)))
 
     @staticmethod
@@ -234,7 +245,8 @@ class AuvftcSlave(Fmi2Slave):
                 array[i] = value
             else:
                 msg = (f"input '{name}' = {value} is not finite: value rejected, last good "
-                       f"value {float(array[i])} kept; the next doStep is discarded")
+                       f"value {float(array[i])} kept; doSteps are refused until a "
+                       "finite value is set")
                 self._bad_inputs[name] = msg
                 self.log(msg, Fmi2Status.error)
         return set_
@@ -282,34 +294,37 @@ class AuvftcSlave(Fmi2Slave):
             self.log(self._config_error + "\n" + traceback.format_exc(), Fmi2Status.error)
         return True
 
+    def refuse_step(self, t: float, h: float, reason: str) -> bool:
+        """Refuse the doStep from t over h: log the reason (an error), return False."""
+        self.log(f"doStep from t = {t} s over {h} s refused: {reason}", Fmi2Status.error)
+        return False
+
     def do_step(self, current_time: float, step_size: float) -> bool:
+        """One communication step; False (logged) if the unit cannot take it. The checks (parameters, state, inputs, step size, the bound on
+        work) come before any work, so such a refusal leaves the unit as it was, and a
+        later step is taken once the cause is gone (a finite input set, a valid FMU
+        state set, a valid step size)."""
+        t, h = current_time, step_size
         if self._config_error is not None:
-            self.log(f"doStep discarded: {self._config_error}", Fmi2Status.error)
-            return False
+            return self.refuse_step(t, h, f"{self._config_error} (reset the instance and "
+                                    "set valid parameters)")
         if not self._configured:
-            self.log("doStep called before initialisation ended", Fmi2Status.error)
-            return False
+            return self.refuse_step(t, h, "initialisation has not ended")
         if self._state_error is not None:
-            self.log(f"doStep discarded: {self._state_error}", Fmi2Status.error)
-            return False
+            return self.refuse_step(t, h, self._state_error)
         if self._bad_inputs:
-            self.log("doStep discarded: " + "; ".join(self._bad_inputs.values()),
-                     Fmi2Status.error)
-            return False
+            return self.refuse_step(t, h, "; ".join(self._bad_inputs.values()))
         if not (step_size > 0 and math.isfinite(step_size)):
-            self.log(f"doStep discarded: communication step size {step_size} must be "
-                     "positive and finite", Fmi2Status.error)
-            return False
+            return self.refuse_step(t, h, f"communication step size {step_size} must be "
+                                    "positive and finite")
         try:
             self.step(current_time, step_size)
             self.time = current_time + step_size
             return True
         except AuvftcError as exc:
-            self.log(f"doStep discarded at t = {current_time}: {exc}", Fmi2Status.error)
+            return self.refuse_step(t, h, str(exc))
         except Exception as exc:
-            self.log(f"doStep failed at t = {current_time}: {exc!r}\n{traceback.format_exc()}",
-                     Fmi2Status.error)
-        return False
+            return self.refuse_step(t, h, f"internal error {exc!r}\n{traceback.format_exc()}")
 
     # ---- FMU state (fmi2GetFMUstate / fmi2SetFMUstate / serialisation) -------------
     def _get_fmu_state(self) -> FMUState:
@@ -324,12 +339,12 @@ class AuvftcSlave(Fmi2Slave):
     def _set_fmu_state(self, state) -> None:
         """Restore a state taken by :meth:`_get_fmu_state` (of this unit type). A state
         that cannot be used is refused: logged, the instance is left as it was and every
-        doStep is discarded until a valid state is set (pythonfmu cannot return an error
-        status from fmi2SetFMUstate without making it fmi2Fatal)."""
+        doStep is refused until a valid state is set (our native binary also answers
+        fmi2SetFMUstate with fmi2Error; pythonfmu's cannot without making it fmi2Fatal)."""
         error = restore(self, state)
         if error is not None:
             self._state_error = f"fmi2SetFMUstate refused: {error}"
-            self.log(self._state_error + "; doSteps are discarded until a valid state "
+            self.log(self._state_error + "; doSteps are refused until a valid state "
                      "is set", Fmi2Status.error)
             return
         self._state_error = None
@@ -396,7 +411,7 @@ class SampledSlave(AuvftcSlave):
     is taken exactly once: a host whose currentCommunicationPoint is not the end of the
     previous step (FMI 2.0 asks for it, unless an FMU state was set) gets a warning, and
     the clock neither repeats nor skips samples. More than ``max_substeps`` samples in one
-    doStep: discarded with a message, nothing taken.
+    doStep: refused with a message (fmi2Error), nothing taken.
 
     Subclasses implement :meth:`sample_period` (Ts, known once configured) and
     :meth:`sample` (one sample: read inputs, compute, publish outputs), and call
@@ -431,7 +446,7 @@ class SampledSlave(AuvftcSlave):
             raise InputError(f"the end of the step t + h = {t + h} s is not a finite number "
                              f"of sample periods Ts = {Ts} s after startTime")
         if end - self.samples > self.max_substeps:   # before math.ceil of a huge number
-            n = math.ceil(end) - self.samples
+            n = math.ceil(end) - self.samples if end < 1e15 else f"{end - self.samples:.3g}"
             raise InputError(
                 f"a step from t = {t} s over {h} s would take {n} samples of Ts = {Ts} s, "
                 f"more than 'max_substeps' = {self.max_substeps}: nothing taken (use "

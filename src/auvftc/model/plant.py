@@ -173,10 +173,11 @@ class Plant:
         current = cfg.current if cfg.current.any() else None
         if cfg.integrator == "solve_ivp":
             return self._solve_ivp(tau, h, current)
-        n = h / cfg.max_step
+        n = float(h) / float(cfg.max_step)       # Python floats: inf, no warning
         if not n - 1e-9 <= cfg.max_substeps:   # also catches an overflow to inf
+            needed = math.ceil(n - 1e-9) if n < 1e15 else f"{n:.3g}"   # inf: no ceil
             raise InputError(
-                f"a step of {h} s needs {math.ceil(n - 1e-9)} RK4 steps of at most "
+                f"a step of {h} s needs {needed} RK4 steps of at most "
                 f"'max_step' = {cfg.max_step} s, more than 'max_substeps' = "
                 f"{cfg.max_substeps}: refused (use shorter communication steps, or raise "
                 "'max_step' or 'max_substeps')")

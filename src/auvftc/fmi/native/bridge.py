@@ -341,16 +341,22 @@ class Instance:
         return self._guarded("fmi2ExitInitializationMode", "exit_initialization_mode", body)
 
     def do_step(self, t: float, h: float, _no_set_prior: int) -> int:
+        """fmi2DoStep. A refused step (the slave's ``do_step`` returns False, having
+        logged why) is fmi2Error: the FMI 2.0 answer to "the simulation cannot go on",
+        on which a master stops (fmpy's simulate_fmu raises) or rolls back with
+        fmi2SetFMUstate, where an fmi2Discard would be retried for ever by a master that
+        cannot shorten the step (fmpy). The instance stays in stepComplete: a host that
+        removes the cause may step on."""
         def body():
             ok = self.slave.do_step(t, h)
-            status = OK if ok else DISCARD
-            if not ok and not self._discard_logged():
-                self.log(DISCARD, f"fmi2DoStep from t = {t} over {h} s was discarded")
+            status = OK if ok else ERROR
+            if not ok and not self._refusal_logged():
+                self.log(status, f"fmi2DoStep from t = {t} over {h} s was refused")
             self._last_status = status
             return status
         return self._guarded("fmi2DoStep", "do_step", body)
 
-    def _discard_logged(self) -> bool:
+    def _refusal_logged(self) -> bool:
         queue = getattr(self.slave, "log_queue", None) or []
         return any(int(m.status) >= DISCARD for m in queue)
 
@@ -366,6 +372,7 @@ class Instance:
             return self._refuse("fmi2Reset", "state")
         try:
             self._new_slave()
+            self._last_status = OK
         except Exception as exc:
             self.log(FATAL, f"fmi2Reset failed: {exc!r}")
             self.state = FATAL_STATE
@@ -554,6 +561,7 @@ class Instance:
                 ctypes.c_int.from_address(value_addr).value = self._last_status
                 return OK
             if kind == 3 and type_code == 3:                      # fmi2Terminated
+                # never: a step the unit cannot take is an fmi2Error (see do_step)
                 ctypes.c_int.from_address(value_addr).value = 0
                 return OK
             self.log(DISCARD, f"fmi2Get*Status: status kind {kind} is not available "
