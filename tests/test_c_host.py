@@ -8,7 +8,6 @@ gets, rollback through a serialised state exact, and every exit status 0.
 
 import math
 import os
-import shutil
 import subprocess
 import sys
 import sysconfig
@@ -21,10 +20,10 @@ import pytest
 
 from auvftc.fmi.build import fmu_scripts
 from auvftc.fmi.host import OK, FMUInstance
+from system_tools import require_tool
 
-pytestmark = pytest.mark.skipif(
-    not sys.platform.startswith("linux") or shutil.which("gcc") is None,
-    reason="the C host test needs Linux (binaries/linux64) and gcc")
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="the C host test needs Linux (binaries/linux64)")
 
 SOURCE = Path(__file__).parent / "c" / "fmi2_host.c"
 NAMES = [s.stem for s in fmu_scripts()]
@@ -34,10 +33,17 @@ ROLLBACK = 5
 RUNS = 20                   # exit statuses counted per configuration (issue 12)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def gcc():
+    """Every test here runs the C host, compiled with gcc (skipped without it; fails
+    under CI=true)."""
+    return require_tool("gcc", "compiles the C host tests/c/fmi2_host.c")
+
+
 @pytest.fixture(scope="module")
-def host(tmp_path_factory):
+def host(tmp_path_factory, gcc):
     exe = tmp_path_factory.mktemp("chost") / "fmi2_host"
-    result = subprocess.run(["gcc", "-O1", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
+    result = subprocess.run([gcc, "-O1", "-Wall", "-Wextra", "-Werror", "-o", str(exe),
                              str(SOURCE), "-ldl", "-lpthread"], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     return exe
@@ -99,7 +105,11 @@ def run_host(exe, cases, *, options=(), env=None, rollback=ROLLBACK):
         args += (["--"] if n else []) + case.spec(rollback)
     stdin = "\n".join(" ".join(repr(float(x)) for case in cases for x in case.inputs[k])
                       for k in range(STEPS)) + "\n"
-    extra = [f"{k}={v}" for k, v in (env or {}).items()]
+    # the machine's OpenBLAS kernel choice (OPENBLAS_CORETYPE, ..., where set) is kept:
+    # the reference outputs come from fmpy in this process, with that kernel, and another
+    # kernel rounds numpy's linear algebra differently in the last bits (KF, EKF, LinearMPC)
+    blas = {k: v for k, v in os.environ.items() if k.startswith("OPENBLAS_")}
+    extra = [f"{k}={v}" for k, v in {**blas, **(env or {})}.items()]
     return subprocess.run(["env", "-i", *extra, str(exe), *args], input=stdin,
                           capture_output=True, text=True, timeout=300)
 
@@ -200,11 +210,12 @@ def test_a_python_without_numpy_is_reported(host, cases, tmp_path):
 def test_the_binary_links_no_python_symbol(cases):
     """Every Python C-API function is looked up at run time: the library loads with
     RTLD_NOW in a host that has no libpython (pythonfmu's did not: _Py_NoneStruct)."""
+    nm = require_tool("nm", "lists the native binary's dynamic symbols")
     lib = cases["AUVPlant"].dir / "binaries" / "linux64" / "AUVPlant.so"
-    undefined = subprocess.run(["nm", "-D", "--undefined-only", str(lib)],
+    undefined = subprocess.run([nm, "-D", "--undefined-only", str(lib)],
                                capture_output=True, text=True, check=True).stdout
     assert "Py" not in undefined and "fmi2Instantiate" not in undefined
-    defined = subprocess.run(["nm", "-D", "--defined-only", str(lib)],
+    defined = subprocess.run([nm, "-D", "--defined-only", str(lib)],
                              capture_output=True, text=True, check=True).stdout
     assert all(f" {f}\n" in defined for f in ("fmi2Instantiate", "fmi2DoStep",
                                                "fmi2SerializeFMUstate", "fmi2GetRealStatus"))

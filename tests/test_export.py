@@ -30,8 +30,9 @@ from auvftc.cli import main
 from auvftc.errors import ConfigError
 from auvftc.fmi import archive
 from auvftc.experiments.export import (OSP_NS, PARAMETER_SET, SSD_NS, SSV_NS, clock, compare,
-                                       ecos_command, export, run_ecos, run_fixed_step,
-                                       run_libcosim, select_run)
+                                       ecos_command, ecos_environment, export, load_ecospy,
+                                       run_ecos, run_fixed_step, run_libcosim, select_run,
+                                       tbb_library_dir)
 from auvftc.experiments.scenario import load_scenario
 
 AFT = "AFT MPC-RNN + dual EKF"
@@ -49,14 +50,15 @@ def _fault_happens(cols, onset_row):
 
 @pytest.fixture(scope="module")
 def ecospy():
+    """ecospy imported as auvftc imports it (:func:`load_ecospy`: libtbb.so.12 from the
+    ``tbb`` wheel preloaded)."""
     try:
-        import ecospy
+        return load_ecospy()
     except ImportError:
         pytest.skip("ecospy is not installed (it is in the test extra)")
     except OSError as exc:       # installed, but its library does not load
-        pytest.fail(f"ecospy cannot load libecosc.so ({exc}): it needs libtbb.so.12 "
-                    "(Debian: apt-get install libtbb12, as .ci/run does)")
-    return ecospy
+        pytest.fail(f"ecospy cannot load libecosc.so ({exc}): it needs libtbb.so.12, which "
+                    f"the tbb wheel of the test extra brings (found: {tbb_library_dir()})")
 
 
 @pytest.fixture(scope="module")
@@ -195,6 +197,22 @@ def test_libcosim_runs_the_export_like_its_algorithm_over_fmpy(tmp_path, fmus, f
     assert cols["observer.x_hat.x"][0] == 0.0
 
 
+def test_ecos_loads_libtbb_from_the_tbb_wheel(ecospy):
+    """With the test extra installed, libecosc.so's libtbb.so.12 is the tbb wheel's
+    (preloaded by load_ecospy), not a system package's; the CLI gets the wheel's folder
+    first on LD_LIBRARY_PATH."""
+    lib = tbb_library_dir()
+    if lib is None:
+        pytest.skip("the tbb wheel (test extra) is not installed: libtbb.so.12 came from "
+                    "the system")
+    maps = Path("/proc/self/maps").read_text().split()
+    loaded = {Path(m).resolve() for m in maps if Path(m).name == "libtbb.so.12"}
+    assert loaded == {lib / "libtbb.so.12"}, loaded
+    env = ecos_environment({"LD_LIBRARY_PATH": "/elsewhere", "HOME": "/h"})
+    assert env == {"LD_LIBRARY_PATH": f"{lib}{os.pathsep}/elsewhere", "HOME": "/h"}
+    assert ecos_environment({})["LD_LIBRARY_PATH"] == str(lib)
+
+
 def test_ecos_applies_the_parameter_set_and_runs_libcosims_algorithm(tmp_path, fmus, ecospy):
     system = export(short(T=12.0), "ssp", tmp_path / "ssp", variant=AFT, fmus=fmus)
     left = set(Path(tempfile.gettempdir()).glob("ecos_ssp_*"))
@@ -250,7 +268,8 @@ def test_ecos_cli_runs_the_archive_with_its_parameter_set(tmp_path, fmus, ecospy
     run = tmp_path / "run"
     run.mkdir()
     cmd = ecos_command(system, ecos, csv=True) + ["--csvConfig", str(config)]
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    # the executable finds libtbb.so.12 of the tbb wheel through LD_LIBRARY_PATH
+    env = ecos_environment({k: v for k, v in os.environ.items() if not k.startswith("PYTHON")})
     env["TMPDIR"] = str(tmp_path)        # the CLI leaves its unpacked archive in $TMPDIR
     done = subprocess.run(cmd, cwd=run, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]

@@ -31,11 +31,14 @@ The FMU state of our units also supports libcosim's rollback features
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import importlib.metadata
 import math
 import os
 import re
 import shutil
+import sys
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -411,9 +414,48 @@ def run_libcosim(system: ExportedSystem, steps: int | None = None
     return cols
 
 
+#: the oneTBB library that ecos's ``libecosc.so`` and its ``ecos`` CLI link against
+TBB_LIBRARY = "libtbb.so.12"
+
+
+def tbb_library_dir() -> Path | None:
+    """The folder holding :data:`TBB_LIBRARY` from the ``tbb`` wheel (PyPI, in the test
+    extra; the wheel installs it into ``<prefix>/lib``), found through the installed
+    distribution's files; None where that distribution is not installed or has no such
+    file."""
+    try:
+        files = importlib.metadata.files("tbb")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    for file in files or ():
+        if file.name == TBB_LIBRARY:
+            path = Path(file.locate())
+            if path.is_file():
+                return path.resolve().parent
+    return None
+
+
+def load_ecospy():
+    """Import ``ecospy`` (which loads its ``libecosc.so`` on import) and return it.
+
+    ``libecosc.so`` needs :data:`TBB_LIBRARY`, which no Python package of ecospy's
+    brings: where the ``tbb`` wheel is installed (:func:`tbb_library_dir`), its copy is
+    loaded first (``RTLD_GLOBAL``), so that the dependency resolves to it with no system
+    package (Debian ``libtbb12``) and no ``LD_LIBRARY_PATH``. Without the wheel the
+    dynamic loader searches as usual. Raises ImportError when ecospy is not installed
+    and OSError when its library does not load. Every use of ecospy in auvftc goes
+    through here."""
+    if "ecospy" not in sys.modules and sys.platform.startswith("linux"):
+        lib = tbb_library_dir()
+        if lib is not None:
+            ctypes.CDLL(str(lib / TBB_LIBRARY), mode=ctypes.RTLD_GLOBAL)
+    import ecospy
+    return ecospy
+
+
 def run_ecos(system: ExportedSystem, steps: int | None = None) -> dict[str, np.ndarray]:
-    """Run an exported SSP archive in ecos (``pip install ecospy``; its library needs
-    ``libtbb.so.12``, Debian ``libtbb12``) with the parameter set :data:`PARAMETER_SET`;
+    """Run an exported SSP archive in ecos (``pip install ecospy tbb``; its library needs
+    ``libtbb.so.12``: :func:`load_ecospy`) with the parameter set :data:`PARAMETER_SET`;
     columns as :func:`run_libcosim` (row k: the outputs at t_k, before the step from t_k;
     row 0: after initialisation), ``t`` as ecos keeps it.
 
@@ -426,6 +468,7 @@ def run_ecos(system: ExportedSystem, steps: int | None = None) -> dict[str, np.n
     within 1e-9 s of a fault onset counts as at the onset)."""
     if system.format != "ssp":
         raise ConfigError("ecos runs the SSP export (export with --format ssp)")
+    load_ecospy()
     from ecospy import EcosLib, EcosSimulation
 
     EcosLib.set_log_level("warn")
@@ -472,7 +515,8 @@ def run_ecos(system: ExportedSystem, steps: int | None = None) -> dict[str, np.n
 def ecos_command(system: ExportedSystem, ecos: str | Path = "ecos",
                  steps: int | None = None, csv: bool = False) -> list[str]:
     """The ``ecos simulate`` command line that runs ``steps`` steps of an SSP export with
-    its parameters (``ecos``: the CLI, ``ecospy/binaries/ecos`` in the ecospy wheel).
+    its parameters (``ecos``: the CLI, ``ecospy/binaries/ecos`` in the ecospy wheel), to
+    run in :func:`ecos_environment`.
 
     The CLI steps while t + h <= stopTime with t a sum of doubles: a stop time of
     steps·h can lose the last step (60.0 s of 0.2 s: t_299 = 59.80000000000031, 299
@@ -482,6 +526,19 @@ def ecos_command(system: ExportedSystem, ecos: str | Path = "ecos",
     cmd = [str(ecos), "simulate", "--path", str(system.path), "--stepSize", repr(h),
            "--stopTime", repr((steps + 0.5) * h), "--parameterSet", PARAMETER_SET]
     return cmd if csv else cmd + ["--noCsv"]
+
+
+def ecos_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment to run :func:`ecos_command` in: ``base`` (default: this process's)
+    with :func:`tbb_library_dir` put first on ``LD_LIBRARY_PATH``, since the ``ecos``
+    executable needs :data:`TBB_LIBRARY` too and a preload in this process does not
+    reach a child process (unchanged where the ``tbb`` wheel is not installed)."""
+    env = dict(os.environ if base is None else base)
+    lib = tbb_library_dir()
+    if lib is not None:
+        env["LD_LIBRARY_PATH"] = os.pathsep.join(
+            [str(lib)] + [p for p in env.get("LD_LIBRARY_PATH", "").split(os.pathsep) if p])
+    return env
 
 
 #: how a fixed-step master keeps time: libcosim counts integer nanoseconds
