@@ -49,6 +49,9 @@ CONFIGS = {
     "weight_noise_Re": {"weight_noise": "Re"},
     "uniform": {"forgetting": "uniform"},
     "euler_substeps_2": {"method": "euler", "substeps": 2},
+    "exact": {"sensitivity": "exact"},
+    "exact_drift_aware_euler": {"sensitivity": "exact", "drift_aware": True,
+                                "method": "euler", "substeps": 3},
 }
 
 
@@ -148,7 +151,6 @@ def test_fast_drift_hypothesis_equals_the_reference(stream):
 
 @pytest.mark.parametrize("table, why", [
     ({"sensor_fdi": {"enabled": True}}, "sensor_fdi"),
-    ({"sensitivity": "exact"}, "exact"),
 ])
 def test_configurations_without_a_compiled_path_run_the_reference(stream, table, why):
     params, x0, ys, us = stream

@@ -90,7 +90,7 @@ specification, docs/spec.md {esc(spec)}.</p>
 libcosimpy, ecospy) run it in their own interpreter; other hosts need nothing else:
 the binary loads the Python recorded in <code>resources/auvftc-python.txt</code>
 (override with AUVFTC_LIBPYTHON, AUVFTC_PYTHONHOME, AUVFTC_PYTHONPATH).</li>
-<li>Errors are always logged through the FMI logger; a discarded step says why.</li></ul>
+<li>Errors are always logged through the FMI logger; a refused step says why.</li></ul>
 <h2>Variables</h2>
 <table><tr><th>variable</th><th>causality</th><th>type</th><th>unit</th><th>start</th>
 <th>description</th></tr>

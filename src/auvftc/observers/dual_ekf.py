@@ -92,8 +92,8 @@ Compiled fast path (``kernel = "fast"``, the default): one call of
 ``observers/kernel/dual_ekf_step.c`` computes the whole sample above (:mod:`.kernel`),
 the same values as the numpy code below to about 1e-16 relative per sample
 (tests/test_fast_observer_plant.py); ``kernel = "reference"`` is the numpy code, kept as
-the oracle. Sensor FDI and ``sensitivity = "exact"`` always run the reference path
-(and the drift-free filter of ``drift_select`` on a sample with a forced detection);
+the oracle. Sensor FDI always runs the reference path (and the drift-free filter of
+``drift_select`` on a sample with a forced detection);
 without a C compiler the fast path falls back to it with a
 :class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say which path
 runs and why. The fault detector and the outputs are Python on both paths.

@@ -216,8 +216,8 @@ class DualEKFSettings(_SettingsMixin):
     kernel: "fast" (default: each sample in compiled C, falling back to "reference" with
     a warning when no C compiler is available) or "reference" (the numpy code, kept as
     the oracle); both give the same estimates to 1e-9 (docs/observers.md). The
-    configurations the compiled sample does not cover run the reference path whatever
-    ``kernel`` says: sensor_fdi enabled and sensitivity "exact".
+    configuration the compiled sample does not cover runs the reference path whatever
+    ``kernel`` says: sensor_fdi enabled.
     """
 
     Ts: float = 0.2

@@ -7,9 +7,12 @@ exponential (phi, G_gamma and the recurrent dphi_i), the state update, R_gamma, 
 forgetting of P_gamma, the score test of change-triggered forgetting, the parameter
 update and the posterior sensitivities -- which the numpy reference path computes with
 about forty numpy calls (kept unchanged as the oracle; ``kernel = "reference"``), and
-ln det S of the state filter's innovation covariance (the drift hypothesis). The
-configurations with sensor FDI or ``sensitivity = "exact"`` have no compiled path
-(:func:`covers`). The library is compiled once per source hash (:mod:`auvftc.clib`);
+ln det S of the state filter's innovation covariance (the drift hypothesis); with
+``sensitivity = "exact"`` the sensitivity recursion takes the exact Jacobians of the RK4
+(or Euler) step, computed in the C code as ``DualEKF._flow_jacobians`` computes them.
+The configurations with sensor FDI have no compiled path here (:func:`covers`; the
+standalone DualEKF core runs them in C with the sample's two parts, dual_ekf_predict and
+dual_ekf_update). The library is compiled once per source hash (:mod:`auvftc.clib`);
 :func:`dual_ekf_kernel` returns None and the reason when it cannot be had, and the
 filter then runs the reference path.
 """
@@ -46,7 +49,7 @@ C_TS = C_RE + NY * NY
 C_SIZE = C_TS + len(C_SCALARS)
 #: the integer configuration (I_* in dual_ekf_step.c)
 I_FIELDS = ("n", "recurrent", "forgetting", "weight_full", "euler", "substeps", "wrap",
-            "hold")
+            "hold", "exact")
 FORGETTING_CODES = {"uniform": 0, "directional": 1, "change_triggered": 2}
 #: input after the state: y (6), u(k-1) (3), k, fast_end, first
 IN_EXTRA = NY + NG + 3
@@ -99,11 +102,10 @@ class Layout:
 
 def covers(settings) -> tuple[bool, str]:
     """Whether the compiled sample covers these DualEKFSettings, and if not why: sensor
-    FDI (SPEC §12) and ``sensitivity = "exact"`` run the reference path."""
+    FDI (SPEC §12) runs the reference path (its tests and filter bank sit between the
+    time update and the measurement updates of the sample)."""
     if settings.sensor_fdi.enabled:
         return False, "sensor_fdi.enabled has no compiled path"
-    if settings.sensitivity == "exact":
-        return False, "sensitivity = 'exact' has no compiled path"
     return True, ""
 
 
@@ -145,7 +147,8 @@ class DualEKFKernel(KernelObject):
                 "forgetting": FORGETTING_CODES[st.forgetting],
                 "weight_full": int(st.weight_noise == "full"),
                 "euler": int(st.method == "euler"), "substeps": int(st.substeps),
-                "wrap": int(st.wrap_heading), "hold": int(hold)}
+                "wrap": int(st.wrap_heading), "hold": int(hold),
+                "exact": int(st.sensitivity == "exact")}
         self.layout = Layout(n)
         self.change = st.forgetting == "change_triggered"
         self._cfg = cfg

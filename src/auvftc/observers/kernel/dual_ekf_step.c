@@ -2,8 +2,7 @@
  * (SPEC §3; docs/observers.md, docs/performance.md).
  *
  * dual_ekf_step computes what auvftc.observers.dual_ekf.DualEKF._compute computes with numpy
- * (the reference path, kept as the oracle), for every configuration without sensor FDI and
- * with sensitivity = "zoh":
+ * (the reference path, kept as the oracle), for every configuration without sensor FDI:
  *   1. the parameter time update gamma- = gamma and the state time update: A = df/dx,
  *      Bg = df/dgamma at (x_{k-1}, u(k-1), gamma-) (the drift-aware model's extra columns
  *      with n = 8), and one block exponential giving phi = expm(Ts A), G_gamma (the ZOH of
@@ -12,7 +11,9 @@
  *      polynomial in Horner form, scaling and squaring, the same s rule), on the block
  *      structure of the matrix instead of the dense (4n + 3) x (4n + 3) one;
  *      x- = F(x_{k-1}, u(k-1), gamma-) (RK4 or Euler with substeps),
- *      P- = (phi P phi' + Q_d) / lambda_x, dx-/dgamma = phi dx/dgamma + G_gamma, dP-/dgamma;
+ *      P- = (phi P phi' + Q_d) / lambda_x, dx-/dgamma = phi dx/dgamma + G_gamma (or, with
+ *      sensitivity = "exact", Jx dx/dgamma + Jg with the exact Jacobians of F:
+ *      flow_jacobians), dP-/dgamma;
  *   2. the innovation eps = y - C x- (heading wrapped), the state update (Joseph form);
  *   3. R_gamma (Re, or Re + C P- C' with weight_noise "full") and its inverse;
  *   4. forgetting of P_gamma (uniform, directional, change-triggered) with its eigenvalues
@@ -64,7 +65,7 @@ enum { C_VEH = 0, C_QC = C_VEH + V_SIZE, C_R = C_QC + NMAX * NMAX, C_RE = C_R + 
        C_GAMMA_MAX, C_SIZE };
 /* the constant integer configuration (I_*) */
 enum { I_N = 0, I_RECURRENT, I_FORGETTING, I_WEIGHT_FULL, I_EULER, I_SUBSTEPS, I_WRAP,
-       I_HOLD, I_SIZE };
+       I_HOLD, I_EXACT, I_SIZE };
 enum { FORGET_UNIFORM = 0, FORGET_DIRECTIONAL = 1, FORGET_CHANGE = 2 };
 
 /* return codes (auvftc.observers.kernel, STATUS_*) */
@@ -405,6 +406,73 @@ static void hessian(const double *k, const double *x, const double *dc, int n, d
 #undef TT
 }
 
+/* DualEKF._flow_jacobians: the exact Jacobians Jx = dF/dx (n x n) and Jg = dF/dgamma
+ * (n x 3) of the discrete model F (RK4 or Euler with `substeps` steps of h = Ts /
+ * substeps, as auv_model_F), by forward-mode differentiation through its stages:
+ * each stage's derivative is A(X_i) S_i (+ Bg for gamma), with A, Bg = jacobian() at the
+ * stage's state, and S_i the stage state's derivative, combined with the RK4 weights.
+ * The stage states are formed as the Python code forms them (X + (c h) k_i, the drift
+ * states of n = 8 constant: their rows of f are zero), so the expressions and their order
+ * are those of _flow_jacobians; only the matrix products' sums round differently from
+ * numpy's (about 1e-16 relative). sensitivity = "exact" (docs/spec.md §3.4). */
+static void flow_jacobians(const double *k, const double *x, const double *tau,
+                           const double *gam, double Ts, int substeps, int euler, int n,
+                           double *Jx, double *Jg)
+{
+    static const double C_STAGE[3] = {0.5, 0.5, 1.0};
+    const double h = Ts / substeps;
+    double X[NMAX], Xi[NMAX], Sxi[NMAX * NMAX], Sgi[NMAX * NG];
+    double A[NMAX * NMAX], Bg[NMAX * NG], dc[3], f6[6];
+    double ks[4][NMAX], dxs[4][NMAX * NMAX], dgs[4][NMAX * NG];
+    int st, stage, i, j;
+    memcpy(X, x, (size_t)n * sizeof(double));
+    memset(Jx, 0, (size_t)n * n * sizeof(double));
+    for (i = 0; i < n; i++) Jx[i * n + i] = 1.0;
+    memset(Jg, 0, (size_t)n * NG * sizeof(double));
+    for (st = 0; st < substeps; st++) {
+        const int stages = euler ? 1 : 4;
+        memcpy(Xi, X, (size_t)n * sizeof(double));
+        memcpy(Sxi, Jx, (size_t)n * n * sizeof(double));
+        memcpy(Sgi, Jg, (size_t)n * NG * sizeof(double));
+        for (stage = 0; stage < stages; stage++) {
+            /* DualEKF._d_c and _f at the stage's state */
+            dc[0] = n > 6 ? Xi[6] : 0.0;
+            dc[1] = n > 6 ? Xi[7] : 0.0;
+            dc[2] = 0.0;
+            jacobian(k, Xi, tau, dc, n, A, Bg);
+            auv_f_model(k, Xi, tau, gam, dc, f6);
+            for (i = 0; i < n; i++) ks[stage][i] = i < 6 ? f6[i] : 0.0;
+            mm(A, Sxi, dxs[stage], n, n, n);                 /* A S_x */
+            mm(A, Sgi, dgs[stage], n, n, NG);                /* A S_gamma + Bg */
+            for (i = 0; i < n * NG; i++) dgs[stage][i] += Bg[i];
+            if (euler || stage == 3) continue;
+            {
+                const double ch = C_STAGE[stage] * h;
+                for (i = 0; i < n; i++) Xi[i] = X[i] + ch * ks[stage][i];
+                for (i = 0; i < n * n; i++) Sxi[i] = Jx[i] + ch * dxs[stage][i];
+                for (i = 0; i < n * NG; i++) Sgi[i] = Jg[i] + ch * dgs[stage][i];
+            }
+        }
+        if (euler) {
+            for (i = 0; i < n * n; i++) Jx[i] = Jx[i] + h * dxs[0][i];
+            for (i = 0; i < n * NG; i++) Jg[i] = Jg[i] + h * dgs[0][i];
+            for (i = 0; i < n; i++) X[i] = X[i] + h * ks[0][i];
+            continue;
+        }
+        {
+            const double w = h / 6.0;
+            for (i = 0; i < n; i++)
+                X[i] = X[i] + w * (ks[0][i] + 2.0 * ks[1][i] + 2.0 * ks[2][i] + ks[3][i]);
+            for (j = 0; j < n * n; j++)
+                Jx[j] = Jx[j] + w * (dxs[0][j] + 2.0 * dxs[1][j] + 2.0 * dxs[2][j]
+                                     + dxs[3][j]);
+            for (j = 0; j < n * NG; j++)
+                Jg[j] = Jg[j] + w * (dgs[0][j] + 2.0 * dgs[1][j] + 2.0 * dgs[2][j]
+                                     + dgs[3][j]);
+        }
+    }
+}
+
 /* dynamics.wrap_angle: a wrapped to (-pi, pi], numpy's floating modulo */
 static double wrap_angle(double a)
 {
@@ -456,41 +524,47 @@ static int gain_gamma(const double *Pg, const double *Cg, const double *Rg, doub
     return chol_inv(S, Sinv, NY, NULL);
 }
 
-/*
- * dual_ekf_step: one sample of DualEKF._compute.
- *
- * cfg  (C_SIZE)      vehicle (V_*), Q_c (n x n), R, Re (6 x 6), the scalar settings (C_*)
- * icfg (I_SIZE)      n, derivative, forgetting, weight_noise, method, substeps,
- *                    wrap_heading, change_hold samples (I_*)
- * in   (size + 12)   the state (layout(n)) of sample k - 1, then y (6), u(k-1) (3), k,
- *                    fast_end, first (1 for sample 0)
- * out  (size + 5)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),
- *                    innovation_norm, ln det S of the state filter's innovation
- *                    covariance (the drift hypothesis's likelihood)
- * Returns OK or a STATUS code (the Python wrapper raises NumericalError or, for
- * EXPM_LARGE_NORM, runs the reference path for this sample).
- */
-int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *out)
+/* P- = sym(phi P phi' + Q_d) / lambda_x (DualEKF._predict_state; the bank's filters of
+ * sensor FDI take the same with their own P, sensor_bank's `predict`) */
+static void propagate_covariance(const double *phi, const double *Qd, const double *P, int n,
+                                 double inv_lx, double *Pp)
 {
-    const int n = icfg[I_N], recurrent = icfg[I_RECURRENT], forgetting = icfg[I_FORGETTING];
+    double T1[NMAX * NMAX];
+    int i;
+    mm(phi, P, T1, n, n, n);
+    mmt(T1, phi, Pp, n, n, n);
+    for (i = 0; i < n * n; i++) Pp[i] += Qd[i];
+    sym(Pp, n);
+    for (i = 0; i < n * n; i++) Pp[i] *= inv_lx;
+}
+
+/* the zero window sums of a restarted change test */
+static const double ZERO9[9] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+
+/* the prediction of one sample as dual_ekf_predict hands it out (NMAX-sized slots, the
+ * matrices with row stride n): x-, P-, dx-/dgamma, the three dP-/dgamma_i, phi, Q_d, and
+ * the innovation eps = y - C x- (heading wrapped) */
+enum { PR_XP = 0, PR_PP = PR_XP + NMAX, PR_DXP = PR_PP + NMAX * NMAX,
+       PR_DPP = PR_DXP + NMAX * NG, PR_PHI = PR_DPP + NDPHI * NMAX * NMAX,
+       PR_QD = PR_PHI + NMAX * NMAX, PR_EPS = PR_QD + NMAX * NMAX, PR_SIZE = PR_EPS + NY };
+
+/* steps 1-2 of a sample (DualEKF._compute_filter up to the innovation): the time updates
+ * and eps; phi_out, Qd_out (may be NULL) receive phi and Q_d (not written at sample 0) */
+static int predict(const double *cfg, const int *icfg, const double *in, double *xp,
+                   double *Pp, double *dxp, double *dPp, double *phi_out, double *Qd_out,
+                   double *eps)
+{
+    const int n = icfg[I_N], recurrent = icfg[I_RECURRENT];
     const Layout L = layout(n);
-    const double *veh = cfg + C_VEH, *Qc = cfg + C_QC, *R = cfg + C_R, *Re = cfg + C_RE;
+    const double *veh = cfg + C_VEH, *Qc = cfg + C_QC;
     const double Ts = cfg[C_TS], inv_lx = 1.0 / cfg[C_LAMBDA_X];
-    const double *x0 = in + L.x, *P0 = in + L.P, *g0 = in + L.gamma, *Pg0 = in + L.Pg;
-    const double *dx0 = in + L.dx, *dP0 = in + L.dP, *Z0 = in + L.Z, *V0 = in + L.V;
+    const double *x0 = in + L.x, *P0 = in + L.P, *g0 = in + L.gamma;
+    const double *dx0 = in + L.dx, *dP0 = in + L.dP;
     const double *y = in + L.size, *u = y + NY;
-    const double k = u[NG], fast_end_in = u[NG + 1];
     const int first = u[NG + 2] != 0.0;
     const int nd = recurrent ? NDPHI : 0;
-    double *xn = out + L.x, *Pn = out + L.P, *gn = out + L.gamma, *Pgn = out + L.Pg;
-    double *dxn = out + L.dx, *dPn = out + L.dP, *Zn = out + L.Z, *Vn = out + L.V;
-    double *tail = out + L.size;
     double dc[3] = {0.0, 0.0, 0.0};
-    double xp[NMAX], Pp[NMAX * NMAX], dxp[NMAX * NG], dPp[NDPHI][NMAX * NMAX];
-    double eps[NY], Sinv[NY * NY], Kx[NMAX * NY], IKC[NMAX * NMAX];
-    double Cg[NY * NG], Rg[NY * NY], Rginv[NY * NY], Pgp[NG * NG];
     double T1[NMAX * NMAX], T2[NMAX * NMAX];
-    double fast_end = fast_end_in, change_stat = 0.0, adapting = 0.0, logdet = 0.0;
     int i, j, l, g;
 
     if (n > 6) {
@@ -502,7 +576,7 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
     if (first) {
         memcpy(xp, x0, (size_t)n * sizeof(double));
         memcpy(Pp, P0, (size_t)n * n * sizeof(double));
-        memset(dxp, 0, sizeof(dxp));
+        memset(dxp, 0, (size_t)n * NG * sizeof(double));
     } else {
         Block Z;
         double A[NMAX * NMAX], Bg[NMAX * NG], Qd[NMAX * NMAX], xF[6];
@@ -526,22 +600,28 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
         if (st != OK) return st;
         phi = Z.A;
         Gg = Z.B;
+        if (phi_out) memcpy(phi_out, phi, (size_t)n * n * sizeof(double));
         /* _predict_state: Q_d = (phi Q_c phi' + Q_c) Ts / 2, x- = F(...),
          * P- = sym(phi P phi' + Q_d) / lambda_x */
         mm(phi, Qc, T1, n, n, n);
         mmt(T1, phi, Qd, n, n, n);
         for (i = 0; i < n * n; i++) Qd[i] = (Qd[i] + Qc[i]) * (0.5 * Ts);
+        if (Qd_out) memcpy(Qd_out, Qd, (size_t)n * n * sizeof(double));
         auv_model_F(veh, x0, u, g0, dc, Ts, icfg[I_SUBSTEPS], icfg[I_EULER], xF);
         for (i = 0; i < 6; i++) xp[i] = xF[i];
         for (i = 6; i < n; i++) xp[i] = x0[i];
-        mm(phi, P0, T1, n, n, n);
-        mmt(T1, phi, Pp, n, n, n);
-        for (i = 0; i < n * n; i++) Pp[i] += Qd[i];
-        sym(Pp, n);
-        for (i = 0; i < n * n; i++) Pp[i] *= inv_lx;
-        /* _predict_sensitivity: dx-/dgamma = phi dx/dgamma + G_gamma */
-        mm(phi, dx0, dxp, n, n, NG);
-        for (i = 0; i < n * NG; i++) dxp[i] += Gg[i];
+        propagate_covariance(phi, Qd, P0, n, inv_lx, Pp);
+        /* _predict_sensitivity: dx-/dgamma = phi dx/dgamma + G_gamma ("zoh"), or with
+         * the exact Jacobians of F in place of (phi, G_gamma) ("exact") */
+        if (icfg[I_EXACT]) {
+            double Jx[NMAX * NMAX], Jg[NMAX * NG];
+            flow_jacobians(veh, x0, u, g0, Ts, icfg[I_SUBSTEPS], icfg[I_EULER], n, Jx, Jg);
+            mm(Jx, dx0, dxp, n, n, NG);
+            for (i = 0; i < n * NG; i++) dxp[i] += Jg[i];
+        } else {
+            mm(phi, dx0, dxp, n, n, NG);
+            for (i = 0; i < n * NG; i++) dxp[i] += Gg[i];
+        }
         /* _predict_covariance_sensitivity: dP-/dgamma_i */
         if (recurrent) {
             double PphiT[NMAX * NMAX], QphiT[NMAX * NMAX], a[NMAX * NMAX], q[NMAX * NMAX];
@@ -554,9 +634,9 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
                 mmt(T1, phi, T2, n, n, n);
                 for (i = 0; i < n; i++)
                     for (j = 0; j < n; j++)
-                        dPp[g][i * n + j] = (a[i * n + j] + a[j * n + i] + T2[i * n + j]
-                                             + (q[i * n + j] + q[j * n + i]) * (0.5 * Ts))
-                                            * inv_lx;
+                        dPp[g * NMAX * NMAX + i * n + j] =
+                            (a[i * n + j] + a[j * n + i] + T2[i * n + j]
+                             + (q[i * n + j] + q[j * n + i]) * (0.5 * Ts)) * inv_lx;
             }
         }
     }
@@ -564,6 +644,34 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
     /* 2. the shared innovation eps = y - C x- */
     for (i = 0; i < NY; i++) eps[i] = y[i] - xp[i];
     if (icfg[I_WRAP]) eps[2] = wrap_angle(eps[2]);
+
+    return OK;
+}
+
+/* steps 3-9 of a sample (DualEKF._compute_filter from the measurement updates on) on the
+ * prediction (xp, Pp, dxp, dPp) and innovation eps, with the measurement noise R and Re
+ * (6 x 6: the settings', or scaled for the channels sensor FDI excludes);
+ * explained: no change detection this sample; restart: the change test's window sums
+ * restart from zero (DualEKF._change_test's two arguments) */
+static int update(const double *cfg, const int *icfg, const double *in, const double *xp,
+                  const double *Pp, const double *dxp, const double *dPp, const double *eps,
+                  const double *R, const double *Re, int explained, int restart, double *out)
+{
+    const int n = icfg[I_N], recurrent = icfg[I_RECURRENT], forgetting = icfg[I_FORGETTING];
+    const Layout L = layout(n);
+    const double *g0 = in + L.gamma, *Pg0 = in + L.Pg;
+    const double *dP0 = in + L.dP, *Z0 = in + L.Z, *V0 = in + L.V;
+    const double *y = in + L.size, *u = y + NY;
+    const double k = u[NG], fast_end_in = u[NG + 1];
+    const int first = u[NG + 2] != 0.0;
+    double *xn = out + L.x, *Pn = out + L.P, *gn = out + L.gamma, *Pgn = out + L.Pg;
+    double *dxn = out + L.dx, *dPn = out + L.dP, *Zn = out + L.Z, *Vn = out + L.V;
+    double *tail = out + L.size;
+    double Sinv[NY * NY], Kx[NMAX * NY], IKC[NMAX * NMAX];
+    double Cg[NY * NG], Rg[NY * NY], Rginv[NY * NY], Pgp[NG * NG];
+    double T1[NMAX * NMAX];
+    double fast_end = fast_end_in, change_stat = 0.0, adapting = 0.0, logdet = 0.0;
+    int i, j, l, g;
 
     /* 3. state filter measurement update: S = C P- C' + R, Kx = P- C' S^-1, Joseph form */
     {
@@ -651,15 +759,18 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
         } else {
             double PCt[NG * NY], Sg[NY * NY], CtS[NG * NY], J[9], ev[3], U[9];
             const double rho = cfg[C_RHO];
+            /* a sensor newly excluded this sample: the window sums restart (they hold the
+             * innovations of the filter that still used it; DualEKF._change_test) */
+            const double *Zw = restart ? ZERO9 : Z0, *Vw = restart ? ZERO9 : V0;
             if (!gain_gamma(Pgp, Cg, Rg, PCt, Sg)) return S_GAMMA_NOT_PD;
             mtm(Cg, Sg, CtS, NG, NY, NY);
             mm(CtS, Cg, J, NG, NY, NG);
             for (i = 0; i < NG; i++) {
                 double acc = 0.0;
                 for (l = 0; l < NY; l++) acc += CtS[i * NY + l] * eps[l];
-                Zn[i] = rho * Z0[i] + acc;                            /* score s_k */
+                Zn[i] = rho * Zw[i] + acc;                            /* score s_k */
             }
-            for (i = 0; i < NG * NG; i++) Vn[i] = rho * rho * V0[i] + J[i];  /* J_k */
+            for (i = 0; i < NG * NG; i++) Vn[i] = rho * rho * Vw[i] + J[i];  /* J_k */
             sym(Vn, NG);
             /* T = Z' V^+ Z (_score_statistic) */
             eigh3(Vn, ev, U);
@@ -673,7 +784,8 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
                 }
                 change_stat = acc;
             }
-            if (k > fast_end_in && change_stat > cfg[C_THRESHOLD]) {       /* detection */
+            /* a sample the sensor tests explain (explained) takes no detection */
+            if (k > fast_end_in && change_stat > cfg[C_THRESHOLD] && !explained) {
                 const int hold = icfg[I_HOLD] > 1 ? icfg[I_HOLD] : 1;
                 for (i = 0; i < NG; i++) Pgp[i * NG + i] += cfg[C_RESET_VAR];
                 clip_eig(Pgp, cfg[C_PW_MIN], cfg[C_PW_MAX]);
@@ -720,7 +832,7 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
         }
         for (i = 0; i < n; i++) CtSe[i] = i < NY ? Se[i] : 0.0;
         for (g = 0; g < NG; g++) {
-            mm(IKC, dPp[g], IKCdP, n, n, n);
+            mm(IKC, dPp + g * NMAX * NMAX, IKCdP, n, n, n);
             for (i = 0; i < n; i++) {
                 double acc = 0.0;
                 for (l = 0; l < n; l++) acc += IKCdP[i * n + l] * CtSe[l];
@@ -748,4 +860,75 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
     tail[2] = adapting;
     tail[4] = logdet;
     return OK;
+}
+/*
+ * dual_ekf_step: one sample of DualEKF._compute.
+ *
+ * cfg  (C_SIZE)      vehicle (V_*), Q_c (n x n), R, Re (6 x 6), the scalar settings (C_*)
+ * icfg (I_SIZE)      n, derivative, forgetting, weight_noise, method, substeps,
+ *                    wrap_heading, change_hold samples, sensitivity exact (I_*)
+ * in   (size + 12)   the state (layout(n)) of sample k - 1, then y (6), u(k-1) (3), k,
+ *                    fast_end, first (1 for sample 0)
+ * out  (size + 5)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),
+ *                    innovation_norm, ln det S of the state filter's innovation
+ *                    covariance (the drift hypothesis's likelihood)
+ * Returns OK or a STATUS code (the Python wrapper raises NumericalError or, for
+ * EXPM_LARGE_NORM, runs the reference path for this sample).
+ */
+int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *out)
+{
+    double xp[NMAX], Pp[NMAX * NMAX], dxp[NMAX * NG], dPp[NDPHI * NMAX * NMAX], eps[NY];
+    const int st = predict(cfg, icfg, in, xp, Pp, dxp, dPp, NULL, NULL, eps);
+    if (st != OK) return st;
+    return update(cfg, icfg, in, xp, Pp, dxp, dPp, eps, cfg + C_R, cfg + C_RE, 0, 0, out);
+}
+
+/*
+ * The sample in two parts, for sensor FDI (docs/spec.md §12), whose tests and filter bank
+ * sit between the time update and the measurement updates (DualEKF._sensor_step): the
+ * standalone core (src/auvftc/standalone/c/dual_ekf_core.c) calls dual_ekf_predict, runs
+ * its tests on the prediction, then dual_ekf_update with the prediction and innovation
+ * they leave (a bank filter's on a hand-over) and R, Re scaled for the excluded channels.
+ * dual_ekf_step is the two with the settings' R, Re and neither flag.
+ *
+ * dual_ekf_predict: in as dual_ekf_step's; pred (PR_SIZE = 422) receives x- (PR_XP),
+ * P- (PR_PP), dx-/dgamma (PR_DXP), dP-/dgamma_i (PR_DPP, slots of NMAX^2), phi (PR_PHI),
+ * Q_d (PR_QD), eps (PR_EPS); phi and Q_d are not written at sample 0. Returns OK or a
+ * STATUS code.
+ * dual_ekf_predict_state: the time update of another state (x, P) of dimension n with
+ * the prediction's phi and Q_d and the sample's u(k-1) and gamma- (the bank filters'
+ * `predict`, sensor_bank.SensorBank.step): xp = F(x, u, gamma), Pp = sym(phi P phi' +
+ * Q_d) / lambda_x.
+ * dual_ekf_update: in as dual_ekf_predict's, pred with x-, P-, eps possibly replaced,
+ * R and Re (6 x 6), explained, restart (update()); out as dual_ekf_step's.
+ */
+int dual_ekf_predict(const double *cfg, const int *icfg, const double *in, double *pred)
+{
+    return predict(cfg, icfg, in, pred + PR_XP, pred + PR_PP, pred + PR_DXP, pred + PR_DPP,
+                   pred + PR_PHI, pred + PR_QD, pred + PR_EPS);
+}
+
+void dual_ekf_predict_state(const double *cfg, const int *icfg, const double *pred,
+                            const double *x, const double *P, const double *u,
+                            const double *gamma, double *xp, double *Pp)
+{
+    const int n = icfg[I_N];
+    double dc[3] = {0.0, 0.0, 0.0}, xF[6];
+    int i;
+    if (n > 6) {
+        dc[0] = x[6];
+        dc[1] = x[7];
+    }
+    auv_model_F(cfg + C_VEH, x, u, gamma, dc, cfg[C_TS], icfg[I_SUBSTEPS], icfg[I_EULER], xF);
+    for (i = 0; i < 6; i++) xp[i] = xF[i];
+    for (i = 6; i < n; i++) xp[i] = x[i];
+    propagate_covariance(pred + PR_PHI, pred + PR_QD, P, n, 1.0 / cfg[C_LAMBDA_X], Pp);
+}
+
+int dual_ekf_update(const double *cfg, const int *icfg, const double *in, const double *pred,
+                    const double *R, const double *Re, int explained, int restart,
+                    double *out)
+{
+    return update(cfg, icfg, in, pred + PR_XP, pred + PR_PP, pred + PR_DXP, pred + PR_DPP,
+                  pred + PR_EPS, R, Re, explained, restart, out);
 }
