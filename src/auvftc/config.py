@@ -193,7 +193,11 @@ def as_symmetric_matrix(value: Any, n: int, key: str, definite: bool) -> np.ndar
                               f"{n}x{n} matrix, got shape {arr.shape}")
     if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, float(abs(mat).max()))):
         raise ConfigError(f"'{key}' must be symmetric")
-    mat = 0.5 * (mat + mat.T)
+    with np.errstate(over="ignore"):
+        mat = 0.5 * (mat + mat.T)
+    if not np.isfinite(mat).all():          # an entry near the largest double: a + a = inf
+        raise ConfigError(f"'{key}' must be finite after symmetrising, 0.5 (M + M^T): an "
+                          "entry is too large (at most about 8.9e307)")
     ev = np.linalg.eigvalsh(mat)
     if definite and ev.min() <= 0:
         raise ConfigError(f"'{key}' must be positive definite (eigenvalues {ev.tolist()})")

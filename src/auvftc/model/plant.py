@@ -136,11 +136,12 @@ class Plant:
         self.x = np.array(cfg.x0, dtype=float)
         self.d_c = np.array([cfg.drift0[0], cfg.drift0[1], 0.0])
         self.w = dist.process_force(cfg.process_std, self._rng["process"])
-        self.y = self._measure()
+        self.y = self._measure(self.x)
 
-    def _measure(self) -> np.ndarray:
+    def _measure(self, x: np.ndarray) -> np.ndarray:
+        """y = x + n for the true state x (6,), n from the measurement stream."""
         noise_std = self.config.meas_std if self.config.meas_noise else np.zeros(NX)
-        return dist.measurement(self.x, noise_std, self._rng["measurement"])
+        return dist.measurement(x, noise_std, self._rng["measurement"])
 
     def step(self, tau: np.ndarray, h: float) -> np.ndarray:
         """Advance by h [s] with the applied input tau (3,) [N, N, N·m] held; returns y.
@@ -148,7 +149,9 @@ class Plant:
         Raises InputError for a non-finite tau or h <= 0 or a step needing more than
         ``max_substeps`` RK4 steps, NumericalError if the state became non-finite or
         solve_ivp needed more than ``max_substeps`` steps or did not reach t + h (the
-        plant then keeps its previous state).
+        plant then keeps its previous state), or if a drawn force or the measurement
+        overflowed (absurd noise settings; the plant keeps its state, its random streams
+        have moved on: the C plant core keeps those too).
         """
         tau = np.asarray(tau, dtype=float)
         if tau.shape != (3,) or not np.isfinite(tau).all():
@@ -160,12 +163,16 @@ class Plant:
             raise NumericalError(
                 f"plant state became non-finite at t = {self.t + h} s (tau = {tau.tolist()})")
         cfg = self.config
-        self.x = x_new
-        self.t += h
-        self.d_c = dist.drift_step(self.d_c, cfg.drift_sigma, cfg.drift_bound, h,
-                                   self._rng["drift"])
-        self.w = dist.process_force(cfg.process_std, self._rng["process"])
-        self.y = self._measure()
+        d_c = dist.drift_step(self.d_c, cfg.drift_sigma, cfg.drift_bound, h,
+                              self._rng["drift"])
+        w = dist.process_force(cfg.process_std, self._rng["process"])
+        y = self._measure(x_new)
+        if not (np.isfinite(d_c).all() and np.isfinite(w).all() and np.isfinite(y).all()):
+            # absurd noise settings (1e308) overflow a draw; the streams have moved
+            raise NumericalError(
+                f"the drift force, process force or measurement became non-finite at "
+                f"t = {self.t + h} s (check 'meas_std', 'process_std' and 'drift_sigma')")
+        self.x, self.t, self.d_c, self.w, self.y = x_new, self.t + h, d_c, w, y
         return self.y
 
     def _integrate(self, tau: np.ndarray, h: float) -> np.ndarray:
