@@ -27,6 +27,16 @@ def fmu_path(fmu_dir):
     return get
 
 
+@pytest.fixture(scope="session")
+def standalone_dir(tmp_path_factory, fmu_path):
+    """A folder with every standalone FMU, built from this session's Python FMUs."""
+    from auvftc.standalone import STANDALONE_UNITS, build_standalone
+    out = tmp_path_factory.mktemp("standalone")
+    build_standalone(list(STANDALONE_UNITS), out,
+                     python_fmus={name: fmu_path(name) for name in STANDALONE_UNITS})
+    return out
+
+
 @pytest.fixture
 def no_compiler(tmp_path, monkeypatch):
     """This process without a C compiler (an empty PATH, no $CC), with an empty kernel

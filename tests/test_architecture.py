@@ -18,9 +18,10 @@ LAYERS = {
     "auvftc.qp": 2,
     "auvftc.observers": 3, "auvftc.controllers": 3,
     "auvftc.fmi": 4,
-    "auvftc.experiments": 5,
-    "auvftc.bench": 6,
-    "auvftc.cli": 7,
+    "auvftc.standalone": 5,
+    "auvftc.experiments": 6,
+    "auvftc.bench": 7,
+    "auvftc.cli": 8,
 }
 
 

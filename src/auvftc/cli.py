@@ -16,9 +16,15 @@ from .paths import BUILD_DIR, CATALOGUE_DOC, ROOT
 
 
 def _cmd_build(args) -> int:
+    if args.standalone:
+        from .standalone.build import STANDALONE_DIR, build_standalone
+        out = Path(args.out) if args.out is not None else STANDALONE_DIR
+        for path in build_standalone(args.names or None, out, report=print):
+            print(f"built {path} (standalone: no Python needed)")
+        return 0
     from .fmi.build import build_all
-    for path in build_all(Path(args.out), args.names or None, binary=args.binary,
-                          report=print):
+    out = Path(args.out) if args.out is not None else BUILD_DIR
+    for path in build_all(out, args.names or None, binary=args.binary, report=print):
         print(f"built {path}")
     return 0
 
@@ -60,7 +66,7 @@ def _cmd_run(args) -> int:
     try:
         doc = run_scenario(scn, out, jobs=args.jobs, force=args.force, mode=args.mode,
                            executor=args.executor, scheduler=args.scheduler,
-                           resume=args.resume)
+                           resume=args.resume, fmus=args.fmus)
     except Interrupted as exc:
         name = {2: "SIGINT", 15: "SIGTERM"}.get(exc.signum, f"signal {exc.signum}")
         if exc.folder is not None:
@@ -79,7 +85,8 @@ def _cmd_run(args) -> int:
     out = Path(doc["folder"])
     print()
     print(f"{scn.name}: {scn.description}")
-    print(f"{scn.runs} run(s) per variant, {scn.steps} steps, mode {args.mode}, executor "
+    fmus = "" if args.mode != "fmu" else f" ({args.fmus} FMUs)"
+    print(f"{scn.runs} run(s) per variant, {scn.steps} steps, mode {args.mode}{fmus}, executor "
           f"{args.executor} ({doc['workers']} worker(s)); mean ± 95 % CI of the mean, "
           "thesis values in brackets")
     print(table(doc))
@@ -127,7 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("build", help="build every FMU in fmus/ into fmus/build/")
     p.add_argument("names", nargs="*", help="only these units (default: all)")
-    p.add_argument("--out", default=str(BUILD_DIR), help="destination folder")
+    p.add_argument("--out", default=None,
+                   help="destination folder (default fmus/build/, with --standalone "
+                        "fmus/build/standalone/)")
+    p.add_argument("--standalone", action="store_true",
+                   help="build the self-contained C FMUs (no Python needed; linux64, win64 "
+                        "and sources/) of the units that have one")
     p.add_argument("--binary", choices=("native", "pythonfmu"), default="native",
                    help="Linux binary: auvftc's native layer (default; needs a C compiler "
                         "and the Python headers) or pythonfmu's")
@@ -156,6 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "every output")
     p.add_argument("--mode", choices=("fmu", "in-process"), default="fmu",
                    help="FMUs through the fmpy master (default) or the library objects")
+    p.add_argument("--fmus", choices=("python", "standalone"), default="python",
+                   help="with --mode fmu: the Python FMUs (default) or the standalone C FMUs "
+                        "of the units that have one (the others stay Python)")
     p.add_argument("--out", default=None,
                    help="results folder (default: results/<scenario>, or the first free "
                         "results/<scenario>-N: never overwritten)")

@@ -5,7 +5,8 @@
  * file://<dir>/resources, step, terminate, free, and leave through a normal exit()
  * (return from main). No libpython is loaded by the host, no environment is set.
  *
- *   fmi2_host [--init-python LIBPYTHON] [--threads] H STEPS UNIT [-- UNIT ...]
+ *   fmi2_host [--init-python LIBPYTHON] [--threads] [--no-python] [--repeat N] H STEPS UNIT
+ *             [-- UNIT ...]
  *   UNIT = UNZIPDIR MODEL_ID GUID NIN VR... NOUT VR... [ROLLBACK]
  *
  * --init-python: the host embeds Python itself (dlopen LIBPYTHON, Py_InitializeEx(0),
@@ -18,14 +19,33 @@
  * serialised and freed; after the run it is deserialised, set, and steps R.. are run
  * again with the same inputs: the outputs must be bitwise identical.
  *
+ * --repeat N: each unit's whole life (instantiate, the STEPS steps, the rollback,
+ * terminate, free) is run N times in this process (default 1), with the same inputs;
+ * every repetition must give bitwise the outputs of the first (which are printed), so
+ * a state that survives fmi2FreeInstance or leaks into the next instance shows. The
+ * host frees everything it allocated, so that under valgrind only the FMU's own
+ * allocations can be lost.
+ *
+ * --no-python: before exiting, the host reads its own memory map (/proc/self/maps) and
+ * fails if any libpython is mapped (the standalone FMUs must not need one).
+ *
  * Exit status: 0 ok, 1 usage, 2 loading failed, 3 rollback differs, 4 instantiation
- * failed, 5 an FMI call failed.
+ * failed, 5 an FMI call failed, 6 a libpython was mapped under --no-python, 7 a
+ * repetition of --repeat gave other outputs.
+ *
+ * The same file compiles for Windows (zig cc -target x86_64-windows-gnu; run under
+ * wine): LoadLibrary/GetProcAddress, binaries/win64/<id>.dll, Windows threads, and
+ * UNZIPDIR as a Windows path (Z:/tmp/...). --init-python and --no-python are Linux only.
  *
  * The FMI 2.0 types and prototypes are written out here (only what is used).
  */
 #define _GNU_SOURCE
+#if defined(_WIN32)
+#include <windows.h>
+#else
 #include <dlfcn.h>
 #include <pthread.h>
+#endif
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -89,6 +109,7 @@ typedef struct {
 
 static double H;
 static int STEPS;
+static int REPEAT = 1;
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
@@ -103,6 +124,17 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
             category ? category : "", text);
 }
 
+#if defined(_WIN32)
+static void *sym(void *lib, const char *name)
+{
+    void *f = (void *)GetProcAddress((HMODULE)lib, name);
+    if (!f) {
+        fprintf(stderr, "missing symbol %s: error %lu\n", name, GetLastError());
+        exit(2);
+    }
+    return f;
+}
+#else
 static void *sym(void *lib, const char *name)
 {
     void *f = dlsym(lib, name);
@@ -112,6 +144,7 @@ static void *sym(void *lib, const char *name)
     }
     return f;
 }
+#endif
 
 #define CHECK(call)                                                          \
     do {                                                                     \
@@ -125,12 +158,21 @@ static void *sym(void *lib, const char *name)
 static int load(Unit *u)
 {
     char path[4096];
+#if defined(_WIN32)
+    snprintf(path, sizeof path, "%s/binaries/win64/%s.dll", u->dir, u->model);
+    void *lib = (void *)LoadLibraryA(path);
+    if (!lib) {
+        fprintf(stderr, "cannot load %s: error %lu\n", path, GetLastError());
+        return 2;
+    }
+#else
     snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", u->dir, u->model);
     void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!lib) {
         fprintf(stderr, "cannot load %s: %s\n", path, dlerror());
         return 2;
     }
+#endif
     fprintf(stderr, "%s: FMI version %s\n", u->model,
             ((fmi2GetVersionTYPE)sym(lib, "fmi2GetVersion"))());
     u->instantiate = (fmi2InstantiateTYPE)sym(lib, "fmi2Instantiate");
@@ -151,11 +193,14 @@ static int load(Unit *u)
     return 0;
 }
 
-/* One unit's whole run: instantiate, STEPS steps, optional rollback, terminate, free. */
-static int run(Unit *u)
+/* One unit's whole life: instantiate, STEPS steps, optional rollback, terminate, free;
+ * the outputs of the steps go to `out` (STEPS x nout). */
+static int run_once(Unit *u, double *out)
 {
     char resources[4200];
-    snprintf(resources, sizeof resources, "file://%s/resources", u->dir);
+    /* file:///C:/... for a Windows path, file:///tmp/... for a POSIX one */
+    snprintf(resources, sizeof resources, "file://%s%s/resources", u->dir[0] == '/' ? "" : "/",
+             u->dir);
     fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
     fmi2Component c = u->instantiate(u->model, fmi2CoSimulation, u->guid, resources,
                                      &callbacks, 0, 0);
@@ -179,7 +224,7 @@ static int run(Unit *u)
         }
         CHECK(u->setReal(c, u->vin, u->nin, u->in + (size_t)k * u->nin));
         CHECK(u->doStep(c, k * H, H, 1));
-        CHECK(u->getReal(c, u->vout, u->nout, u->out + (size_t)k * u->nout));
+        CHECK(u->getReal(c, u->vout, u->nout, out + (size_t)k * u->nout));
     }
     int status = 0;
     if (saved) {
@@ -192,7 +237,7 @@ static int run(Unit *u)
             CHECK(u->setReal(c, u->vin, u->nin, u->in + (size_t)k * u->nin));
             CHECK(u->doStep(c, k * H, H, 0));
             CHECK(u->getReal(c, u->vout, u->nout, again));
-            if (memcmp(again, u->out + (size_t)k * u->nout, u->nout * sizeof *again) != 0) {
+            if (memcmp(again, out + (size_t)k * u->nout, u->nout * sizeof *again) != 0) {
                 fprintf(stderr, "%s: rollback: step %d differs\n", u->model, k);
                 status = 3;
             }
@@ -206,12 +251,57 @@ static int run(Unit *u)
     return status;
 }
 
+/* REPEAT lives of the unit; the first one's outputs are kept in u->out */
+static int run(Unit *u)
+{
+    int status = run_once(u, u->out);
+    if (status || REPEAT < 2) return status;
+    double *again = calloc((size_t)STEPS * u->nout + 1, sizeof *again);
+    if (!again) return 5;
+    for (int r = 1; r < REPEAT && !status; r++) {
+        status = run_once(u, again);
+        if (!status && memcmp(again, u->out, (size_t)STEPS * u->nout * sizeof *again) != 0) {
+            fprintf(stderr, "%s: repetition %d gave other outputs than the first\n", u->model,
+                    r + 1);
+            status = 7;
+        }
+    }
+    if (!status) fprintf(stderr, "%s: %d repetitions identical\n", u->model, REPEAT);
+    free(again);
+    return status;
+}
+
+#if defined(_WIN32)
+static DWORD WINAPI run_thread(LPVOID arg)
+{
+    Unit *u = (Unit *)arg;
+    u->status = run(u);
+    return 0;
+}
+#else
 static void *run_thread(void *arg)
 {
     Unit *u = (Unit *)arg;
     u->status = run(u);
     return NULL;
 }
+
+/* 1 if a libpython is mapped into this process */
+static int python_mapped(void)
+{
+    FILE *fh = fopen("/proc/self/maps", "r");
+    char line[4096];
+    int found = 0;
+    if (!fh) return 0;
+    while (fgets(line, sizeof line, fh))
+        if (strstr(line, "libpython")) {
+            fprintf(stderr, "libpython mapped: %s", line);
+            found = 1;
+        }
+    fclose(fh);
+    return found;
+}
+#endif
 
 /* UNZIPDIR MODEL_ID GUID NIN VR... NOUT VR... [ROLLBACK], up to "--" or the end. */
 static int parse_unit(Unit *u, int argc, char **argv, int a)
@@ -236,10 +326,13 @@ static int parse_unit(Unit *u, int argc, char **argv, int a)
 int main(int argc, char **argv)
 {
     const char *libpython = NULL;
-    int threads = 0, a = 1;
+    int threads = 0, no_python = 0, a = 1;
     while (a < argc && strncmp(argv[a], "--", 2) == 0 && argv[a][2]) {
         if (strcmp(argv[a], "--init-python") == 0 && a + 1 < argc) libpython = argv[++a];
         else if (strcmp(argv[a], "--threads") == 0) threads = 1;
+        else if (strcmp(argv[a], "--no-python") == 0) no_python = 1;
+        else if (strcmp(argv[a], "--repeat") == 0 && a + 1 < argc && atoi(argv[a + 1]) >= 1)
+            REPEAT = atoi(argv[++a]);
         else {
             fprintf(stderr, "unknown option %s\n", argv[a]);
             return 1;
@@ -247,7 +340,8 @@ int main(int argc, char **argv)
         a++;
     }
     if (a + 2 > argc) {
-        fprintf(stderr, "usage: %s [--init-python LIBPYTHON] [--threads] H STEPS UNIT [-- UNIT ...]\n",
+        fprintf(stderr, "usage: %s [--init-python LIBPYTHON] [--threads] [--no-python] "
+                "[--repeat N] H STEPS UNIT [-- UNIT ...]\n",
                 argv[0]);
         return 1;
     }
@@ -264,6 +358,12 @@ int main(int argc, char **argv)
         }
         n++;
     }
+#if defined(_WIN32)
+    if (libpython || no_python) {
+        fprintf(stderr, "--init-python and --no-python are Linux options\n");
+        return 1;
+    }
+#else
     if (libpython) {
         void *py = dlopen(libpython, RTLD_NOW | RTLD_GLOBAL);
         if (!py) {
@@ -273,6 +373,7 @@ int main(int argc, char **argv)
         ((void (*)(int))sym(py, "Py_InitializeEx"))(0);   /* no signal handlers */
         ((void *(*)(void))sym(py, "PyEval_SaveThread"))();  /* the FMUs take the GIL */
     }
+#endif
     for (int u = 0; u < n; u++) {
         int rc = load(&units[u]);
         if (rc) return rc;
@@ -287,9 +388,18 @@ int main(int argc, char **argv)
                     return 1;
                 }
     if (threads) {
+#if defined(_WIN32)
+        HANDLE tid[16];
+        for (int u = 0; u < n; u++) tid[u] = CreateThread(NULL, 0, run_thread, &units[u], 0, NULL);
+        for (int u = 0; u < n; u++) {
+            WaitForSingleObject(tid[u], INFINITE);
+            CloseHandle(tid[u]);
+        }
+#else
         pthread_t tid[16];
         for (int u = 0; u < n; u++) pthread_create(&tid[u], NULL, run_thread, &units[u]);
         for (int u = 0; u < n; u++) pthread_join(tid[u], NULL);
+#endif
     } else {
         for (int u = 0; u < n; u++) units[u].status = run(&units[u]);
     }
@@ -306,5 +416,17 @@ int main(int argc, char **argv)
         printf("\n");
     }
     fprintf(stderr, "all units terminated and freed\n");
+    for (int u = 0; u < n; u++) {
+        free(units[u].vin);
+        free(units[u].vout);
+        free(units[u].in);
+        free(units[u].out);
+    }
+#if !defined(_WIN32)
+    if (no_python) {
+        if (python_mapped()) return status ? status : 6;
+        fprintf(stderr, "no libpython mapped\n");
+    }
+#endif
     return status;                  /* a normal exit: exit-time destructors run */
 }

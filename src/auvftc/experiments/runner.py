@@ -40,6 +40,9 @@ from .scenario import Scenario
 from .statistics import metric_stats
 from .sweep import MAX_RUNS_TOTAL, point_columns, scenario_for
 
+#: which FMUs a run in mode "fmu" loads (``auvftc run --fmus``)
+FMU_KINDS = ("python", "standalone")
+
 __all__ = ["run_scenario", "summarise", "Interrupted", "Progress", "machine", "fingerprint"]
 
 
@@ -152,16 +155,23 @@ def _row(scn: Scenario, index: int, spec: RunSpec, result: dict, legacy: bool) -
 def run_scenario(scn: Scenario, out: Path | None = None, *, jobs: int = 1,
                  force: bool = False, mode: str = "fmu", figures: bool = True,
                  quiet: bool = False, executor: str = "processes",
-                 scheduler: str | None = None, resume: bool = False) -> dict:
+                 scheduler: str | None = None, resume: bool = False,
+                 fmus: str = "python") -> dict:
     """Run every (case, drift, variant, seed) of the scenario (and sweep point); write
     the results folder ``out`` (None: ``results/<scenario>`` or the first free
-    ``results/<scenario>-N``).
+    ``results/<scenario>-N``). ``fmus`` (mode "fmu"): "python" (the pythonfmu FMUs) or
+    "standalone" (the C FMUs of the units that have one, docs/interop.md "Standalone
+    FMUs"; the others stay Python, and the run says which).
 
     Returns the metrics document (also written as ``metrics.json``); its ``"folder"``
     entry (not in the file) is the results folder.
     """
     if mode not in MODES:
         raise ConfigError(f"'mode' must be one of {', '.join(MODES)}; got {mode!r}")
+    if fmus not in FMU_KINDS:
+        raise ConfigError(f"'--fmus' must be one of {', '.join(FMU_KINDS)}; got {fmus!r}")
+    if fmus != "python" and mode != "fmu":
+        raise ConfigError(f"'--fmus {fmus}' needs '--mode fmu' (got '--mode {mode}')")
     if executor not in EXECUTORS:
         raise ConfigError(f"'--executor' must be one of {', '.join(EXECUTORS)}; "
                           f"got {executor!r}")
@@ -176,17 +186,36 @@ def run_scenario(scn: Scenario, out: Path | None = None, *, jobs: int = 1,
     check_group_names(s.group for s in specs)
     require_pyarrow()
     blobs = {}
+    kinds: dict[str, str] = {}
     if mode == "fmu":
         from ..fmi.build import ensure_built
         from .fmustore import read_blobs
         names = fmu_names(scn)
-        blobs = read_blobs({n: p for n, p in ensure_built(names).items() if n in names})
+        paths = {n: p for n, p in ensure_built(names).items() if n in names}
+        kinds = {n: "python" for n in paths}
+        if fmus == "standalone":
+            from ..standalone import STANDALONE_UNITS
+            from ..standalone.build import ensure_standalone
+            native = [n for n in names if n in STANDALONE_UNITS]
+            paths.update(ensure_standalone(native) if native else {})
+            kinds.update({n: "standalone" for n in native})
+            python = sorted(n for n in names if n not in STANDALONE_UNITS)
+            if python and not quiet:
+                one = len(python) == 1
+                print(f"standalone FMUs: {', '.join(sorted(native)) or 'none'}; "
+                      f"{', '.join(python)} ha{'s' if one else 've'} no standalone form "
+                      f"and run{'s' if one else ''} as Python FMU{'' if one else 's'}",
+                      file=sys.stderr)
+        blobs = read_blobs(paths)
     legacy = "N" in dict((getattr(scn, "source", None) or {}).get("sweep") or {})
     keys = (["N", "Nu"] if legacy else []) + [k for k in point_columns(specs) if k != "drift"]
     folder = ResultsFolder.open(
         None if out is None else Path(out), Path("results") / Path(scn.path).stem,
-        force=force, resume=resume, fingerprint=fingerprint(scn, mode), total=len(specs),
-        point_keys=keys, meta={"scenario": scn.name, "file": str(scn.path), "mode": mode})
+        force=force, resume=resume,
+        fingerprint=fingerprint(scn, mode if fmus == "python" else f"{mode}|{fmus}"),
+        total=len(specs), point_keys=keys,
+        meta={"scenario": scn.name, "file": str(scn.path), "mode": mode,
+              **({"fmus": kinds} if kinds else {})})
     t0 = time.perf_counter()
     ex = None
     with _signals() as sig:
@@ -211,6 +240,8 @@ def run_scenario(scn: Scenario, out: Path | None = None, *, jobs: int = 1,
             total_wall = time.perf_counter() - t0
             doc = summarise(scn, specs, folder, mode, jobs, total_wall,
                             executor=executor, workers=workers)
+            if kinds:
+                doc["fmus"] = kinds             # which FMU of each unit ran: python|standalone
             work = folder.work
             if figures:
                 from .heatmap import write_sweep_figures

@@ -28,6 +28,8 @@ import numpy as np
 PACKAGE = __name__.split(".")[0]
 #: header of a serialised state (fmi2SerializeFMUstate)
 STATE_MAGIC = b"AUVFTC-FMUSTATE-2\n"
+#: how a serialised state of a standalone FMU starts (src/auvftc/standalone/c/auvftc_fmi2.c)
+STANDALONE_STATE_MAGIC = b"AUVFTCS1"
 #: slave attributes that are not part of the state: pythonfmu's variable table (its
 #: getters and setters close over the slave's own arrays, which are restored in place),
 #: the log queue the C++ side holds a reference to, and pythonfmu's constant metadata
@@ -208,6 +210,9 @@ def to_bytes(state) -> bytes:
 def from_bytes(data) -> FMUState:
     """fmi2DeSerializeFMUstate; bytes that are not a state give a state with ``error``."""
     data = bytes(data)
+    if data.startswith(STANDALONE_STATE_MAGIC):
+        return FMUState("", b"", "the bytes are a state serialised by the standalone (C) "
+                        "FMU of the unit, which the Python FMU cannot load")
     if not data.startswith(STATE_MAGIC):
         return FMUState("", b"", "the bytes are not a serialised auvftc FMU state")
     unit, _, blob = data[len(STATE_MAGIC):].partition(b"\n")
