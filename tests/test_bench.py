@@ -167,3 +167,53 @@ def test_config_and_cli():
     from auvftc.cli import build_parser
     args = build_parser().parse_args(["bench", "--quick", "--out", "x", "--force"])
     assert args.quick and args.out == "x" and args.force and args.func.__name__ == "_cmd_bench"
+
+
+def test_standalone_family(standalone_dir, fmu_path):
+    """The standalone family on the session's FMUs: a step_us row per unit of
+    STANDALONE_UNITS (C beside Python, wall and CPU, the ratio), and the callgrind
+    instruction counts, or the note that says why there are none."""
+    import shutil
+    from auvftc.bench.standalone import bench_standalone
+    from auvftc.standalone import STANDALONE_UNITS
+    units = list(STANDALONE_UNITS)
+    messages = []
+    doc = bench_standalone(TINY, python_fmus={u: fmu_path(u) for u in units},
+                           standalone_fmus={u: standalone_dir / f"{u}.fmu" for u in units},
+                           log=messages.append)
+    json.dumps(doc, allow_nan=False)                  # strict JSON, as bench.json
+    assert doc["units"] == units and doc["steps"] >= 20
+    assert [r["unit"] for r in doc["step_us"]] == units
+    for r in doc["step_us"]:
+        for key in ("standalone_wall_us", "standalone_cpu_us", "python_wall_us",
+                    "python_cpu_us", "ratio_wall", "ratio_cpu"):
+            assert positive(r[key]), (r["unit"], key, r[key])
+        assert r["ratio_wall"] == pytest.approx(r["python_wall_us"] / r["standalone_wall_us"])
+        assert r["ratio_cpu"] == pytest.approx(r["python_cpu_us"] / r["standalone_cpu_us"])
+        assert r["standalone_wall_p95_us"] >= r["standalone_wall_us"]
+    c = doc["controller_e4_2"]                  # MPCRNN on the E4.2 stream
+    assert c["steps"] >= 20 and positive(c["standalone_wall_us"]) and \
+        positive(c["python_wall_us"])
+    assert c["ratio_wall"] == pytest.approx(c["python_wall_us"] / c["standalone_wall_us"])
+    e = doc["e4_2"]                             # the same E4.2 run on both kinds of FMU
+    assert e["python"]["steps"] == e["standalone"]["steps"] == TINY.e4_2_steps
+    assert doc["e4_2_wall_ratio"] == pytest.approx(e["standalone"]["wall_s"] /
+                                                   e["python"]["wall_s"])
+    assert doc["e4_2_cpu_ratio"] == pytest.approx(e["standalone"]["cpu_s"] /
+                                                  e["python"]["cpu_s"])
+    if shutil.which("valgrind") is None:
+        assert doc["instructions_per_step"] == [] and "valgrind" in doc["instructions_note"]
+        return
+    assert doc["instructions_note"] is None
+    assert [r["unit"] for r in doc["instructions_per_step"]] == units
+    for r in doc["instructions_per_step"]:
+        # N steps cost more than 0 steps; per step at least a few hundred instructions
+        # (setReal, doStep and getReal of the smallest unit), and the division is right
+        assert r["instructions_n_steps"] > r["instructions_0_steps"] > 0
+        assert r["instructions_per_step"] == pytest.approx(
+            (r["instructions_n_steps"] - r["instructions_0_steps"]) / r["steps"])
+        assert r["instructions_per_step"] > 300, r
+    by_unit = {r["unit"]: r["instructions_per_step"] for r in doc["instructions_per_step"]}
+    # the plant integrates 20 RK4 substeps per step; the actuator block maps 3 numbers
+    assert by_unit["AUVPlant"] > 5 * by_unit["ActuatorFaults"]
+    assert any("instructions per step" in m for m in messages)

@@ -13,6 +13,9 @@ docs/performance.md has the latest figures. One module per benchmark family:
 * :mod:`.fmu` -- setReal/doStep/getReal overhead on the ActuatorFaults FMU via fmpy;
 * :mod:`.e4_2` -- wall time of one E4.2 run (G5, AFT MPC-RNN + dual EKF, 4 FMUs)
   through the fmpy master, split into its parts;
+* :mod:`.standalone` -- the standalone C FMUs: doStep time of each unit against its
+  Python FMU, instructions per step (callgrind), MPCRNN on the E4.2 stream, and the
+  E4.2 master run on standalone over Python FMUs;
 * :mod:`.scale` -- throughput of ``auvftc run``: runs/s with 1 and 2 workers for each
   executor (processes, Dask), CPU beside wall time, the per-run overhead;
 * :mod:`.tables`, :mod:`.figures` -- targets, the thesis's tables beside ours, PNGs;
@@ -31,6 +34,8 @@ Output (``bench.json``; the key names are a contract)::
      "profile": {...}, "observer": [{"observer", "median_ms", ...}],
      "fmu_overhead_us_per_call": ..., "fmu_overhead": {...},
      "e4_2_wall_s": ..., "e4_2_steps": ..., "e4_2": {...},
+     "standalone": {"step_us": [...], "instructions_per_step": [...],
+                    "controller_e4_2": {...}, "e4_2_wall_ratio": ..., "e4_2_cpu_ratio": ...},
      "scale": {"runs", "steps", "rows": [{"executor", "workers", "runs_per_s", "speedup",
                "wall_s", "cpu_s", "client_cpu_s", "startup_s", ...}], "overhead": {...}},
      "targets": [...], "thesis": {...}, "total_s": ...}

@@ -17,6 +17,7 @@ from ..errors import ConfigError
 from .common import BenchConfig, limit_blas_threads, machine_info
 from .controllers import bench_controllers, bench_controllers_e4
 from .e4_2 import bench_e4_2, e4_2_fmus
+from .standalone import bench_standalone
 from .figures import write_figures
 from .fmu import bench_fmu_calls
 from .kernel import GROWTH_N, GROWTH_NU, bench_kernel, fast_growth
@@ -168,6 +169,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
                                                  "plant_step_ms_in_process")}
     e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
     e42["cpu_ratio_fast_reference"] = e42["cpu_s"] / max(1e-9, e42_ref["cpu_s"])
+    standalone = bench_standalone(cfg, python_fmus=fmus, log=log)
     scale = bench_scale(cfg.scale_runs, cfg.scale_steps, tuple(cfg.scale_executors), fmus,
                         log)
     _finish_machine(mach, t_start, cpu_start)
@@ -187,6 +189,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
         "e4_2_wall_s": e42["wall_s"],
         "e4_2_steps": e42["steps"],
         "e4_2": e42,
+        "standalone": standalone,
         "scale": scale,
         "fmu_build_s": build_s,
         "thesis": thesis_block(),

@@ -13,7 +13,7 @@ TARGETS = {
     "ratio_rnn_osqp": 1.0,
     "e4_2_wall_s": 5.0,
     "growth_N8_Nu1_to_N11_Nu5": 1.6,
-    # issue 15 (the compiled fast path)
+    # the compiled fast path (docs/performance.md)
     "kernel_ratio_fast_reference": 0.3,
     "kernel_max_abs_diff": 1e-9,
     "qp_stress_ratio_rnn_osqp": 1.0,
@@ -22,6 +22,9 @@ TARGETS = {
     "e4_2_wall_ratio_fast_reference": 0.5,
     # issue 15's next goal
     "qp_ratio_rnn_daqp_next": 2.0,
+    # the standalone C FMUs (docs/interop.md "Standalone FMUs")
+    "standalone_e4_2_wall_ratio": 0.25,
+    "standalone_mpcrnn_step_us": 100.0,
 }
 
 
@@ -82,6 +85,18 @@ def targets(doc: dict) -> list[dict]:
                 doc["qp"].get("ratio_rnn_daqp"), TARGETS["qp_ratio_rnn_daqp_next"], "x"),
         _target("next goal: RNN/DAQP, stress stream (medians)",
                 qs.get("ratio_rnn_daqp"), TARGETS["qp_ratio_rnn_daqp_next"], "x"),
+    ]
+    sa = doc.get("standalone") or {}
+    ctrl = sa.get("controller_e4_2") or {}
+    out += [
+        _target("E4.2 run wall time, standalone / Python FMUs", sa.get("e4_2_wall_ratio"),
+                TARGETS["standalone_e4_2_wall_ratio"], "x",
+                "" if sa.get("e4_2_cpu_ratio") is None
+                else f"CPU ratio {sa['e4_2_cpu_ratio']:.3g}"),
+        _target("standalone MPCRNN doStep, E4.2 stream (median)",
+                ctrl.get("standalone_wall_us"), TARGETS["standalone_mpcrnn_step_us"], "us",
+                "" if ctrl.get("standalone_cpu_us") is None
+                else f"CPU {ctrl['standalone_cpu_us']:.3g} us"),
     ]
     from .scale import SCALE_TARGETS
     s = doc.get("scale") or {}
@@ -300,6 +315,33 @@ def _fmu_and_e4_2_lines(doc: dict) -> list[str]:
             f"step ~{fmi_s:.2f} s)"]
 
 
+def _standalone_lines(doc: dict) -> list[str]:
+    sa = doc.get("standalone")
+    if not sa:
+        return []
+    counts = {r["unit"]: r["instructions_per_step"] for r in sa.get("instructions_per_step", [])}
+    t = [["unit", "C us (wall / CPU)", "Python us", "Python / C", "instructions / step"]]
+    for r in sa["step_us"]:
+        n = counts.get(r["unit"])
+        t.append([r["unit"], f"{r['standalone_wall_us']:.1f} / {r['standalone_cpu_us']:.1f}",
+                  f"{r['python_wall_us']:.1f}", f"{r['ratio_wall']:.1f}",
+                  "-" if n is None else f"{n:,.0f}"])
+    out = ["\nStandalone C FMUs: one doStep, median", _table(t)]
+    c = sa.get("controller_e4_2")
+    if c:
+        out.append(f"MPCRNN on the E4.2 stream: {c['standalone_wall_us']:.1f} us "
+                   f"(CPU {c['standalone_cpu_us']:.1f} us) against {c['python_wall_us']:.1f} "
+                   f"us for the Python FMU")
+    if sa.get("e4_2_wall_ratio") is not None:
+        e = sa["e4_2"]
+        out.append(f"E4.2 through the master: {e['standalone']['wall_s']:.2f} s standalone "
+                   f"against {e['python']['wall_s']:.2f} s Python (wall ratio "
+                   f"{sa['e4_2_wall_ratio']:.3f}, CPU ratio {sa['e4_2_cpu_ratio']:.3f})")
+    if sa.get("instructions_note"):
+        out.append(f"instructions: {sa['instructions_note']}")
+    return out
+
+
 def _targets_table(doc: dict) -> list[str]:
     t = [["target", "limit", "ours", "met"]]
     for tg in doc["targets"]:
@@ -316,6 +358,7 @@ def format_tables(doc: dict) -> str:
     out = [_machine_line(doc)]
     from .scale import scale_lines
     for section in (_table_3_5, _table_3_7, _grid_table, _table_4_11, _qp_table,
-                    _kernel_lines, _observer_table, _fmu_and_e4_2_lines, scale_lines, _targets_table):
+                    _kernel_lines, _observer_table, _fmu_and_e4_2_lines, _standalone_lines,
+                    scale_lines, _targets_table):
         out += section(doc)
     return "\n".join(out)
