@@ -12,8 +12,7 @@ import math
 
 import pytest
 
-from auvftc.bench import BenchConfig, e4_2_fmus, format_tables, run_bench
-from auvftc.fmi.build import build_all
+from auvftc.bench import BenchConfig, format_tables, run_bench
 from auvftc.errors import ConfigError
 
 TINY = BenchConfig(grid_N=(8, 9), grid_Nu=(1, 5), warmup=1, steps=3, repeats=1,
@@ -31,12 +30,14 @@ def positive(v) -> bool:
 
 
 @pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    fmu_dir = tmp_path_factory.mktemp("bench_fmus")
-    fmus = {p.stem: p for p in build_all(fmu_dir, e4_2_fmus())}
+def bench(tmp_path_factory, fmu_dir, standalone_dir):
+    """One bench run on this session's Python and standalone FMUs."""
+    fmus = {p.stem: p for p in fmu_dir.glob("*.fmu")}
+    standalone = {p.stem: p for p in standalone_dir.glob("*.fmu")}
     out = tmp_path_factory.mktemp("bench_out") / "bench"
     messages = []
-    doc = run_bench(out, config=TINY, fmus=fmus, log=messages.append)
+    doc = run_bench(out, config=TINY, fmus=fmus, standalone_fmus=standalone,
+                    log=messages.append)
     return doc, out, fmus, messages
 
 

@@ -127,11 +127,28 @@ def test_default_scenario_equals_the_python_fmus(fmu_path, standalone_dir):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["G5", "G6"])
 @pytest.mark.parametrize("drift", [0.0, 1.0])
-def test_e4_2_runs_equal_the_python_fmus(fmu_path, standalone_dir, case, drift):
-    """E4.2 (G5 and G6, drift 0 and 1, seed 1), every variant with a standalone
-    observer and controller, the whole 600-step run."""
-    worst = shadow_run("e4_2", case, drift, 1, fmu_path, standalone_dir)
-    assert all(v <= RTOL for v in worst.values()), worst
+def test_e4_2_runs_on_standalone_fmus_equal_the_library(fmu_path, standalone_dir, case,
+                                                        drift):
+    """E4.2 (G5 and G6, drift 0 and 1, seed 1), every variant whose observer and
+    controller have a standalone form, the whole 1000-step run through the master on
+    the standalone FMUs against the library's in-process loop (which the Python FMUs
+    equal to 1e-12, tests/test_scenarios.py): every column within 1e-9 of its scale.
+    The shadow master above checks the FMUs against each other step by step; this is the
+    cheap way to cover the long runs (2 s a variant instead of 30)."""
+    from auvftc.experiments.experiment import run_fmu, run_in_process
+    scn = load_scenario("e4_2")
+    fmus = {n: (standalone_dir / f"{n}.fmu" if n in STANDALONE_UNITS else fmu_path(n))
+            for n in ("AUVPlant", "ActuatorFaults", "DualEKF", "MPCRNN")}
+    specs = [sp for sp in run_specs(scn) if sp.case == case and sp.drift == drift
+             and sp.seed == 1 and sp.variant.controller in STANDALONE_UNITS]
+    assert len(specs) == 3
+    for spec in specs:
+        a, b = run_fmu(scn, spec, fmus), run_in_process(scn, spec)
+        common = sorted(set(a) & set(b) - {"observer.step_time", "controller.solve_time"})
+        assert len(common) > 30 and len(a["t"]) == scn.steps == 1000
+        for col in common:
+            scale = max(1.0, float(np.max(np.abs(b[col]))))
+            assert np.max(np.abs(a[col] - b[col])) <= RTOL * scale, (spec.variant.name, col)
 
 
 @pytest.mark.slow
@@ -358,9 +375,11 @@ def test_master_runs_a_scenario_on_the_standalone_fmus(tmp_path, monkeypatch, ca
     """``auvftc run --fmus standalone``: the same metrics as the Python FMUs to 1e-9;
     the document records which FMU of each unit ran, and the run says which units have
     no standalone form (the default job's EKF)."""
+    import dataclasses
     from auvftc.experiments.runner import run_scenario
     monkeypatch.chdir(tmp_path)
     scn = load_scenario("default").with_runs(1)
+    scn = dataclasses.replace(scn, T=100 * scn.Ts)        # past the fault at 10 s
     py = run_scenario(scn, tmp_path / "python", figures=False, quiet=True)
     sa = run_scenario(scn, tmp_path / "standalone", fmus="standalone", figures=False)
     assert "ExtendedKalmanFilter has no standalone form" in capsys.readouterr().err

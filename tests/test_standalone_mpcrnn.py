@@ -503,8 +503,6 @@ def _set(lib, key, value):
 @pytest.mark.parametrize("key, value, named", [
     ("qp_backend", "osqp", "'qp_backend'"),
     ("qp_backend", "daqp", "'qp_backend'"),
-    ("kernel", "reference", "'kernel'"),
-    ("qp_settings.kernel", "reference", "'qp_settings.kernel'"),
     ("N", 101, "'N'"),
     ("N", 0, "'N'"),
     ("Nu", 21, "'Nu'"),
@@ -524,6 +522,13 @@ def _set(lib, key, value):
 def test_init_refuses_naming_the_variable(lib, key, value, named):
     msg = _init_message(lib, _set(lib, key, value))
     assert named in msg, msg
+
+
+@pytest.mark.parametrize("key", ["kernel", "qp_settings.kernel"])
+def test_the_reference_kernel_runs_the_compiled_path(lib, key):
+    """kernel = "reference" names the Python FMU's numpy oracle; the standalone FMU has one
+    compiled path and takes the setting instead of refusing it."""
+    assert _init_message(lib, _set(lib, key, "reference")) == ""
 
 
 def test_init_refuses_waypoints_that_are_not_increasing(lib):

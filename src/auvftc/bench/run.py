@@ -48,14 +48,16 @@ def _stderr(msg: str) -> None:
 
 
 def measure(cfg: BenchConfig | None = None, *, fmus: Mapping[str, Path] | None = None,
+            standalone_fmus: Mapping[str, Path] | None = None,
             log: Callable[[str], None] | None = None) -> tuple[dict, dict]:
     """Run every measurement; returns (the bench.json document, the QP replays for the
-    figures). ``fmus``: name -> FMU path (default: :func:`auvftc.fmi.build.ensure_built`)."""
+    figures). ``fmus``: name -> FMU path (default: :func:`auvftc.fmi.build.ensure_built`);
+    ``standalone_fmus``: unit -> standalone FMU path (default: built for the run)."""
     cfg = cfg or BenchConfig.preset()
     log = log or _stderr
     before = limit_blas_threads(None)
     try:
-        return _measure(cfg, fmus, log)
+        return _measure(cfg, fmus, standalone_fmus, log)
     finally:
         limit_blas_threads(before)      # leave the process as it was (e.g. under pytest)
 
@@ -140,6 +142,7 @@ def _e4_2_fast_and_reference(fmus: Mapping[str, Path], steps: int | None,
 
 
 def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
+             standalone_fmus: Mapping[str, Path] | None,
              log: Callable[[str], None]) -> tuple[dict, dict]:
     t_start = time.perf_counter()
     cpu_start = _cpu_s()
@@ -169,7 +172,8 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
                                                  "plant_step_ms_in_process")}
     e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
     e42["cpu_ratio_fast_reference"] = e42["cpu_s"] / max(1e-9, e42_ref["cpu_s"])
-    standalone = bench_standalone(cfg, python_fmus=fmus, log=log)
+    standalone = bench_standalone(cfg, python_fmus=fmus, standalone_fmus=standalone_fmus,
+                                  log=log)
     scale = bench_scale(cfg.scale_runs, cfg.scale_steps, tuple(cfg.scale_executors), fmus,
                         log)
     _finish_machine(mach, t_start, cpu_start)
@@ -201,6 +205,7 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
 
 def run_bench(out: Path, *, quick: bool = False, force: bool = False,
               config: BenchConfig | None = None, fmus: Mapping[str, Path] | None = None,
+              standalone_fmus: Mapping[str, Path] | None = None,
               log: Callable[[str], None] | None = None) -> dict:
     """Measure and write ``out`` (bench.json, growth.png, qp_times.png, table.txt);
     never overwrites a non-empty ``out`` unless ``force``. Returns the document."""
@@ -209,7 +214,7 @@ def run_bench(out: Path, *, quick: bool = False, force: bool = False,
     out = Path(out)
     check_output_dir(out, force)
     with prepare_output_dir(out, force) as tmp:
-        doc, reps = measure(cfg, fmus=fmus, log=log)
+        doc, reps = measure(cfg, fmus=fmus, standalone_fmus=standalone_fmus, log=log)
         text = json.dumps(doc, indent=2, allow_nan=False)
         (tmp / "bench.json").write_text(text + "\n")
         (tmp / "table.txt").write_text(format_tables(doc) + "\n")

@@ -784,9 +784,9 @@ static int check_config(mpcrnn_config *c, const auvftc_vehicle *veh, auvftc_err 
         return auvftc_fail(err, "'qp_backend' = '%s' has no standalone (C) form; the "
                            "standalone MPCRNN FMU solves its QP with qp_backend = 'rnn'",
                            QP_BACKENDS[c->qp_backend]);
-    if (c->kernel != MPCRNN_KERNEL_FAST)
-        return auvftc_fail(err, "'kernel' = 'reference' (the numpy oracle) has no standalone "
-                           "form; the standalone MPCRNN FMU runs kernel = 'fast'");
+    /* kernel = "reference" (and qp_settings.kernel) name the Python FMU's numpy oracle:
+     * here both values run the one compiled path, which agrees with that oracle to the
+     * network's tolerance (docs/controllers.md, "The compiled fast path") */
     /* RNNSolver.__init__ (positive_float, positive_int) */
     {
         const mpcrnn_qp_config *q = &c->qp_settings;
@@ -809,9 +809,6 @@ static int check_config(mpcrnn_config *c, const auvftc_vehicle *veh, auvftc_err 
             check_bool("qp_settings.shortcut", q->shortcut, err) ||
             check_choice("qp_settings.kernel", q->kernel, KERNELS, err))
             return -1;
-        if (q->kernel != MPCRNN_KERNEL_FAST)
-            return auvftc_fail(err, "'qp_settings.kernel' (in parameter 'settings') = "
-                               "'reference' (the numpy network) has no standalone form");
     }
     return 0;
 }

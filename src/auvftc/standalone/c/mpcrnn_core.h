@@ -17,11 +17,11 @@
  *     Controller.step / MPCNPL._step (the last input saturated, the warm start and the DMC
  *     memory dropped) with Python's reasons, and the FMU's status code.
  *
- * Supported: qp_backend = "rnn" with kernel = "fast" (and qp_settings.kernel = "fast"):
- * the path the shipped scenario variants run (scenarios/e4_2.toml, default.toml). Refused
- * in mpcrnn_core_init, naming the key: qp_backend = "osqp" / "daqp" (no C form),
- * kernel = "reference" and qp_settings.kernel = "reference" (the numpy oracle, which
- * differs from the fast network by up to its tolerance), N > MPCRNN_N_MAX,
+ * Supported: qp_backend = "rnn", the path the shipped scenario variants run
+ * (scenarios/e4_2.toml, default.toml); kernel and qp_settings.kernel = "reference" run the
+ * same compiled path as "fast" (the Python FMU's numpy oracle agrees with it to the
+ * network's tolerance). Refused in mpcrnn_core_init, naming the key: qp_backend = "osqp" /
+ * "daqp" (no C form), N > MPCRNN_N_MAX,
  * Nu > MPCRNN_NU_MAX, more than MPCRNN_WAYPOINTS_MAX waypoints, more than
  * MPCRNN_OMEGAS_MAX excitation frequencies per axis.
  *
