@@ -151,13 +151,15 @@ def test_jacobi_adds_one_step_of_delay_per_connection(fmu_path):
     assert math.isfinite(rec["plant"]["eta.x"][-1])
 
 
-FMI_CALLS = ("setReal", "setInteger", "setBoolean", "getReal", "getInteger", "getBoolean",
-             "doStep")
+#: the fmi2 functions counted, at the level of fmpy's C function wrappers (the master's
+#: fast paths call them with cached arrays; fmpy's own methods go through them too)
+FMI_CALLS = ("fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2GetReal",
+             "fmi2GetInteger", "fmi2GetBoolean", "fmi2DoStep")
 
 
 def count_calls(master):
     """unit -> FMI function -> number of calls, counted from now on (a wrapper around
-    each slave's fmpy method)."""
+    each slave's fmpy function wrapper)."""
     counts = {name: defaultdict(int) for name in master.units}
     for name, inst in master.units.items():
         for fn in FMI_CALLS:
@@ -192,11 +194,12 @@ def test_master_reads_and_sets_each_type_once_per_unit_and_step(fmu_path):
         per_step = {n: {fn: c / steps for fn, c in cs.items()} for n, cs in counts.items()}
         # inst.get() above reads one by one: count only the master's own calls
         for name in master.units:
-            for fn in ("getInteger", "getBoolean", "getReal"):
+            for fn in ("fmi2GetInteger", "fmi2GetBoolean", "fmi2GetReal"):
                 per_step[name].pop(fn, None)
-    expect = {"plant": {"setReal": 1, "doStep": 1}, "faults": {"setReal": 1, "doStep": 1},
-              "observer": {"setReal": 1, "doStep": 1},
-              "controller": {"setReal": 1, "setBoolean": 1, "doStep": 1}}
+    expect = {"plant": {"fmi2SetReal": 1, "fmi2DoStep": 1},
+              "faults": {"fmi2SetReal": 1, "fmi2DoStep": 1},
+              "observer": {"fmi2SetReal": 1, "fmi2DoStep": 1},
+              "controller": {"fmi2SetReal": 1, "fmi2SetBoolean": 1, "fmi2DoStep": 1}}
     assert per_step == expect
 
 
@@ -211,8 +214,8 @@ def test_master_batches_integer_and_boolean_reads(fmu_path):
         for _ in range(steps):
             master.step()
     for name in ("observer", "controller"):
-        assert counts[name]["getInteger"] == steps and counts[name]["getBoolean"] == steps
+        assert counts[name]["fmi2GetInteger"] == counts[name]["fmi2GetBoolean"] == steps
     for name in ("plant", "faults"):
-        assert counts[name]["getInteger"] == counts[name]["getBoolean"] == 0
-    assert all(counts[n]["getReal"] == steps for n in counts)
+        assert counts[name]["fmi2GetInteger"] == counts[name]["fmi2GetBoolean"] == 0
+    assert all(counts[n]["fmi2GetReal"] == steps for n in counts)
     assert sum(sum(c.values()) for c in counts.values()) == 16 * steps

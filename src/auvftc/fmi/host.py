@@ -18,7 +18,8 @@ from typing import Iterable, Mapping
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE,
+                       fmi2CallbackFreeMemoryTYPE, fmi2Integer, fmi2Real, fmi2ValueReference,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 try:  # fmpy >= 0.3.x exposes calloc/free at the package level
@@ -120,6 +121,8 @@ class FMUInstance:
             _LOGS.pop(self._log_id, None)
             raise
         self.time = 0.0
+        #: value-reference arrays and value buffers of the fast paths, per reference list
+        self._arrays: dict[tuple, tuple] = {}
 
     def _make_callbacks(self):
         callbacks = fmi2CallbackFunctions()
@@ -220,13 +223,54 @@ class FMUInstance:
                 out.append(self.slave.getString(ref)[0].decode())
         return out
 
+    def _buffers(self, kind: str, refs: list[int]) -> tuple:
+        """The ctypes value-reference array and value buffer of ``refs`` for the fmi2
+        function ``kind`` ("Real", "Integer", "Boolean"), made once: fmpy's getReal and
+        friends build both on every call, a third of a call's cost for a C FMU."""
+        key = (kind, tuple(refs))
+        arrays = self._arrays.get(key)
+        if arrays is None:
+            n = len(refs)
+            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[kind]
+            arrays = ((fmi2ValueReference * n)(*refs), n, (ctype * n)())
+            self._arrays[key] = arrays
+        return arrays
+
     def get_reals(self, refs: list[int]) -> list[float]:
-        """Fast path: getReal by value references."""
-        return self.slave.getReal(refs)
+        """Fast path: getReal by value references (raises FMICallException as fmpy's)."""
+        vr, n, buf = self._buffers("Real", refs)
+        self.slave.fmi2GetReal(self.slave.component, vr, n, buf)
+        return list(buf)
 
     def set_reals(self, refs: list[int], values: list[float]) -> None:
         """Fast path: setReal by value references."""
-        self.slave.setReal(refs, values)
+        vr, n, buf = self._buffers("Real", refs)
+        buf[:] = values
+        self.slave.fmi2SetReal(self.slave.component, vr, n, buf)
+
+    def get_integers(self, refs: list[int]) -> list[int]:
+        """Fast path: getInteger by value references."""
+        vr, n, buf = self._buffers("Integer", refs)
+        self.slave.fmi2GetInteger(self.slave.component, vr, n, buf)
+        return list(buf)
+
+    def get_booleans(self, refs: list[int]) -> list[bool]:
+        """Fast path: getBoolean by value references."""
+        vr, n, buf = self._buffers("Boolean", refs)
+        self.slave.fmi2GetBoolean(self.slave.component, vr, n, buf)
+        return [v != 0 for v in buf]
+
+    def set_integers(self, refs: list[int], values: list[int]) -> None:
+        """Fast path: setInteger by value references."""
+        vr, n, buf = self._buffers("Integer", refs)
+        buf[:] = [int(v) for v in values]
+        self.slave.fmi2SetInteger(self.slave.component, vr, n, buf)
+
+    def set_booleans(self, refs: list[int], values: list[bool]) -> None:
+        """Fast path: setBoolean by value references."""
+        vr, n, buf = self._buffers("Boolean", refs)
+        buf[:] = [1 if v else 0 for v in values]
+        self.slave.fmi2SetBoolean(self.slave.component, vr, n, buf)
 
     def messages(self, min_status: int = ERROR) -> list[str]:
         """Texts of the logged messages with at least the given status."""

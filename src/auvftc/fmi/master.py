@@ -247,9 +247,9 @@ class Master:
         latest = dict(zip(self._out_refs[unit], values))
         others = self._other_outs[unit]
         if others:
-            read = {"Integer": inst.slave.getInteger(self._int_outs[unit])
+            read = {"Integer": inst.get_integers(self._int_outs[unit])
                     if self._int_outs[unit] else [],
-                    "Boolean": inst.slave.getBoolean(self._bool_outs[unit])
+                    "Boolean": inst.get_booleans(self._bool_outs[unit])
                     if self._bool_outs[unit] else []}
             for kind, ref, i in others:
                 value = read[kind][i]
@@ -268,16 +268,16 @@ class Master:
                                        [cache[c.src_unit][src] for c, src, _ in links])
         other = self._in_other.get(unit)
         if other:
-            slave = self.units[unit].slave
+            inst = self.units[unit]
             ints, bools = other["Integer"], other["Boolean"]
             if ints:
-                slave.setInteger([dst for _, _, dst in ints],
-                                 [int(cache[c.src_unit][("Integer", src)])
-                                  for c, src, _ in ints])
+                inst.set_integers([dst for _, _, dst in ints],
+                                  [int(cache[c.src_unit][("Integer", src)])
+                                   for c, src, _ in ints])
             if bools:
-                slave.setBoolean([dst for _, _, dst in bools],
-                                 [bool(cache[c.src_unit][("Boolean", src)])
-                                  for c, src, _ in bools])
+                inst.set_booleans([dst for _, _, dst in bools],
+                                  [bool(cache[c.src_unit][("Boolean", src)])
+                                   for c, src, _ in bools])
 
     def _do_step(self, unit: str, t: float) -> None:
         inst = self.units[unit]
