@@ -70,7 +70,7 @@ class ShadowMaster(Master):
             a, b = float(a), float(b)
             assert _close(a, b, bitwise), \
                 f"{unit}.{name} at step {self.k}: Python {a!r}, standalone {b!r}"
-            if a != b:
+            if abs(a - b) > ATOL:                  # below ATOL _close takes it as equal
                 rel = abs(a - b) / max(abs(a), 1e-300)
                 self.worst[unit] = max(self.worst.get(unit, 0.0), rel)
         self.compared += len(names)
@@ -371,12 +371,18 @@ def _numbers(doc, prefix=""):
     return out
 
 
-def test_master_runs_a_scenario_on_the_standalone_fmus(tmp_path, monkeypatch, capsys):
+def test_master_runs_a_scenario_on_the_standalone_fmus(tmp_path, monkeypatch, capsys,
+                                                     fmu_dir, standalone_dir):
     """``auvftc run --fmus standalone``: the same metrics as the Python FMUs to 1e-9;
     the document records which FMU of each unit ran, and the run says which units have
-    no standalone form (the default job's EKF)."""
+    no standalone form (the default job's EKF). The session's FMUs stand in for the
+    repository's fmus/build/ (which the command would build)."""
     import dataclasses
     from auvftc.experiments.runner import run_scenario
+    python = {p.stem: p for p in fmu_dir.glob("*.fmu")}
+    monkeypatch.setattr("auvftc.fmi.build.ensure_built", lambda names=None: python)
+    monkeypatch.setattr("auvftc.standalone.build.ensure_standalone",
+                        lambda names: {n: standalone_dir / f"{n}.fmu" for n in names})
     monkeypatch.chdir(tmp_path)
     scn = load_scenario("default").with_runs(1)
     scn = dataclasses.replace(scn, T=100 * scn.Ts)        # past the fault at 10 s
