@@ -170,18 +170,15 @@ def test_config_and_cli():
     assert args.quick and args.out == "x" and args.force and args.func.__name__ == "_cmd_bench"
 
 
-def test_standalone_family(standalone_dir, fmu_path):
-    """The standalone family on the session's FMUs: a step_us row per unit of
-    STANDALONE_UNITS (C beside Python, wall and CPU, the ratio), and the callgrind
-    instruction counts, or the note that says why there are none."""
+def test_standalone_family(bench):
+    """The standalone family of the bench run (on the session's FMUs): a step_us row per
+    unit of STANDALONE_UNITS (C beside Python, wall and CPU, the ratio), and the
+    callgrind instruction counts, or the note that says why there are none."""
     import shutil
-    from auvftc.bench.standalone import bench_standalone
     from auvftc.standalone import STANDALONE_UNITS
     units = list(STANDALONE_UNITS)
-    messages = []
-    doc = bench_standalone(TINY, python_fmus={u: fmu_path(u) for u in units},
-                           standalone_fmus={u: standalone_dir / f"{u}.fmu" for u in units},
-                           log=messages.append)
+    full, _, _, messages = bench
+    doc = full["standalone"]
     json.dumps(doc, allow_nan=False)                  # strict JSON, as bench.json
     assert doc["units"] == units and doc["steps"] >= 20
     assert [r["unit"] for r in doc["step_us"]] == units
