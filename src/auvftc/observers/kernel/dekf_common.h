@@ -5,6 +5,7 @@
 #define DEKF_COMMON_H
 
 #include <math.h>
+#include <string.h>
 
 #define DEKF_PI 3.14159265358979323846
 /* cyclic Jacobi on 3 x 3: a rotation is skipped once |a_pq| is below this fraction of
@@ -93,6 +94,53 @@ static double wrap_angle(double a)
     }
     m -= DEKF_PI;
     return m == -DEKF_PI ? DEKF_PI : m;
+}
+
+/* the largest order chol_inv takes (the dual EKF's state with its drift states) */
+#define DEKF_CHOL_NMAX 8
+
+/* S^-1 = L^-T L^-1 (n x n) from the Cholesky factor L of the symmetric S, as base.gain
+ * takes it, and ln det S = 2 sum ln L_jj into *logdet unless it is NULL; returns 0 if S
+ * is not positive definite (a pivot <= 0). A NaN pivot goes through, as numpy's
+ * cholesky lets it: the NaN reaches the outputs, which the caller rejects as non-finite
+ * (the same report as the reference path's). */
+static int chol_inv(const double *S, double *Sinv, int n, double *logdet)
+{
+    double L[DEKF_CHOL_NMAX * DEKF_CHOL_NMAX], Li[DEKF_CHOL_NMAX * DEKF_CHOL_NMAX];
+    int i, j, l;
+    memset(L, 0, sizeof(L));
+    memset(Li, 0, sizeof(Li));
+    for (j = 0; j < n; j++) {
+        double d = S[j * n + j];
+        for (l = 0; l < j; l++) d -= L[j * n + l] * L[j * n + l];
+        if (d <= 0.0) return 0;
+        L[j * n + j] = sqrt(d);
+        for (i = j + 1; i < n; i++) {
+            double a = S[i * n + j];
+            for (l = 0; l < j; l++) a -= L[i * n + l] * L[j * n + l];
+            L[i * n + j] = a / L[j * n + j];
+        }
+    }
+    if (logdet) {
+        double acc = 0.0;
+        for (j = 0; j < n; j++) acc += log(L[j * n + j]);
+        *logdet = 2.0 * acc;
+    }
+    for (i = 0; i < n; i++) {
+        Li[i * n + i] = 1.0 / L[i * n + i];
+        for (j = 0; j < i; j++) {
+            double a = 0.0;
+            for (l = j; l < i; l++) a += L[i * n + l] * Li[l * n + j];
+            Li[i * n + j] = -a / L[i * n + i];
+        }
+    }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double a = 0.0;
+            for (l = (i > j ? i : j); l < n; l++) a += Li[l * n + i] * Li[l * n + j];
+            Sinv[i * n + j] = a;
+        }
+    return 1;
 }
 
 #endif

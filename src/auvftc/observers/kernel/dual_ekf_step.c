@@ -49,7 +49,7 @@
  * auvftc.model.kernel.pack_vehicle), auv_model_F (the discrete model F, dynamics.integrate)
  * and auv_jacobian_x (df/dx, dynamics.jacobians) */
 #include "../../model/kernel/auv_dynamics.h"
-/* sym, eigh3, wrap_angle (shared with the standalone sensor FDI) */
+/* sym, eigh3, wrap_angle, chol_inv (shared with the standalone sensor FDI) */
 #include "dekf_common.h"
 
 /* the constant real configuration (auvftc.observers.kernel, C_*) */
@@ -102,50 +102,6 @@ static void mtm(const double *A, const double *B, double *C, int m, int k, int p
             for (l = 0; l < k; l++) acc += A[l * m + i] * B[l * p + j];
             C[i * p + j] = acc;
         }
-}
-
-/* S^-1 = L^-T L^-1 (n x n) from the Cholesky factor L of the symmetric S, as base.gain
- * takes it, and ln det S = 2 sum ln L_jj into *logdet unless it is NULL; returns 0 if S
- * is not positive definite (a pivot <= 0). A NaN pivot goes through, as numpy's
- * cholesky lets it: the NaN reaches the outputs, which the caller rejects as non-finite
- * (the same report as the reference path's). */
-static int chol_inv(const double *S, double *Sinv, int n, double *logdet)
-{
-    double L[NMAX * NMAX], Li[NMAX * NMAX];
-    int i, j, l;
-    memset(L, 0, sizeof(L));
-    memset(Li, 0, sizeof(Li));
-    for (j = 0; j < n; j++) {
-        double d = S[j * n + j];
-        for (l = 0; l < j; l++) d -= L[j * n + l] * L[j * n + l];
-        if (d <= 0.0) return 0;
-        L[j * n + j] = sqrt(d);
-        for (i = j + 1; i < n; i++) {
-            double a = S[i * n + j];
-            for (l = 0; l < j; l++) a -= L[i * n + l] * L[j * n + l];
-            L[i * n + j] = a / L[j * n + j];
-        }
-    }
-    if (logdet) {
-        double acc = 0.0;
-        for (j = 0; j < n; j++) acc += log(L[j * n + j]);
-        *logdet = 2.0 * acc;
-    }
-    for (i = 0; i < n; i++) {
-        Li[i * n + i] = 1.0 / L[i * n + i];
-        for (j = 0; j < i; j++) {
-            double a = 0.0;
-            for (l = j; l < i; l++) a += L[i * n + l] * Li[l * n + j];
-            Li[i * n + j] = -a / L[i * n + i];
-        }
-    }
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            double a = 0.0;
-            for (l = (i > j ? i : j); l < n; l++) a += Li[l * n + i] * Li[l * n + j];
-            Sinv[i * n + j] = a;
-        }
-    return 1;
 }
 
 /* dual_ekf._clip_eig: P (3 x 3) symmetrised, its eigenvalues clipped to [lo, hi] */

@@ -13,7 +13,7 @@
 #include <math.h>
 #include <string.h>
 
-/* sym, eigh3, wrap_angle: the dual EKF kernel's own */
+/* sym, eigh3, wrap_angle, chol_inv: the dual EKF kernel's own */
 #include "../../observers/kernel/dekf_common.h"
 
 #define NCH SFDI_NCH
@@ -156,43 +156,6 @@ double sfdi_chi2_isf(double alpha, int dof)
 }
 
 /* ---- small dense linear algebra (row-major; observers/kernel/dual_ekf_step.c's) ------- */
-
-/* S^-1 from the Cholesky factor of the symmetric 6 x 6 S (base.gain); 0 if S is not
- * positive definite */
-static int chol_inv6(const double *S, double *Sinv)
-{
-    double L[NCH * NCH], Li[NCH * NCH];
-    const int n = NCH;
-    int i, j, l;
-    memset(L, 0, sizeof(L));
-    memset(Li, 0, sizeof(Li));
-    for (j = 0; j < n; j++) {
-        double d = S[j * n + j];
-        for (l = 0; l < j; l++) d -= L[j * n + l] * L[j * n + l];
-        if (d <= 0.0) return 0;
-        L[j * n + j] = sqrt(d);
-        for (i = j + 1; i < n; i++) {
-            double a = S[i * n + j];
-            for (l = 0; l < j; l++) a -= L[i * n + l] * L[j * n + l];
-            L[i * n + j] = a / L[j * n + j];
-        }
-    }
-    for (i = 0; i < n; i++) {
-        Li[i * n + i] = 1.0 / L[i * n + i];
-        for (j = 0; j < i; j++) {
-            double a = 0.0;
-            for (l = j; l < i; l++) a += L[i * n + l] * Li[l * n + j];
-            Li[i * n + j] = -a / L[i * n + i];
-        }
-    }
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            double a = 0.0;
-            for (l = (i > j ? i : j); l < n; l++) a += Li[l * n + i] * Li[l * n + j];
-            Sinv[i * n + j] = a;
-        }
-    return 1;
-}
 
 /* sensor_fdi.score_statistic: Z' V^+ Z of Z (3), V (3 x 3) symmetric PSD */
 static double score_statistic(const double *Z, const double *V0)
@@ -539,7 +502,7 @@ static void bank_step(const sfdi_consts *c, const sfdi_sample *in, const int *fl
         for (i = 0; i < NCH; i++)
             for (j = 0; j < NCH; j++) S[i * NCH + j] = Pp[i * n + j] + Ri[i * NCH + j];
         sym(S, NCH);
-        if (!chol_inv6(S, Sinv)) {
+        if (!chol_inv(S, Sinv, NCH, NULL)) {
             /* not positive definite (never with R positive definite): NaN, which the
              * finiteness check rejects as Python's NumericalError would */
             for (i = 0; i < NCH * NCH; i++) Sinv[i] = NAN;
