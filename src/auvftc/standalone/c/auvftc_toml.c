@@ -674,15 +674,6 @@ const auvftc_toml_entry *auvftc_toml_get(const auvftc_toml *doc, const char *key
     return NULL;
 }
 
-int auvftc_toml_has_table(const auvftc_toml *doc, const char *table)
-{
-    size_t n = strlen(table);
-    for (int i = 0; i < doc->n; i++)
-        if (strncmp(doc->entries[i].key, table, n) == 0 && doc->entries[i].key[n] == '.')
-            return 1;
-    return 0;
-}
-
 char *auvftc_read_file(const char *path, auvftc_err *err)
 {
     FILE *fh = fopen(path, "rb");

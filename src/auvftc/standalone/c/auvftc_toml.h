@@ -41,8 +41,6 @@ int auvftc_toml_parse(const char *text, auvftc_toml *out, auvftc_err *err);
 void auvftc_toml_free(auvftc_toml *doc);
 /* the entry of a full dotted key, or NULL */
 const auvftc_toml_entry *auvftc_toml_get(const auvftc_toml *doc, const char *key);
-/* 1 if some key starts with "<table>." (the table exists) */
-int auvftc_toml_has_table(const auvftc_toml *doc, const char *table);
 /* a whole file; NULL (and a message) if it cannot be read; free() the result */
 char *auvftc_read_file(const char *path, auvftc_err *err);
 
