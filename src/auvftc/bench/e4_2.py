@@ -53,18 +53,22 @@ def bench_e4_2(fmus: Mapping[str, Path], steps: int | None,
                                                    "kernel": kernel})
         scn = dataclasses.replace(scn, plant={**dict(scn.plant), "kernel": kernel})
     spec = RunSpec(E42_CASE, scn.cases[E42_CASE], 0.0, v, scn.seed)
-    stamps: list[float] = []
+    # (steps done, time): the master reports progress every few steps (its compiled
+    # loop runs them in chunks), so a step's time is a chunk's over its steps
+    stamps: list[tuple[int, float]] = []
     pc = time.perf_counter
     c0 = time.process_time()
     t0 = pc()
-    cols = run_fmu(scn, spec, fmus, progress=lambda i: stamps.append(pc()))
+    cols = run_fmu(scn, spec, fmus, progress=lambda i: stamps.append((i, pc())))
     wall = pc() - t0
     cpu = time.process_time() - c0
     ctrl = np.asarray(cols["controller.solve_time"])
     obs = np.asarray(cols["observer.step_time"])
-    per_step = float(np.median(np.diff(stamps))) if len(stamps) > 1 else wall
-    setup = max(0.0, stamps[0] - t0 - per_step) if stamps else 0.0
-    stepping = stamps[-1] - stamps[0] + per_step if stamps else wall
+    done = np.array([i for i, _ in stamps], dtype=float)
+    at = np.array([t for _, t in stamps])
+    per_step = float(np.median(np.diff(at) / np.diff(done))) if len(stamps) > 1 else wall
+    setup = max(0.0, at[0] - t0 - per_step * done[0]) if stamps else 0.0
+    stepping = at[-1] - at[0] + per_step * done[0] if stamps else wall
     fallbacks = int(np.sum(np.asarray(cols.get("controller.fallback", [0])) > 0.5))
     calls = _fmi_calls_per_step(fmus, spec, scn)
     plant_ms = plant_step_ms(scn, min(200, scn.steps), kernel)

@@ -15,6 +15,11 @@ unit's output onto another's input. Two algorithms with a fixed communication st
 Every output of every unit is recorded at every t_k: for the loop-break unit the value
 at t_k (before its step), for the others the value their step at t_k produced (Jacobi:
 every unit's value before the step).
+
+``kernel = "fast"`` (default) runs :meth:`Master.run`'s steps in C (:mod:`.loop`: the same
+FMI calls with the same values, the records equal bit for bit); ``"reference"`` is the
+Python loop of :meth:`Master.step`, which also runs where the loop cannot be compiled
+(``loop_note`` says which and why).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
+from .. import clib
 from ..errors import ConfigError, SolverError
 from .host import OK, STATUS_NAMES, FMUInstance
 
@@ -133,7 +139,10 @@ class Master:
 
     def __init__(self, units: Sequence[UnitSpec], connections: Sequence[Connection],
                  step_size: float, algorithm: str = "gauss-seidel",
-                 loop_break: str = "plant") -> None:
+                 loop_break: str = "plant", kernel: str = "fast") -> None:
+        if kernel not in clib.KERNELS:
+            raise ConfigError(f"'kernel' must be one of {', '.join(clib.KERNELS)}; "
+                              f"got {kernel!r}")
         if algorithm not in ALGORITHMS:
             raise ConfigError(f"'algorithm' must be one of {', '.join(ALGORITHMS)}; "
                               f"got {algorithm!r}")
@@ -212,6 +221,13 @@ class Master:
             self._read(name)
         self.t = 0.0
         self.k = 0
+        #: the compiled loop (None: the Python loop) and why
+        self._loop, self.loop_note = None, "kernel = 'reference'"
+        if kernel == "fast":
+            from .loop import compiled_loop
+            self._loop, why = compiled_loop(self)
+            self.loop_note = why if self._loop is not None else \
+                f"Python loop: the compiled loop is unavailable: {why}"
 
     def _check_connections(self) -> None:
         seen: dict[tuple[str, str], Connection] = {}
@@ -321,6 +337,8 @@ class Master:
             ) -> dict[str, dict[str, np.ndarray]]:
         """``steps`` communication steps; returns unit -> output -> (steps,) array and
         ``"time"`` -> ``"t"``."""
+        if self._loop is not None:
+            return self._run_compiled(steps, progress)
         records: list[dict[str, list[float]]] = []
         for i in range(steps):
             records.append(self.step())
@@ -332,6 +350,61 @@ class Master:
             data = np.array([r[name] for r in records]) if records else np.empty((0, len(outs)))
             out[name] = {v: data[:, j] for j, v in enumerate(outs)}
         return out
+
+    #: steps per call of the compiled loop when a progress callback wants news
+    PROGRESS_CHUNK = 50
+
+    def _run_compiled(self, steps: int, progress: Callable[[int], None] | None
+                      ) -> dict[str, dict[str, np.ndarray]]:
+        """:meth:`run` by the compiled loop (:mod:`.loop`), in chunks of
+        :attr:`PROGRESS_CHUNK` steps if there is a progress callback; the Python loop's
+        state (``_latest``, the units' times, ``k``) is kept up to date, so that
+        :meth:`step` may follow."""
+        loop = self._loop
+        for name in self.units:
+            off = loop.offsets[name]
+            loop.latest[off:off + len(self._latest_all[name])] = self._latest_all[name]
+        chunk = steps if progress is None else self.PROGRESS_CHUNK
+        parts, done = [], 0
+        while done < steps:
+            n = min(chunk, steps - done)
+            rows, failure = loop.run(self.k, n, self.h, self.algorithm == "jacobi")
+            parts.append(rows)
+            done += len(rows)
+            self.k += len(rows)
+            self.t = self.k * self.h
+            self._sync_from_loop(failure)
+            if failure is not None:
+                unit, call, status, k = failure
+                inst = self.units[unit]
+                name = STATUS_NAMES[status] if 0 <= status < len(STATUS_NAMES) \
+                    else str(status)
+                raise SolverError(f"unit '{unit}' answered {name} to {call} at t = "
+                                  f"{k * self.h:g} s: " + "; ".join(inst.messages()[-3:]))
+            if progress is not None:
+                progress(done)
+        data = np.vstack(parts) if parts else np.empty((0, loop.width))
+        out: dict[str, dict[str, np.ndarray]] = {
+            "time": {"t": np.arange(steps) * self.h}}
+        for name, outs in self.outputs.items():
+            off = loop.offsets[name]
+            out[name] = {v: data[:, off + j] for j, v in enumerate(outs)}
+        return out
+
+    def _sync_from_loop(self, failure) -> None:
+        """After compiled steps: the units' times and the feed cache from ``latest``."""
+        loop = self._loop
+        for name, inst in self.units.items():
+            inst.time = self.k * self.h
+            off = loop.offsets[name]
+            values = loop.latest[off:off + len(self.outputs[name])].tolist()
+            n_real = len(self._out_refs[name])
+            latest = dict(zip(self._out_refs[name], values[:n_real]))
+            for j, (kind, ref, _) in enumerate(self._other_outs[name]):
+                raw = values[n_real + j]
+                latest[(kind, ref)] = int(raw) if kind == "Integer" else bool(raw)
+            self._latest[name] = latest
+            self._latest_all[name] = values
 
     def close(self) -> None:
         for inst in getattr(self, "units", {}).values():
