@@ -99,7 +99,10 @@ class DAQPSolver:
         x = np.array(x, dtype=float)
         z = -np.array(info.get("lam", np.zeros(max(m, 1))), dtype=float)[:m]
         if not (all_finite(x) and all_finite(z)):
-            status, x, z = "numerical_error", fallback_x(n, warm_start), np.zeros(m)
+            # an infeasible problem stays "infeasible" (DAQP leaves x undefined then);
+            # a "solved" one with a non-finite answer is a numerical error
+            status = "numerical_error" if status == "solved" else status
+            x, z = fallback_x(n, warm_start), np.zeros(m)
         elif status == "solved" and self.kkt_check is not None and \
                 qp.kkt_residual_rel(x, z) > self.kkt_check:
             status = "numerical_error"

@@ -5,7 +5,9 @@
  * two compiled kernels, which are linked as their own translation units and called as the
  * Python fast path calls them:
  *   mpc_build (controllers/kernel/mpc_build.c): y0, Ad, Bd, G, H, f (docs/spec.md §4 1-4);
- *   rnn_fast  (qp/rnn_fast.c): the projection network of docs/spec.md §5.
+ *   rnn_fast  (qp/rnn_fast.c): the projection network of docs/spec.md §5;
+ * and, for qp_backend "daqp" / "osqp", the dense C solvers of auvftc_qp_dense.c (called as
+ * DAQPSolver.solve / OSQPSolver.solve are, with MPCNPL._shifted_warm's warm start).
  * The scalar expressions follow the Python ones in the same order (compiled in ISO C, no
  * floating-point contraction), so that the inputs of both kernels are those of the Python
  * fast path and the outputs agree with the Python FMU's to rounding.
@@ -94,6 +96,33 @@ const mpcrnn_field mpcrnn_fields[] = {
     CHOICE("qp_settings.kernel", qp_settings.kernel, KERNELS, 0),
     SCALAR("qp_settings.polish", MPCRNN_BOOL, qp_settings.polish, 0),
     SCALAR("qp_settings.shortcut", MPCRNN_BOOL, qp_settings.shortcut, 0),
+    /* qp_backend = "osqp" (OSQPSolver: OSQP's names; polish and warm_start its aliases) */
+    SCALAR("qp_settings.rho", MPCRNN_REAL, qp_settings.rho, 0),
+    SCALAR("qp_settings.sigma", MPCRNN_REAL, qp_settings.sigma, 0),
+    SCALAR("qp_settings.alpha", MPCRNN_REAL, qp_settings.alpha, 0),
+    SCALAR("qp_settings.eps_abs", MPCRNN_REAL, qp_settings.eps_abs, 0),
+    SCALAR("qp_settings.eps_rel", MPCRNN_REAL, qp_settings.eps_rel, 0),
+    SCALAR("qp_settings.eps_prim_inf", MPCRNN_REAL, qp_settings.eps_prim_inf, 0),
+    SCALAR("qp_settings.eps_dual_inf", MPCRNN_REAL, qp_settings.eps_dual_inf, 0),
+    SCALAR("qp_settings.delta", MPCRNN_REAL, qp_settings.delta, 0),
+    SCALAR("qp_settings.adaptive_rho_tolerance", MPCRNN_REAL, qp_settings.adaptive_rho_tolerance,
+           0),
+    SCALAR("qp_settings.scaling", MPCRNN_INT, qp_settings.scaling, 0),
+    SCALAR("qp_settings.adaptive_rho_interval", MPCRNN_INT, qp_settings.adaptive_rho_interval, 0),
+    SCALAR("qp_settings.check_termination", MPCRNN_INT, qp_settings.check_termination, 0),
+    SCALAR("qp_settings.polish_refine_iter", MPCRNN_INT, qp_settings.polish_refine_iter, 0),
+    SCALAR("qp_settings.adaptive_rho", MPCRNN_BOOL, qp_settings.adaptive_rho, 0),
+    SCALAR("qp_settings.check_dualgap", MPCRNN_BOOL, qp_settings.check_dualgap, 0),
+    SCALAR("qp_settings.polishing", MPCRNN_BOOL, qp_settings.polishing, 0),
+    SCALAR("qp_settings.warm_starting", MPCRNN_BOOL, qp_settings.warm_starting, 0),
+    SCALAR("qp_settings.warm_start", MPCRNN_BOOL, qp_settings.warm_start, 0),
+    SCALAR("qp_settings.verbose", MPCRNN_BOOL, qp_settings.verbose, 0),
+    /* "osqp" and "daqp" (their solver's answer checked against QP.kkt_residual_rel) */
+    SCALAR("qp_settings.kkt_check", MPCRNN_REAL, qp_settings.kkt_check, 0),
+    /* qp_backend = "daqp" (DAQPSolver: daqp.solve's names; max_iter its alias) */
+    SCALAR("qp_settings.primal_tol", MPCRNN_REAL, qp_settings.primal_tol, 0),
+    SCALAR("qp_settings.dual_tol", MPCRNN_REAL, qp_settings.dual_tol, 0),
+    SCALAR("qp_settings.iter_limit", MPCRNN_INT, qp_settings.iter_limit, 0),
     SCALAR("accept_unconverged", MPCRNN_BOOL, accept_unconverged, 1),
     SCALAR("excitation.enabled", MPCRNN_BOOL, excitation.enabled, 0),
     SCALAR("excitation.psi_rms", MPCRNN_REAL, excitation.psi_rms, 0),
@@ -170,6 +199,38 @@ void mpcrnn_config_defaults(mpcrnn_config *cfg)
     cfg->qp_settings.kernel = MPCRNN_KERNEL_FAST;
     cfg->qp_settings.polish = 1;
     cfg->qp_settings.shortcut = 1;
+    /* OSQPSolver's and DAQPSolver's defaults (a shared key's default is the backend's:
+     * resolved in mpcrnn_core_init from qp_settings.given) */
+    {
+        auvftc_osqp_settings o;
+        auvftc_daqp_settings d;
+        mpcrnn_qp_config *q = &cfg->qp_settings;
+        auvftc_osqp_defaults(&o);
+        auvftc_daqp_defaults(&d);
+        q->rho = o.rho;
+        q->sigma = o.sigma;
+        q->alpha = o.alpha;
+        q->eps_abs = o.eps_abs;
+        q->eps_rel = o.eps_rel;
+        q->eps_prim_inf = o.eps_prim_inf;
+        q->eps_dual_inf = o.eps_dual_inf;
+        q->delta = o.delta;
+        q->adaptive_rho_tolerance = o.adaptive_rho_tolerance;
+        q->scaling = o.scaling;
+        q->adaptive_rho_interval = o.adaptive_rho_interval;
+        q->check_termination = o.check_termination;
+        q->polish_refine_iter = o.polish_refine_iter;
+        q->adaptive_rho = o.adaptive_rho;
+        q->check_dualgap = o.check_dualgap;
+        q->polishing = o.polishing;
+        q->warm_starting = q->warm_start = o.warm_starting;
+        q->verbose = 0;
+        q->kkt_check = o.kkt_check;
+        q->primal_tol = d.primal_tol;
+        q->dual_tol = d.dual_tol;
+        q->iter_limit = d.iter_limit;
+        q->given = 0;
+    }
     /* ExcitationSettings() */
     cfg->excitation.psi_rms = 0.04;
     cfg->excitation.n_psi_omegas = 3;
@@ -204,6 +265,34 @@ int mpcrnn_config_preset(mpcrnn_config *cfg, const char *name, auvftc_err *err)
     }
     return auvftc_fail(err, "'preset' (in parameter 'settings') must be one of E3.1, E4; "
                             "got '%s'", name ? name : "");
+}
+
+/* the bit of qp_settings.given of a qp_settings.* field (-1: another field) */
+static int qp_bit(const mpcrnn_field *f)
+{
+    const mpcrnn_field *first = mpcrnn_field_find("qp_settings.lam");
+    const int bit = (int)(f - first);
+    return strncmp(f->key, "qp_settings.", 12) == 0 && bit >= 0 && bit < 64 ? bit : -1;
+}
+
+/* record that a qp_settings.* key was set (a key the backend does not take is refused by
+ * check_config, as Python's solver refuses it) */
+static void mark_given(mpcrnn_config *cfg, const mpcrnn_field *f)
+{
+    const int bit = qp_bit(f);
+    if (bit >= 0) cfg->qp_settings.given |= (uint64_t)1 << bit;
+}
+
+/* 1 if qp_settings.<name> was set */
+static int qp_given(const mpcrnn_qp_config *q, const char *name)
+{
+    char key[64];
+    const mpcrnn_field *f;
+    int bit;
+    snprintf(key, sizeof key, "qp_settings.%s", name);
+    f = mpcrnn_field_find(key);
+    bit = f != NULL ? qp_bit(f) : -1;
+    return bit >= 0 && ((q->given >> bit) & 1u);
 }
 
 static int field_for(const char *key, mpcrnn_type want, const mpcrnn_field **out,
@@ -249,6 +338,7 @@ int mpcrnn_config_set_real(mpcrnn_config *cfg, const char *key, const double *v,
         return auvftc_fail(err, "'%s' takes %d numbers, got %d", key, f->count, count);
     }
     memcpy(dst, v, (size_t)count * sizeof(double));
+    mark_given(cfg, f);   /* the qp_settings.* are scalars: only this path sets them */
     return 0;
 }
 
@@ -263,6 +353,7 @@ int mpcrnn_config_set_diag(mpcrnn_config *cfg, const char *key, int i, double v,
         return auvftc_fail(err, "'%s[%d]' does not exist", key, i + 1);
     if (f->rows) dst[i * f->rows + i] = v;
     else dst[i] = v;
+    mark_given(cfg, f);
     return 0;
 }
 
@@ -273,6 +364,7 @@ int mpcrnn_config_set_int(mpcrnn_config *cfg, const char *key, int v, auvftc_err
     if (f->type == MPCRNN_BOOL && v != 0 && v != 1)
         return auvftc_fail(err, "'%s' must be true or false, got %d", key, v);
     *(int *)((char *)cfg + f->offset) = v;
+    mark_given(cfg, f);
     return 0;
 }
 
@@ -285,6 +377,7 @@ int mpcrnn_config_set_choice(mpcrnn_config *cfg, const char *key, const char *v,
     for (i = 0; f->choices[i] != NULL; i++)
         if (v != NULL && strcmp(f->choices[i], v) == 0) {
             *(int *)((char *)cfg + f->offset) = i;
+            mark_given(cfg, f);
             return 0;
         }
     {
@@ -733,6 +826,91 @@ static int check_reference(mpcrnn_reference_config *r, auvftc_err *err)
     return 0;
 }
 
+/* the qp_settings.* keys each backend takes, as its Python solver names them (RNNSolver
+ * .DEFAULTS; OSQPSolver: the OSQP settings with a C form, its aliases and kkt_check;
+ * DAQPSolver: the daqp.solve settings with a C form, max_iter and kkt_check) */
+static const char *const RNN_KEYS[] = {"lam", "tol", "max_iter", "step", "adaptive_step",
+                                       "check_every", "eps_infeasible", "kernel", "polish",
+                                       "shortcut", NULL};
+static const char *const OSQP_KEYS[] = {"rho", "sigma", "alpha", "eps_abs", "eps_rel",
+                                        "eps_prim_inf", "eps_dual_inf", "delta",
+                                        "adaptive_rho_tolerance", "scaling",
+                                        "adaptive_rho_interval", "check_termination",
+                                        "polish_refine_iter", "adaptive_rho", "check_dualgap",
+                                        "polishing", "polish", "warm_starting", "warm_start",
+                                        "verbose", "max_iter", "kkt_check", NULL};
+static const char *const DAQP_KEYS[] = {"primal_tol", "dual_tol", "iter_limit", "max_iter",
+                                        "kkt_check", NULL};
+
+static int check_qp_keys(const mpcrnn_qp_config *q, int backend, auvftc_err *err)
+{
+    const char *const *keys = backend == MPCRNN_QP_OSQP ? OSQP_KEYS
+                              : (backend == MPCRNN_QP_DAQP ? DAQP_KEYS : RNN_KEYS);
+    size_t i;
+    for (i = 0; i < mpcrnn_n_fields; i++) {
+        const mpcrnn_field *f = &mpcrnn_fields[i];
+        const int bit = qp_bit(f);
+        int j, ok = 0;
+        if (bit < 0 || !((q->given >> bit) & 1u)) continue;
+        for (j = 0; keys[j] != NULL; j++) ok = ok || strcmp(f->key + 12, keys[j]) == 0;
+        if (!ok) {
+            char list[512] = "";
+            for (j = 0; keys[j] != NULL; j++) {
+                if (j) strncat(list, ", ", sizeof list - strlen(list) - 1);
+                strncat(list, keys[j], sizeof list - strlen(list) - 1);
+            }
+            return auvftc_fail(err, "'%s' (in parameter 'settings') is not a setting of "
+                               "qp_backend = '%s'; its settings (with a standalone form): %s",
+                               f->key, QP_BACKENDS[backend], list);
+        }
+    }
+    return 0;
+}
+
+/* OSQP's and DAQP's own checks of the values (and OSQPSolver's of kkt_check) */
+static int check_dense_settings(const mpcrnn_qp_config *q, int backend, auvftc_err *err)
+{
+    int i;
+    if (backend == MPCRNN_QP_OSQP) {
+        struct { const char *k; double v, lo, hi; int lo_open, hi_open; } r[] = {
+            {"qp_settings.rho", q->rho, 0.0, INFINITY, 1, 1},
+            {"qp_settings.sigma", q->sigma, 0.0, INFINITY, 1, 1},
+            {"qp_settings.alpha", q->alpha, 0.0, 2.0, 1, 1},
+            {"qp_settings.eps_abs", q->eps_abs, 0.0, INFINITY, 0, 1},
+            {"qp_settings.eps_rel", q->eps_rel, 0.0, INFINITY, 0, 1},
+            {"qp_settings.eps_prim_inf", q->eps_prim_inf, 0.0, INFINITY, 0, 1},
+            {"qp_settings.eps_dual_inf", q->eps_dual_inf, 0.0, INFINITY, 0, 1},
+            {"qp_settings.delta", q->delta, 0.0, INFINITY, 1, 1},
+            {"qp_settings.adaptive_rho_tolerance", q->adaptive_rho_tolerance, 1.0, INFINITY, 0,
+             1},
+            {"qp_settings.kkt_check", q->kkt_check, 0.0, INFINITY, 1, 1}};
+        struct { const char *k; int v, lo; } n[] = {
+            {"qp_settings.max_iter", q->max_iter, 1},
+            {"qp_settings.scaling", q->scaling, 0},
+            {"qp_settings.adaptive_rho_interval", q->adaptive_rho_interval, 0},
+            {"qp_settings.check_termination", q->check_termination, 0},
+            {"qp_settings.polish_refine_iter", q->polish_refine_iter, 0}};
+        for (i = 0; i < (int)(sizeof r / sizeof r[0]); i++)
+            if (check_real(r[i].k, r[i].v, r[i].lo, r[i].hi, r[i].lo_open, r[i].hi_open, err))
+                return -1;
+        for (i = 0; i < (int)(sizeof n / sizeof n[0]); i++)
+            if (check_int(n[i].k, n[i].v, n[i].lo, INT32_MAX, err)) return -1;
+        return check_bool("qp_settings.adaptive_rho", q->adaptive_rho, err) ||
+               check_bool("qp_settings.check_dualgap", q->check_dualgap, err) ||
+               check_bool("qp_settings.polishing", q->polishing, err) ||
+               check_bool("qp_settings.warm_starting", q->warm_starting, err) ||
+               check_bool("qp_settings.warm_start", q->warm_start, err) ||
+               check_bool("qp_settings.verbose", q->verbose, err) ? -1 : 0;
+    }
+    if (backend == MPCRNN_QP_DAQP)
+        return check_real("qp_settings.primal_tol", q->primal_tol, 0.0, INFINITY, 0, 1, err) ||
+               check_real("qp_settings.dual_tol", q->dual_tol, 0.0, INFINITY, 0, 1, err) ||
+               check_real("qp_settings.kkt_check", q->kkt_check, 0.0, INFINITY, 1, 1, err) ||
+               check_int("qp_settings.iter_limit", q->iter_limit, 1, INT32_MAX, err) ||
+               check_int("qp_settings.max_iter", q->max_iter, 1, INT32_MAX, err) ? -1 : 0;
+    return 0;
+}
+
 static int check_config(mpcrnn_config *c, const auvftc_vehicle *veh, auvftc_err *err)
 {
     char nm[160];
@@ -779,11 +957,10 @@ static int check_config(mpcrnn_config *c, const auvftc_vehicle *veh, auvftc_err 
             return auvftc_fail(err, "%s = %.16g is outside the input limits [%.16g, %.16g]",
                                fmu_name("u0", i, nm, sizeof nm), c->u0[i], veh->tau_min[i],
                                veh->tau_max[i]);
-    /* what has no standalone form */
-    if (c->qp_backend != MPCRNN_QP_RNN)
-        return auvftc_fail(err, "'qp_backend' = '%s' has no standalone (C) form; the "
-                           "standalone MPCRNN FMU solves its QP with qp_backend = 'rnn'",
-                           QP_BACKENDS[c->qp_backend]);
+    /* the qp_settings keys the backend takes (make_solver: the solver refuses others) */
+    if (check_qp_keys(&c->qp_settings, c->qp_backend, err) ||
+        check_dense_settings(&c->qp_settings, c->qp_backend, err))
+        return -1;
     /* kernel = "reference" (and qp_settings.kernel) name the Python FMU's numpy oracle:
      * here both values run the one compiled path, which agrees with that oracle to the
      * network's tolerance (docs/controllers.md, "The compiled fast path") */
@@ -819,6 +996,7 @@ void mpcrnn_core_reset(mpcrnn_core *core)
     for (i = 0; i < 3; i++) core->u_prev[i] = core->cfg.u0[i];
     core->has_warm = 0;
     core->has_pred_next = 0;
+    core->osqp_rho = core->osqp.rho;   /* OSQP's step size as a fresh workspace has it */
     core->level[0] = core->level[1] = core->target[0] = core->target[1] = 0.0;
     core->samples = 0;
     memset(&core->out, 0, sizeof core->out);
@@ -879,6 +1057,37 @@ int mpcrnn_core_init(mpcrnn_core *core, const mpcrnn_config *cfg, const auvftc_v
         c->qp_set[4] = q->lam;
         c->qp_set[5] = q->polish ? 1.0 : 0.0;
         c->qp_set[6] = q->shortcut ? 1.0 : 0.0;
+        /* OSQPSolver(**qp_settings): OSQPSolver.DEFAULTS where a shared key is not given,
+         * the aliases polish -> polishing, warm_start -> warm_starting */
+        auvftc_osqp_defaults(&c->osqp);
+        c->osqp.rho = q->rho;
+        c->osqp.sigma = q->sigma;
+        c->osqp.alpha = q->alpha;
+        c->osqp.eps_abs = q->eps_abs;
+        c->osqp.eps_rel = q->eps_rel;
+        c->osqp.eps_prim_inf = q->eps_prim_inf;
+        c->osqp.eps_dual_inf = q->eps_dual_inf;
+        c->osqp.delta = q->delta;
+        c->osqp.adaptive_rho_tolerance = q->adaptive_rho_tolerance;
+        c->osqp.scaling = q->scaling;
+        c->osqp.adaptive_rho = q->adaptive_rho;
+        c->osqp.adaptive_rho_interval = q->adaptive_rho_interval;
+        c->osqp.check_termination = q->check_termination;
+        c->osqp.check_dualgap = q->check_dualgap;
+        c->osqp.polish_refine_iter = q->polish_refine_iter;
+        c->osqp.kkt_check = q->kkt_check;
+        if (qp_given(q, "max_iter")) c->osqp.max_iter = q->max_iter;
+        if (qp_given(q, "polishing")) c->osqp.polishing = q->polishing;
+        else if (qp_given(q, "polish")) c->osqp.polishing = q->polish;
+        if (qp_given(q, "warm_starting")) c->osqp.warm_starting = q->warm_starting;
+        else if (qp_given(q, "warm_start")) c->osqp.warm_starting = q->warm_start;
+        /* DAQPSolver(**qp_settings): max_iter for iter_limit; kkt_check off unless given */
+        auvftc_daqp_defaults(&c->daqp);
+        c->daqp.primal_tol = q->primal_tol;
+        c->daqp.dual_tol = q->dual_tol;
+        if (qp_given(q, "iter_limit")) c->daqp.iter_limit = q->iter_limit;
+        else if (qp_given(q, "max_iter")) c->daqp.iter_limit = q->max_iter;
+        c->daqp_kkt_check = qp_given(q, "kkt_check") ? q->kkt_check : 0.0;
     }
     /* increment rows: the entries of tile(du_min/du_max, Nu) with a finite bound */
     c->n_du = 0;
@@ -1173,14 +1382,42 @@ static const char *const BUILD_REASONS[] = {"", "prediction_nonfinite", "lineari
                                             "qp_nonfinite"};
 static const char *const QP_STATUS[] = {"solved", "max_iter", "infeasible", "numerical_error"};
 
-int mpcrnn_core_sample(mpcrnn_core *core, double t, const mpcrnn_inputs *in, auvftc_err *err)
+/* qp_backend "daqp" / "osqp": DAQPSolver.solve / OSQPSolver.solve (qp/daqp_backend.py,
+ * qp/osqp_backend.py) in C (auvftc_qp_dense.h), with the same warm start (daqp: the shifted
+ * z seeds the working set; osqp: the shifted x and y = -z) and the same status mapping;
+ * returns the status code (QP_SOLVED .. QP_NUMERICAL), x in du, z, the iterations */
+static int dense_qp(mpcrnn_core *c, int nd, int m, const double *H, const double *f,
+                    const double *E, const double *lo, const double *hi, const double *xw,
+                    const double *zw, double *work, double *du, double *z, int *iters)
+{
+    int code, i;
+    if (c->cfg.qp_backend == MPCRNN_QP_OSQP) {
+        double kkt;
+        int polished;
+        return auvftc_osqp_backend(nd, m, H, f, E, lo, hi, xw, zw, &c->osqp, &c->osqp_rho,
+                                   work, du, z, iters, &polished, &kkt);
+    }
+    code = auvftc_daqp_solve(nd, m, H, f, E, lo, hi, zw, &c->daqp, work, du, z, iters);
+    if (code == QP_NUMERICAL) {         /* fallback_x: the warm start's x, or zeros */
+        for (i = 0; i < nd; i++) du[i] = xw != NULL ? xw[i] : 0.0;
+        for (i = 0; i < m; i++) z[i] = 0.0;
+    } else if (code == QP_SOLVED && c->daqp_kkt_check > 0 &&
+               auvftc_qp_kkt_rel(nd, m, H, f, E, lo, hi, du, z) > c->daqp_kkt_check) {
+        code = QP_NUMERICAL;            /* DAQPSolver's kkt_check */
+    }
+    return code;
+}
+
+int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in,
+                            double *scratch, auvftc_err *err)
 {
     mpcrnn_core *c = core;
     const mpcrnn_config *s;
     int N, Nu, nd, ny, m, i, j, code;
     double x[6], g[3], d[3], dmc[6];
     double *buf, *inp, *rb, *out, *y0, *G, *H, *f, *work, *rbar2, *E, *lo, *hi, *du, *z, *info;
-    size_t total;
+    double *qpout, *qpwork = NULL;
+    size_t total, off[MPCRNN_SCR_COUNT];
 
     if (c == NULL || c->magic != MPCRNN_MAGIC)
         return auvftc_fail(err, "MPCRNN: the core is not initialised");
@@ -1211,26 +1448,36 @@ int mpcrnn_core_sample(mpcrnn_core *core, double t, const mpcrnn_inputs *in, auv
     m = c->m;
     /* scratch of this sample (dead between samples, so not part of the state):
      * mpc_build's in, out and work, 2 Rbar, E, lower, upper, the network's x, z, info */
-    total = (size_t)(21 + ny) + (size_t)(ny + 36 + 18 + ny * nd + nd * nd + nd) +
-            (size_t)(ny * nd + ny) + (size_t)nd * nd + (size_t)m * nd + 2 * (size_t)m +
-            (size_t)nd + (size_t)m + RNN_INFO_SIZE;
-    buf = (double *)calloc(total, sizeof(double));
+    total = mpcrnn_core_scratch_layout(c, off);
+    buf = scratch != NULL ? scratch : (double *)calloc(total, sizeof(double));
     if (buf == NULL) return auvftc_fail(err, "MPCRNN: out of memory for the sample's scratch");
-    inp = buf;
-    rb = inp + 21;
-    out = inp + 21 + ny;
+    if (s->qp_backend != MPCRNN_QP_RNN) {
+        /* the dense solver's workspace (auvftc_qp_dense.h), before anything changes */
+        const size_t wo = auvftc_osqp_work_size(nd, m), wd = auvftc_daqp_work_size(nd, m);
+        qpwork = (double *)calloc(s->qp_backend == MPCRNN_QP_OSQP ? wo : wd, sizeof(double));
+        if (qpwork == NULL) {
+            if (scratch == NULL) free(buf);
+            return auvftc_fail(err, "MPCRNN: out of memory for the QP solver's workspace");
+        }
+    }
+    if (scratch != NULL) memset(scratch, 0, total * sizeof(double));   /* as calloc's */
+    inp = buf + off[MPCRNN_SCR_IN];
+    rb = buf + off[MPCRNN_SCR_RBAR];
+    out = buf + off[MPCRNN_SCR_Y0];
     y0 = out;
-    G = y0 + ny + 36 + 18;
-    H = G + (size_t)ny * nd;
-    f = H + (size_t)nd * nd;
-    work = f + nd;
-    rbar2 = work + (size_t)ny * nd + ny;
-    E = rbar2 + (size_t)nd * nd;
-    lo = E + (size_t)m * nd;
-    hi = lo + m;
-    du = hi + m;
-    z = du + nd;
-    info = z + m;
+    G = buf + off[MPCRNN_SCR_G];
+    H = buf + off[MPCRNN_SCR_H];
+    f = buf + off[MPCRNN_SCR_F];
+    work = buf + off[MPCRNN_SCR_WORK];
+    rbar2 = buf + off[MPCRNN_SCR_RBAR2];
+    E = buf + off[MPCRNN_SCR_E];
+    lo = buf + off[MPCRNN_SCR_LOWER];
+    hi = buf + off[MPCRNN_SCR_UPPER];
+    du = buf + off[MPCRNN_SCR_DU];
+    z = buf + off[MPCRNN_SCR_Z];
+    info = buf + off[MPCRNN_SCR_INFO];
+    qpout = buf + off[MPCRNN_SCR_QP];
+    qpout[3] = -1.0;                   /* the network has not run */
 
     for (i = 0; i < 6; i++) x[i] = in->x_hat[i];
     for (i = 0; i < 3; i++) g[i] = in->gamma_hat[i];
@@ -1299,24 +1546,34 @@ int mpcrnn_core_sample(mpcrnn_core *core, double t, const mpcrnn_inputs *in, auv
         hi[nd + c->n_du + i] = bound - y0[row];
     }
 
-    /* the network (RNNSolver._solve_fast), warm-started from the shifted z (warm_vector:
-     * ignored unless finite) */
+    /* the QP (docs/spec.md §5): the network (RNNSolver._solve_fast) or the dense solver of
+     * qp_backend, warm-started from the shifted previous solution (warm_vector: ignored
+     * unless finite) */
     {
-        const double *zw = NULL;
+        const double *zw = NULL, *xw = NULL;
         int iters;
         if (c->has_warm) {
             zw = c->warm_z;
+            xw = c->warm_x;
             for (i = 0; i < m; i++)
                 if (!isfinite(c->warm_z[i])) zw = NULL;
+            for (i = 0; i < nd; i++)
+                if (!isfinite(c->warm_x[i])) xw = NULL;
         }
-        code = rnn_fast(nd, m, H, f, E, lo, hi, zw, c->qp_set, du, z, info);
-        if (code == QP_NOT_PD) {     /* ConfigError from the solver: qp_invalid */
-            set_fallback(c, "qp_invalid", 0);
-            goto publish;
+        if (s->qp_backend == MPCRNN_QP_RNN) {
+            code = rnn_fast(nd, m, H, f, E, lo, hi, zw, c->qp_set, du, z, info);
+            qpout[3] = (double)code;
+            if (code == QP_NOT_PD) {     /* ConfigError from the solver: qp_invalid */
+                set_fallback(c, "qp_invalid", 0);
+                goto publish;
+            }
+            iters = (int)info[0];
+            if (code == QP_NUMERICAL)    /* fallback_x: zeros (the warm start is a plain z) */
+                for (i = 0; i < nd; i++) du[i] = 0.0;
+        } else {
+            code = dense_qp(c, nd, m, H, f, E, lo, hi, xw, zw, qpwork, du, z, &iters);
+            qpout[3] = (double)code;
         }
-        iters = (int)info[0];
-        if (code == QP_NUMERICAL)    /* fallback_x: zeros (the warm start is a plain z) */
-            for (i = 0; i < nd; i++) du[i] = 0.0;
         for (i = 0; i < nd; i++)
             if (!isfinite(du[i])) {
                 set_fallback(c, "qp_nonfinite", iters);
@@ -1341,6 +1598,7 @@ int mpcrnn_core_sample(mpcrnn_core *core, double t, const mpcrnn_inputs *in, auv
                     goto publish;
                 }
             /* MPCProblem.violation of the applied plan (first move replaced) */
+            memcpy(qpout, du, 3 * sizeof(double));   /* the QP's own first move */
             for (i = 0; i < 3; i++) du[i] = u[i] - c->u_prev[i];
             for (i = 0; i < m; i++) {
                 const double *ei = E + (size_t)i * nd;
@@ -1353,6 +1611,9 @@ int mpcrnn_core_sample(mpcrnn_core *core, double t, const mpcrnn_inputs *in, auv
                 const int src = c->zmap[i];
                 c->warm_z[i] = z[src >= 0 ? src : 0] * (src >= 0 ? 1.0 : 0.0);
             }
+            /* x shifted by one block, the last block 0 (the QP's x: entries >= 3 are not the
+             * applied first move) */
+            for (i = 0; i < nd; i++) c->warm_x[i] = i + 3 < nd ? du[i + 3] : 0.0;
             c->has_warm = 1;
             if (s->dmc_offset) {
                 const double zero3[3] = {0.0, 0.0, 0.0};
@@ -1374,6 +1635,33 @@ publish:
     c->out.excitation_level[0] = c->level[0];
     c->out.excitation_level[1] = c->level[1];
     c->out.solve_time = 0.0;
-    free(buf);
+    if (scratch == NULL) free(buf);
+    free(qpwork);
     return 0;
+}
+
+/* ---- the sample with a caller's scratch (mpcrnn_core.h) ---------------------------------- */
+
+size_t mpcrnn_core_scratch_layout(const mpcrnn_core *core, size_t *off)
+{
+    const size_t N = (size_t)core->cfg.N, nd = (size_t)core->nd, ny = 6 * N;
+    const size_t m = (size_t)core->m;
+    /* the sizes in the order of the MPCRNN_SCR_* indices: mpc_build's in (x, u, gamma,
+     * d_c, DMC offset) directly followed by r_bar, its out (y0, Ad, Bd, G, H, f) in one
+     * block, its work, then the constraint rows and the network's outputs */
+    const size_t size[MPCRNN_SCR_COUNT] = {
+        21, ny, ny, 36, 18, ny * nd, nd * nd, nd, ny * nd + ny, nd * nd, m * nd, m, m, nd,
+        m, RNN_INFO_SIZE, 4};
+    size_t o = 0;
+    int i;
+    for (i = 0; i < MPCRNN_SCR_COUNT; i++) {
+        off[i] = o;
+        o += size[i];
+    }
+    return o;
+}
+
+int mpcrnn_core_sample(mpcrnn_core *core, double t, const mpcrnn_inputs *in, auvftc_err *err)
+{
+    return mpcrnn_core_sample_into(core, t, in, NULL, err);
 }

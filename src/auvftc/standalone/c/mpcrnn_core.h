@@ -11,17 +11,22 @@
  *     (align_heading, wrap_heading), the DMC offset and the drift feedforward;
  *   - the QP data by mpc_build (src/auvftc/controllers/kernel/mpc_build.c, linked as its own
  *     translation unit), the constraint rows (MPCNPL._problem: input, increment and output
- *     rows), the network by rnn_fast (src/auvftc/qp/rnn_fast.c, its own translation unit)
- *     warm-started from the shifted previous z (MPCNPL._shift_maps, the z-only shift);
+ *     rows), the QP solved by the backend qp_backend names: the network rnn_fast
+ *     (src/auvftc/qp/rnn_fast.c, its own translation unit) warm-started from the shifted
+ *     previous z (MPCNPL._shift_maps, the z-only shift), or the dense C solvers of
+ *     auvftc_qp_dense.h for "daqp" (dual active set, seeded by the shifted z) and "osqp"
+ *     (ADMM, warm-started from the shifted x and z: MPCNPL._shifted_warm);
  *   - the applied input, the violation of the applied plan, every fallback of
  *     Controller.step / MPCNPL._step (the last input saturated, the warm start and the DMC
  *     memory dropped) with Python's reasons, and the FMU's status code.
  *
- * Supported: qp_backend = "rnn", the path the shipped scenario variants run
- * (scenarios/e4_2.toml, default.toml); kernel and qp_settings.kernel = "reference" run the
- * same compiled path as "fast" (the Python FMU's numpy oracle agrees with it to the
- * network's tolerance). Refused in mpcrnn_core_init, naming the key: qp_backend = "osqp" /
- * "daqp" (no C form), N > MPCRNN_N_MAX,
+ * Supported: qp_backend = "rnn" (the path the shipped scenario variants run,
+ * scenarios/e4_2.toml, default.toml), "osqp" and "daqp" (their C forms in auvftc_qp_dense.c,
+ * checked against the pip packages: tests/test_standalone_qp.py); kernel and
+ * qp_settings.kernel = "reference" run the same compiled path as "fast" (the Python FMU's
+ * numpy oracle agrees with it to the network's tolerance). Refused in mpcrnn_core_init,
+ * naming the key: a qp_settings key the backend does not take (or an OSQP / DAQP setting
+ * without a C form), N > MPCRNN_N_MAX,
  * Nu > MPCRNN_NU_MAX, more than MPCRNN_WAYPOINTS_MAX waypoints, more than
  * MPCRNN_OMEGAS_MAX excitation frequencies per axis.
  *
@@ -43,6 +48,7 @@
 #include <stdint.h>
 
 #include "auvftc_core.h"
+#include "auvftc_qp_dense.h"
 
 /* ---- capacities (init refuses more, naming the key) -------------------------------------- */
 #define MPCRNN_N_MAX 100          /* prediction horizon N */
@@ -73,8 +79,13 @@ typedef struct {
     double points[3 * MPCRNN_WAYPOINTS_MAX];     /* rows [x, y, psi] */
 } mpcrnn_reference_config;
 
-/* qp_settings.* (qp/rnn.py RNNSolver.DEFAULTS; the table is free in Python, the network's
- * settings are its allowed keys) */
+/* qp_settings.* : the settings of the backend qp_backend names, each under the name its
+ * Python solver takes (the table is free in Python; a key the backend does not take is
+ * refused by mpcrnn_core_init, naming it). rnn: qp/rnn.py RNNSolver.DEFAULTS; osqp:
+ * OSQPSolver (qp/osqp_backend.py: OSQP's names, polish / warm_start as aliases, kkt_check);
+ * daqp: DAQPSolver (qp/daqp_backend.py: primal_tol, dual_tol, iter_limit or its alias
+ * max_iter, kkt_check). A key shared by backends (max_iter, polish, kkt_check) takes the
+ * backend's default unless given. */
 typedef struct {
     double lam, tol;
     int max_iter;                      /* >= 1 */
@@ -84,6 +95,19 @@ typedef struct {
     double eps_infeasible;
     int kernel;                        /* choice: reference, fast (reference refused) */
     int polish, shortcut;              /* bool */
+    /* osqp (auvftc_qp_dense.h auvftc_osqp_settings) */
+    double rho, sigma, alpha, eps_abs, eps_rel, eps_prim_inf, eps_dual_inf, delta;
+    double adaptive_rho_tolerance;
+    int scaling, adaptive_rho_interval, check_termination, polish_refine_iter;  /* >= 0 */
+    int adaptive_rho, check_dualgap, polishing, warm_starting, warm_start, verbose; /* bool */
+    double kkt_check;                  /* osqp and daqp; > 0 */
+    /* daqp (auvftc_daqp_settings) */
+    double primal_tol, dual_tol;
+    int iter_limit;
+    uint64_t given;                    /* bit i: the i-th qp_settings.* key of the table was
+                                          set (mpcrnn_config_set_*); the reset of the table
+                                          (a [qp_settings] table in the settings text)
+                                          clears it with the defaults */
 } mpcrnn_qp_config;
 
 /* excitation.* (controllers/excitation.py ExcitationSettings); empty phases: Schroeder's */
@@ -117,7 +141,7 @@ typedef struct {
     int model_substeps;                /* [1, 1000] */
     double du_min[3], du_max[3];       /* increment limits (+-inf: none) */
     int output_constraints, dmc_offset, drift_feedforward;   /* bool */
-    int qp_backend;                    /* choice: rnn, osqp, daqp (osqp, daqp refused) */
+    int qp_backend;                    /* choice: rnn, osqp, daqp */
     mpcrnn_qp_config qp_settings;
     int accept_unconverged;            /* bool */
     mpcrnn_excitation_config excitation;
@@ -214,6 +238,9 @@ typedef struct {
     double qh[36];                     /* symmetric square root of Q (sqrt_psd) */
     int q_diag;                        /* 1 if qh is diagonal */
     double qp_set[7];                  /* rnn_fast's settings vector (rnn_fast.py) */
+    auvftc_osqp_settings osqp;         /* qp_backend "osqp": qp_settings resolved */
+    auvftc_daqp_settings daqp;         /* qp_backend "daqp": qp_settings resolved */
+    double daqp_kkt_check;             /* DAQPSolver's kkt_check (0: off, its default) */
     int nd, n_du, n_y, m;              /* 3 Nu, increment rows, output rows, all rows */
     int du_rows[MPCRNN_ND_MAX];        /* decision entry of each increment row */
     int zmap[MPCRNN_ROWS_MAX];         /* warm-start shift: new row <- old row (-1: 0) */
@@ -223,6 +250,11 @@ typedef struct {
     double u_prev[3];                  /* u(k-1) */
     int has_warm;
     double warm_z[MPCRNN_ROWS_MAX];    /* the shifted z of the last solve */
+    double warm_x[MPCRNN_ND_MAX];      /* the shifted x of the last solve (osqp's warm start;
+                                          MPCNPL._shifted_warm) */
+    double osqp_rho;                   /* qp_backend "osqp": the rho adaptive rho left, the
+                                          next solve's start (OSQPSolver reuses OSQP's
+                                          workspace, which keeps it; reset: the setting's) */
     int has_pred_next;
     double pred_next[6];               /* y(k+1|k) of the DMC offset */
     double level[2], target[2];        /* excitation levels (psi, xy) */
@@ -248,5 +280,30 @@ void mpcrnn_core_reset(mpcrnn_core *core);
  * negative Pw_diag, an uninitialised core, or scratch memory that cannot be had. */
 int mpcrnn_core_sample(mpcrnn_core *core, double t_k, const mpcrnn_inputs *in,
                        auvftc_err *err);
+
+/* ---- the sample's QP data, for a caller that reads it (the Python MPCNPL) -------------- */
+
+/* The blocks of one sample's scratch (doubles, row-major), in this order: mpc_build's input
+ * (x, u(k-1), gamma_hat, d_c, DMC offset: 21) and the heading-aligned reference r_bar
+ * (N x 6), mpc_build's output y0 (N x 6, with the DMC offset), Ad (6 x 6), Bd (6 x 3),
+ * G (6N x 3Nu), H, f, its work, 2 Rbar, the constraint rows E (m x 3Nu), lower, upper
+ * (m; docs/spec.md §4.5), the network's x (3Nu: the applied plan, its first move replaced
+ * by the applied one), z (m) and info (qp/rnn_fast.py INFO_KEYS), and QP: the first move
+ * as the network returned it (3) and rnn_fast's return code (-1: the network did not run;
+ * qp/rnn_fast.py STATUS). Blocks the sample did not reach stay 0. */
+enum { MPCRNN_SCR_IN, MPCRNN_SCR_RBAR, MPCRNN_SCR_Y0, MPCRNN_SCR_AD, MPCRNN_SCR_BD,
+       MPCRNN_SCR_G, MPCRNN_SCR_H, MPCRNN_SCR_F, MPCRNN_SCR_WORK, MPCRNN_SCR_RBAR2,
+       MPCRNN_SCR_E, MPCRNN_SCR_LOWER, MPCRNN_SCR_UPPER, MPCRNN_SCR_DU, MPCRNN_SCR_Z,
+       MPCRNN_SCR_INFO, MPCRNN_SCR_QP, MPCRNN_SCR_COUNT };
+
+/* the offsets (doubles) of the MPCRNN_SCR_* blocks into off[MPCRNN_SCR_COUNT]; returns the
+ * scratch's size in doubles (initialised core) */
+size_t mpcrnn_core_scratch_layout(const mpcrnn_core *core, size_t *off);
+
+/* mpcrnn_core_sample with the caller's scratch of mpcrnn_core_scratch_layout doubles (NULL:
+ * allocated and freed per call, as mpcrnn_core_sample does); after the call it holds the
+ * sample's QP data (above). The scratch is not part of the state. */
+int mpcrnn_core_sample_into(mpcrnn_core *core, double t_k, const mpcrnn_inputs *in,
+                            double *scratch, auvftc_err *err);
 
 #endif /* MPCRNN_CORE_H */
