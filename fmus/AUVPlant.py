@@ -118,8 +118,8 @@ class AUVPlant(AuvftcSlave):
                                    "solve_ivp's DOP853 steps)")
         # registered last: the earlier value references are unchanged
         self.string("kernel", lambda: self.kernel,
-                    "RK4 integrator (integrator = rk4): fast (compiled C, shipped in the FMU) "
-                    "or reference (Python); the same state to the last bit",
+                    "plant step (integrator = rk4): fast (the compiled C plant core, shipped "
+                    "in the FMU) or reference (Python); the same state to the last bit",
                     lambda v: setattr(self, "kernel", v))
 
     def _vehicle(self) -> VehicleParams:

@@ -72,9 +72,13 @@ def _fake_result(status, n=15, m=15, x=None):
                     residual=1.0, solve_time=0.0, z=np.zeros(m))
 
 
+# The tests that replace the QP solver run the Python orchestration (core=False): the
+# default fast MPCNPL solves inside the C core, whose fallbacks are checked against this
+# orchestration in tests/test_standalone_mpcrnn.py (qp_max_iter, qp_infeasible,
+# qp_invalid, prediction_nonfinite) and below (test_core_fallbacks_...).
 @pytest.mark.parametrize("status", ["max_iter", "infeasible", "numerical_error"])
 def test_failed_qp_falls_back_to_last_input(vehicle, status, monkeypatch):
-    ctrl = MPCNPL(vehicle, MPCSettings.preset("E4"))
+    ctrl = MPCNPL(vehicle, MPCSettings.preset("E4"), core=False)
     ctrl.step(X0, np.ones(3), 0.0)
     u_last = ctrl.u_prev
     assert ctrl._warm is not None
@@ -87,8 +91,38 @@ def test_failed_qp_falls_back_to_last_input(vehicle, status, monkeypatch):
     assert ctrl._warm is None                       # the warm start is dropped
 
 
+@pytest.mark.parametrize("accept", [False, True])
+def test_core_fallbacks_and_unconverged_qps(vehicle, accept):
+    """The core-backed controller (the default fast path): a QP capped at 2 iterations
+    with binding increment limits falls back to the last input (status, iterations, the
+    error text) or, accepted, applies the unconverged plan; a surge speed whose
+    prediction overflows falls back with prediction_nonfinite."""
+    s = MPCSettings.preset("E4", du_min=[-0.5] * 3, du_max=[0.5] * 3,
+                           accept_unconverged=accept,
+                           qp_settings={"max_iter": 2, "polish": False})
+    ctrl = MPCNPL(vehicle, s)
+    assert ctrl._core is not None, ctrl.kernel_note
+    out = ctrl.step(X0, np.ones(3), 0.0)
+    if accept:
+        assert out.status == "max_iter" and not out.fallback and out.iterations == 2
+        assert ctrl.last_info["qp_status"] == "max_iter"
+        np.testing.assert_array_equal(out.tau_cmd, np.clip(
+            np.array([4.0, 4.0, 0.0]) + np.clip(ctrl.last_info["du"][:3], -0.5, 0.5),
+            vehicle.tau_min, vehicle.tau_max))
+    else:
+        assert out.fallback and out.status == "fallback:qp_max_iter"
+        assert out.iterations == 2 and "max_iter" in ctrl.last_info["error"]
+        np.testing.assert_array_equal(out.tau_cmd, [4.0, 4.0, 0.0])
+        assert out.violation == 0.0
+    bad = X0.copy()
+    bad[3] = 1e160
+    out = ctrl.step(bad, np.ones(3), 0.2)
+    assert out.status == "fallback:prediction_nonfinite" and "problem" not in ctrl.last_info
+    assert np.isfinite(out.tau_cmd).all()
+
+
 def test_unconverged_qp_can_be_accepted(vehicle, monkeypatch):
-    ctrl = MPCNPL(vehicle, MPCSettings.preset("E4", accept_unconverged=True))
+    ctrl = MPCNPL(vehicle, MPCSettings.preset("E4", accept_unconverged=True), core=False)
     monkeypatch.setattr(ctrl._solver, "solve",
                         lambda qp, warm_start=None: _fake_result("max_iter",
                                                                  x=np.full(15, 500.0)))
@@ -104,7 +138,7 @@ def test_unconverged_qp_can_be_accepted(vehicle, monkeypatch):
 
 def test_solver_exception_falls_back(vehicle, monkeypatch):
     from auvftc.errors import SolverError
-    ctrl = MPCNPL(vehicle, MPCSettings.preset("E3.1"))
+    ctrl = MPCNPL(vehicle, MPCSettings.preset("E3.1"), core=False)
 
     def boom(qp, warm_start=None):
         raise SolverError("internal failure")

@@ -1,6 +1,6 @@
-"""The compiled fast paths of the dual EKF sample and of the plant's RK4 (issue 15;
-docs/observers.md, docs/performance.md): equal to the numpy / Python reference paths
-(the oracles), the configurations without a compiled path, reject-and-hold, the
+"""The compiled fast paths of the dual EKF (the standalone C core, through ctypes) and of
+the plant's RK4 (docs/observers.md, docs/performance.md): equal to the numpy / Python
+reference paths (the oracles), the settings the core refuses, reject-and-hold, the
 fallback without a compiler, the FMU parameters and the E4.2 bench's one flag.
 
 The observer stream is closed-loop: the in-process E4.2 loop (AFT MPC-RNN + dual EKF,
@@ -23,7 +23,7 @@ from kernel_common import unpack_without_compiler
 
 from auvftc import clib
 from auvftc.errors import ConfigError
-from auvftc.model import kernel as plant_kernel_mod
+from auvftc.model.kernel import core as plant_core_mod
 from auvftc.model.dynamics import INPUT_NAMES, STATE_NAMES
 from auvftc.model.plant import Plant, PlantConfig
 from auvftc.model.vehicle import load_vehicle
@@ -52,6 +52,8 @@ CONFIGS = {
     "exact": {"sensitivity": "exact"},
     "exact_drift_aware_euler": {"sensitivity": "exact", "drift_aware": True,
                                 "method": "euler", "substeps": 3},
+    "sensor_fdi": {"drift_aware": True, "forgetting": "change_triggered",
+                   "sensor_fdi": {"enabled": True}},
 }
 
 
@@ -91,6 +93,7 @@ def test_fast_dual_ekf_equals_the_reference(stream, name):
     params, x0, ys, us = stream
     fast, ref = pair(params, {**CONFIGS[name], "x0": list(x0)})
     assert fast.kernel == "fast" and ref.kernel == "reference", fast.kernel_note
+    assert "dual_ekf_core_lib-" in fast.kernel_note    # the standalone core's library
     worst = dict.fromkeys(STATE_KEYS, 0.0)
     adapting, gammas = [], []
     for k in range(len(ys)):
@@ -113,24 +116,16 @@ def test_fast_dual_ekf_equals_the_reference(stream, name):
 
 
 def test_fast_drift_hypothesis_equals_the_reference(stream):
-    """drift_select on the compiled path (both filters, ln det S from the kernel's
-    Cholesky factor) against the reference path: both filters' states, the ratio and
-    the selection at every sample. A detection of the drift-aware filter at 30 s
-    (injected into both, before the drift-free filter's own at 64.2 s) is forced on the
-    drift-free filter, which runs that sample on the reference path."""
+    """drift_select on the compiled path (the core runs both filters, ln det S from the
+    kernel's Cholesky factor) against the reference path: both filters' states, the ratio
+    and the selection at every sample. (The detections the drift-aware filter forces on
+    the drift-free one: tests/test_standalone_dual_ekf.py
+    test_shared_detections_are_forced_on_the_drift_free_filter, on a stream that has
+    them.)"""
     params, x0, ys, us = stream
     fast, ref = pair(params, {"drift_aware": True, "forgetting": "change_triggered",
                               "drift_select": True, "x0": list(x0)})
     assert fast.kernel == fast.alt.kernel == "fast" and ref.alt.kernel == "reference"
-    k0, hold = 150, fast.hold
-    for obs in (fast, ref):
-        real = obs._compute_filter
-
-        def detect_at_k0(y, u, first, obs=obs, real=real):
-            values = real(y, u, first)
-            return {**values, "fast_end": k0 + hold, "adapting": True} \
-                if obs.k == k0 else values
-        obs._compute_filter = detect_at_k0
     worst = dict.fromkeys(STATE_KEYS, 0.0)
     selected = []
     for k in range(len(ys)):
@@ -142,23 +137,26 @@ def test_fast_drift_hypothesis_equals_the_reference(stream):
                 worst[key] = max(worst[key], d)
         assert abs(fast.drift_llr - ref.drift_llr) <= OBSERVER_TOL * max(1.0, abs(ref.drift_llr))
         np.testing.assert_allclose(a.gamma_hat, b.gamma_hat, rtol=0, atol=OBSERVER_TOL)
-        if k == k0:
-            assert fast.alt.fast_end == ref.alt.fast_end == k0 + hold     # forced
+        assert fast.alt.fast_end == ref.alt.fast_end and fast.alt.adapting == ref.alt.adapting
         selected.append(a.drift_selected)
     assert all(d <= OBSERVER_TOL for d in worst.values()), worst
     assert selected[0] and not selected[-1]          # no drift here: the drift-free filter
 
 
 @pytest.mark.parametrize("table, why", [
-    ({"sensor_fdi": {"enabled": True}}, "sensor_fdi"),
+    ({"sensor_fdi": {"enabled": True, "window_s": 60.0}}, "'sensor_fdi.window_s'"),
+    ({"sensor_fdi": {"enabled": True, "bank_window_s": 52.0}}, "at most 256"),
 ])
-def test_configurations_without_a_compiled_path_run_the_reference(stream, table, why):
+def test_settings_the_core_refuses_run_the_reference(stream, table, why):
+    """A sensor FDI window beyond the core's fixed arrays (256 samples): the numpy path,
+    kernel_note quoting the core's message, no fallback warning (dual_ekf_core.h)."""
     params, x0, ys, us = stream
     with warnings.catch_warnings():
         warnings.simplefilter("error", clib.KernelFallbackWarning)   # no fallback warning
         fast = DualEKF(params, DualEKFSettings.from_dict({**table, "kernel": "fast"}))
-    assert fast.kernel == "reference" and fast._kernel is None
-    assert why in fast.kernel_note
+    assert fast.kernel == "reference" and fast._core is None
+    assert fast.kernel_note.startswith("reference path: the C core refuses")
+    assert why in fast.kernel_note, fast.kernel_note
     ref = DualEKF(params, DualEKFSettings.from_dict({**table, "kernel": "reference"}))
     for k in range(50):
         a, b = fast.step(ys[k], us[k]), ref.step(ys[k], us[k])
@@ -166,27 +164,29 @@ def test_configurations_without_a_compiled_path_run_the_reference(stream, table,
         np.testing.assert_array_equal(a.gamma_hat, b.gamma_hat)
 
 
-def test_a_sample_needing_scipys_expm_runs_the_reference(stream):
+def test_a_sample_needing_scipys_expm_is_held_on_the_fast_path(stream):
     """A block matrix of 1-norm above 64 (expm_small then calls scipy; here through
-    large sensitivities dx/dgamma, which enter its dA_i blocks) makes the compiled sample
-    decline, and _compute runs the numpy code: the same values as the reference
-    filter's (whose state differs from the fast filter's by the rounding of the ten
-    samples before)."""
+    large sensitivities dx/dgamma, written into the core, which enter its dA_i blocks):
+    the core has no matrix exponential of that range, so on the fast path the sample is
+    a numerical failure, the estimate held and the status saying why (the documented
+    difference, dual_ekf_core.h; never at Ts = 0.2 s with the bundled models); the
+    numpy path takes it."""
     params, x0, ys, us = stream
     fast, ref = pair(params, {"x0": list(x0)})
     for obs in (fast, ref):
         for k in range(10):
             obs.step(ys[k], us[k])
         obs.dx_dgamma = np.full_like(obs.dx_dgamma, 500.0)
+    np.testing.assert_array_equal(fast.dx_dgamma, 500.0)          # written into the core
+    with pytest.raises(AttributeError, match="read-only"):
+        fast.fast_end = 3
     k = fast.k
-    assert fast._kernel.run(fast.x, fast.P, fast.gamma, fast.P_gamma, fast.dx_dgamma,
-                            fast.dP_dgamma, fast.change_Z, fast.change_V, ys[k], us[k],
-                            k, fast.fast_end, False) is None
-    a, b = fast._compute(ys[k], us[k], False), ref._compute(ys[k], us[k], False)
-    assert a.keys() == b.keys()
-    for key in b:
-        np.testing.assert_allclose(a[key], b[key], rtol=0, atol=OBSERVER_TOL, err_msg=key)
-    assert fast.step(ys[k], us[k]).ok and ref.step(ys[k], us[k]).ok
+    held = fast.x.copy()
+    a, b = fast.step(ys[k], us[k]), ref.step(ys[k], us[k])
+    assert b.ok and not a.ok and a.innovation_norm == -1.0
+    assert "1-norm above 64" in a.status and "estimate held" in a.status, a.status
+    np.testing.assert_array_equal(fast.x, held)
+    assert fast.k == ref.k == k + 1
 
 
 def test_kernel_setting_is_validated():
@@ -281,7 +281,7 @@ def test_fast_plant_equals_the_reference(current):
 def test_plant_solve_ivp_has_no_compiled_path():
     p = load_vehicle()
     plant = Plant(p, PlantConfig(integrator="solve_ivp"))
-    assert plant.kernel == "reference" and plant._kernel is None
+    assert plant.kernel == "reference" and plant._core is None
 
 
 def test_no_compiler_falls_back_to_the_reference_with_a_warning(stream, no_compiler):
@@ -337,7 +337,7 @@ def test_fmus_ship_the_new_kernels_and_need_no_compiler(fmu_path, tmp_path, unit
     kernel_libraries): its bundled package runs both fast paths in a host without a C
     compiler, and compiles nothing."""
     resources, env = unpack_without_compiler(
-        fmu_path(unit), (obs_kernel_mod.SOURCE, plant_kernel_mod.SOURCE), tmp_path)
+        fmu_path(unit), (obs_kernel_mod.CORE_SOURCE, plant_core_mod.SOURCE), tmp_path)
     code = ("import auvftc, sys; assert auvftc.__file__.startswith(sys.argv[1]); "
             "from auvftc.model.vehicle import load_vehicle; "
             "from auvftc.model.plant import Plant; from auvftc.observers import DualEKF; "
@@ -348,8 +348,8 @@ def test_fmus_ship_the_new_kernels_and_need_no_compiler(fmu_path, tmp_path, unit
                           str(model)], env=env, capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.split("\n")
-    assert lines[0].startswith("shipped dual_ekf_step-"), out.stdout
-    assert lines[1].startswith("shipped plant_rk4-"), out.stdout
+    assert lines[0].startswith("shipped dual_ekf_core_lib-"), out.stdout
+    assert lines[1].startswith("shipped plant_core_lib-"), out.stdout
     assert not (tmp_path / "cache").exists()       # nothing was compiled in the host
 
 

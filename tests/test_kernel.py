@@ -216,7 +216,7 @@ def _full_preview(ctrl, x, t):
 def _fresh_preview(ctrl, x, t):
     """The fast preview of a controller without a cache (rebuilt point by point)."""
     from auvftc.controllers.mpc import align_heading
-    c = MPCNPL(ctrl.params, ctrl.settings)
+    c = MPCNPL(ctrl.params, ctrl.settings, core=False)
     if ctrl.excitation is not None:
         c.excitation.level[:] = ctrl.excitation.level
     r, smooth = c.reference_preview_fast(t)
@@ -234,7 +234,9 @@ def test_incremental_preview_equals_the_full_evaluation_over_an_e4_2_run():
     from auvftc.fmi.state import _StatePickler, _StateUnpickler
     from auvftc.model import dynamics
     p = load_vehicle("thesis_code")
-    ctrl = MPCNPL(p, MPCSettings.preset("E4", kernel="fast"))
+    # the Python orchestration's preview cache (the C core has its own:
+    # tests/test_standalone_mpcrnn.py compares the two)
+    ctrl = MPCNPL(p, MPCSettings.preset("E4", kernel="fast"), core=False)
     assert ctrl.kernel == "fast", ctrl.kernel_note
     Ts = ctrl.Ts
     x = np.array([0.0, 0.0, np.pi / 15, 0.0, 0.0, 0.0])
@@ -268,10 +270,12 @@ def test_incremental_preview_with_the_dither_a_heading_wrap_and_off_the_grid():
     x = np.array([0.2, 0.1, 3.0, 0.0, 0.0, 0.0])
     # the excitation on (levels rising with a large P_gamma): the dither is added at
     # the sample-index times to the kept nominal preview
-    on = MPCNPL(p, MPCSettings.preset("E4", kernel="fast", excitation={"enabled": True}))
+    on = MPCNPL(p, MPCSettings.preset("E4", kernel="fast", excitation={"enabled": True}),
+                core=False)
     # a heading reference through +-pi within one sample: align_heading must unwrap
     wrap = MPCNPL(p, MPCSettings.preset("E4", kernel="fast", reference=Waypoints(
-        [0.0, 10.0, 10.2, 40.0], [[0, 0, 2.0], [1, 1, 3.1], [1, 1, -3.1], [2, 2, -2.0]])))
+        [0.0, 10.0, 10.2, 40.0], [[0, 0, 2.0], [1, 1, 3.1], [1, 1, -3.1], [2, 2, -2.0]])),
+                  core=False)
     for ctrl, kw in ((on, {"Pw_diag": [1e-2] * 3}), (wrap, {})):
         worst, smooth = 0.0, set()
         for k in range(120):
@@ -345,8 +349,9 @@ def mpcrnn_fmu(tmp_path_factory):
 
 
 def test_fmu_ships_the_kernels_and_needs_no_compiler(mpcrnn_fmu, tmp_path):
-    resources, env = unpack_without_compiler(mpcrnn_fmu, (kernel_mod.SOURCE, rnn_fast.SOURCE),
-                                             tmp_path)
+    from auvftc.controllers.kernel import core as core_mod
+    resources, env = unpack_without_compiler(
+        mpcrnn_fmu, (kernel_mod.SOURCE, rnn_fast.SOURCE, core_mod.SOURCE), tmp_path)
     code = ("import auvftc, sys; assert auvftc.__file__.startswith(sys.argv[1]); "
             "from auvftc import clib; from auvftc.controllers.kernel import SOURCE as a; "
             "from auvftc.qp.rnn_fast import SOURCE as b; from auvftc.qp import RNNSolver; "
@@ -378,7 +383,9 @@ def test_fmu_without_its_libraries_compiles_the_bundled_sources(mpcrnn_fmu, tmp_
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().split("\n")
-    assert len(lines) == 4 and all(" compiled " in line for line in lines), out.stdout
+    from auvftc.fmi.build import KERNEL_SOURCES
+    assert len(lines) == len(KERNEL_SOURCES) and all(" compiled " in line for line in lines), \
+        out.stdout
     # the same keys as the package's own sources: the header is part of each key
     built = sorted(p.name for p in (tmp_path / "cache").glob("*.so"))
     from auvftc.fmi.build import KERNEL_SOURCES
@@ -408,4 +415,8 @@ def test_fmus_in_one_host_process_use_their_shipped_kernels(tmp_path):
                          capture_output=True, text=True, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert "KernelFallbackWarning" not in out.stderr, out.stderr
-    assert out.stdout.split() == ["mpc_build", "rnn_fast", "True"], (out.stdout, out.stderr)
+    names = out.stdout.split()
+    # the MPC-RNN sample runs the C core (mpcrnn_core_lib); mpc_build and rnn_fast are
+    # loaded by the controller's build kernel and QP solver objects
+    assert names[-1] == "True" and {"mpc_build", "rnn_fast", "mpcrnn_lib_step"} <= set(names), \
+        (out.stdout, out.stderr)

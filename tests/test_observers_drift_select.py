@@ -162,9 +162,12 @@ def test_no_decision_within_min_s_of_a_fast_phase():
     """The decision rule on prescribed innovations (both filters' samples replaced): 5
     samples of a fast phase, then the drift-free filter's innovations far the likelier
     (ratio -4.5 per sample, past h = 5 at the second): the selection changes only at the
-    50th sample without a fast phase (drift_select_min_s = 10 s), and with 0 s at once."""
+    50th sample without a fast phase (drift_select_min_s = 10 s), and with 0 s at once.
+    The numpy path, whose samples can be replaced (the fast path, the C core, equals it:
+    tests/test_standalone_dual_ekf.py)."""
     def run(min_s):
-        obs = DualEKF(P, dataclasses.replace(SELECT, drift_select_min_s=min_s))
+        obs = DualEKF(P, dataclasses.replace(SELECT, drift_select_min_s=min_s,
+                                             kernel="reference"))
         k_of = {"k": 0}
 
         def sample(norm):
@@ -200,9 +203,11 @@ def test_reset_restores_both_filters():
 
 def test_a_non_finite_drift_free_sample_holds_both_filters():
     """A sample on which the drift-free filter fails is refused as a whole: both filters
-    and the ratio keep their state, the status says why, the next sample runs."""
+    and the ratio keep their state, the status says why, the next sample runs. The numpy
+    path, whose samples can be replaced (the C core's check of the same values:
+    dual_ekf_core.c nonfinite_key)."""
     data = data_for(0.0, steps=40)
-    obs = DualEKF(P, SELECT)
+    obs = DualEKF(P, dataclasses.replace(SELECT, kernel="reference"))
     for k in range(30):
         obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
     before = (obs.gamma.copy(), obs.alt.gamma.copy(), obs.alt.P.copy(), obs.drift_llr)

@@ -1,13 +1,14 @@
 """The standalone DualEKF core (src/auvftc/standalone/c/dual_ekf_core.{h,c}) against the
-Python DualEKF (docs/spec.md §3; docs/observers.md): the core and the compiled sample
-(observers/kernel/dual_ekf_step.c) built into one shared library here, driven through
-ctypes (dual_ekf_core_testapi.c), replayed on recorded E4.2 closed-loop streams
-(y(k), u(k-1)) beside the Python filter on both its paths (kernel "reference", the numpy
-oracle, and "fast"). Every output must agree to 1e-9 relative (1e-12 absolute near
-zero); the discrete outputs (status, flags, detection times, adapting, drift_selected)
-exactly. Also: the field table against the settings classes, the defaults and presets,
-the validation messages, the refused settings, reject-and-hold, and the state as a plain
-copy."""
+Python DualEKF (docs/spec.md §3; docs/observers.md): the core, the sensor FDI core and
+the compiled sample (observers/kernel/dual_ekf_step.c) built into one shared library here
+from the unity source the Python fast path loads (dual_ekf_core_lib.c, with -Wall -Wextra
+and no warning), driven through its ctypes entry points (dekf_lib_*), replayed on
+recorded E4.2 closed-loop streams (y(k), u(k-1)) beside the Python filter on both its
+paths (kernel "reference", the numpy oracle, and "fast", which runs this same core).
+Every output must agree to 1e-9 relative (1e-12 absolute near zero); the discrete outputs
+(status, flags, detection times, adapting, drift_selected) exactly. Also: the field table
+against the settings classes, the defaults and presets, the validation messages, the
+refused settings, reject-and-hold, and the state as a plain copy."""
 
 from __future__ import annotations
 
@@ -31,9 +32,7 @@ from auvftc.observers.sensor_fdi import SensorFDISettings
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE_DIR = ROOT / "src" / "auvftc" / "standalone" / "c"
-SOURCES = [CORE_DIR / "dual_ekf_core.c", CORE_DIR / "dual_ekf_core_testapi.c",
-           CORE_DIR / "sensor_fdi_core.c", CORE_DIR / "auvftc_core.c",
-           ROOT / "src" / "auvftc" / "observers" / "kernel" / "dual_ekf_step.c"]
+SOURCES = [CORE_DIR / "dual_ekf_core_lib.c"]
 CFLAGS = ["-std=c11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-fno-math-errno"]
 
 #: the criterion: relative, and absolute near zero
@@ -96,15 +95,15 @@ class Lib:
         L = self.L = ctypes.CDLL(str(path))
         vp, cp, ip, dp = ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_double
         for name, res, args in (
-                ("dekf_test_core_size", ctypes.c_size_t, []),
-                ("dekf_test_config_size", ctypes.c_size_t, []),
-                ("dekf_test_n_fields", ctypes.c_size_t, []),
-                ("dekf_test_field", cp, [ctypes.c_size_t] + [vp] * 5 + [vp, ctypes.c_size_t]),
-                ("dekf_test_init", ip, [vp, vp, vp, vp]),
-                ("dekf_test_step", ip, [vp, vp, vp, vp, vp]),
-                ("dekf_test_outputs", None, [vp, vp, vp]),
-                ("dekf_test_filter", ip, [vp, ip, vp, vp]),
-                ("dekf_test_set_filter", None, [vp, ip, vp]),
+                ("dekf_lib_core_size", ctypes.c_size_t, []),
+                ("dekf_lib_config_size", ctypes.c_size_t, []),
+                ("dekf_lib_n_fields", ctypes.c_size_t, []),
+                ("dekf_lib_field", cp, [ctypes.c_size_t] + [vp] * 5 + [vp, ctypes.c_size_t]),
+                ("dekf_lib_init", ip, [vp, vp, vp, vp]),
+                ("dekf_lib_step", ip, [vp, vp, vp, vp, vp]),
+                ("dekf_lib_outputs", None, [vp, vp, vp]),
+                ("dekf_lib_filter", ip, [vp, ip, vp, vp]),
+                ("dekf_lib_set_filter", None, [vp, ip, vp]),
                 ("dual_ekf_config_defaults", None, [vp]),
                 ("dual_ekf_config_preset", ip, [vp, cp, vp]),
                 ("dual_ekf_config_set_real", ip, [vp, cp, vp, ip, vp]),
@@ -113,14 +112,14 @@ class Lib:
                 ("dual_ekf_config_set_choice", ip, [vp, cp, cp, vp])):
             fn = getattr(L, name)
             fn.restype, fn.argtypes = res, args
-        self.core_size = L.dekf_test_core_size()
-        self.config_size = L.dekf_test_config_size()
+        self.core_size = L.dekf_lib_core_size()
+        self.config_size = L.dekf_lib_config_size()
         self.fields = []
-        for i in range(L.dekf_test_n_fields()):
+        for i in range(L.dekf_lib_n_fields()):
             t, c, r, f = (ctypes.c_int(), ctypes.c_int(), ctypes.c_int(), ctypes.c_int())
             off = ctypes.c_size_t()
             ch = ctypes.create_string_buffer(256)
-            key = L.dekf_test_field(i, *(ctypes.byref(v) for v in (t, c, r, off, f)), ch, 256)
+            key = L.dekf_lib_field(i, *(ctypes.byref(v) for v in (t, c, r, off, f)), ch, 256)
             self.fields.append({"key": key.decode(), "type": TYPES[t.value],
                                 "count": c.value, "rows": r.value, "offset": off.value,
                                 "fmu": bool(f.value),
@@ -164,20 +163,20 @@ class Lib:
 
     def core(self, cfg, params):
         core, msg = ctypes.create_string_buffer(self.core_size), self.err()
-        rc = self.L.dekf_test_init(core, cfg, vehicle29(params).ctypes.data, msg)
+        rc = self.L.dekf_lib_init(core, cfg, vehicle29(params).ctypes.data, msg)
         return (core if rc == 0 else None), msg.value.decode()
 
     def step(self, core, y, u):
         y = np.ascontiguousarray(y, dtype=float)
         u = np.ascontiguousarray(u, dtype=float)
         out, msg = np.zeros(NOUT), self.err()
-        assert self.L.dekf_test_step(core, y.ctypes.data, u.ctypes.data, out.ctypes.data,
+        assert self.L.dekf_lib_step(core, y.ctypes.data, u.ctypes.data, out.ctypes.data,
                                      msg) == 0, msg.value
         return unpack_outputs(out, msg.value.decode())
 
     def filter(self, core, which: int):
-        s, extra = np.zeros(STATE_MAX), np.zeros(8)
-        n = self.L.dekf_test_filter(core, which, s.ctypes.data, extra.ctypes.data)
+        s, extra = np.zeros(STATE_MAX), np.zeros(obs_kernel.NEXTRA)
+        n = self.L.dekf_lib_filter(core, which, s.ctypes.data, extra.ctypes.data)
         self.last_state = s
         o = 0
         out = {}
@@ -370,7 +369,8 @@ def test_shared_detections_are_forced_on_the_drift_free_filter(lib, streams):
     params, table, ys, us = stream_of(streams, AFD, "G4", 0.0)
     table = {**OPTIONS["drift_select_static"], "x0": table["x0"], "Ts": table["Ts"]}
     forced = []
-    probe = DualEKF(params, DualEKFSettings.from_dict(table))
+    # the numpy path shows where it forces one (the fast path is this core)
+    probe = DualEKF(params, DualEKFSettings.from_dict({**table, "kernel": "reference"}))
     real = probe.alt._compute_filter
 
     def spy(y, u, first):
@@ -417,7 +417,7 @@ def test_a_sample_needing_scipys_expm_is_a_numerical_failure(lib, streams):
     n = got["x"].size
     start = n + n * n + 3 + 9
     s[start:start + 3 * n] = 500.0                         # dx/dgamma
-    lib.L.dekf_test_set_filter(core, 0, s.ctypes.data)
+    lib.L.dekf_lib_set_filter(core, 0, s.ctypes.data)
     out = lib.step(core, ys[10], us[10])
     assert out["status"] == 1 and "1-norm above 64" in out["message"], out["message"]
     assert "numerical failure at t = 2 s" in out["message"]
@@ -469,21 +469,22 @@ def test_the_state_is_a_plain_copy(lib, streams):
 
 # ---- the configuration: table, defaults, presets, validation ------------------------------
 
-def test_dual_ekf_step_layout_matches_the_python_kernel(lib):
-    """The offsets the core packs dual_ekf_step's configuration with are the Python
-    wrapper's (observers/kernel)."""
-    assert obs_kernel.C_SIZE == 24 + 64 + 36 + 36 + 13
-    assert obs_kernel.C_TS == 24 + 64 + 36 + 36 and obs_kernel.VEH_SIZE == 24
-    assert obs_kernel.C_SCALARS == ("Ts", "lambda_x", "lambda_w", "excitation_ref",
-                                    "lambda_slow", "lambda_fast", "change_rho",
-                                    "change_threshold", "reset_var", "pw_min", "pw_max",
-                                    "gamma_min", "gamma_max")
-    assert obs_kernel.I_FIELDS == ("n", "recurrent", "forgetting", "weight_full", "euler",
-                                   "substeps", "wrap", "hold", "exact")
-    assert obs_kernel.FORGETTING_CODES == {"uniform": 0, "directional": 1,
-                                           "change_triggered": 2}
-    assert obs_kernel.Layout(8).size == STATE_MAX
-    assert (obs_kernel.IN_EXTRA, obs_kernel.OUT_EXTRA) == (12, 5)
+def test_the_fast_path_maps_the_settings_as_this_test_does(lib):
+    """The Python fast path's config (observers/kernel/core.py config, through the same
+    field table) is this test's, byte for byte, on every option set above; its buffer
+    sizes and state layout are the core's."""
+    from auvftc.observers.kernel import core as core_mod
+    prod, why = core_mod.core_library()
+    assert prod is not None, why
+    assert (prod.core_size, prod.config_size) == (lib.core_size, lib.config_size)
+    assert obs_kernel.Layout(8).size == obs_kernel.STATE_MAX == STATE_MAX
+    assert (obs_kernel.NOUT, core_mod.ERR_LEN) == (NOUT, ERR_LEN)
+    tables = [{}, *OPTIONS.values(), {"sensor_fdi": {"enabled": True, "isolation": "own",
+                                                     "response": "detect"}}]
+    for table in tables:
+        st = DualEKFSettings.from_dict(table)
+        got = core_mod.config(prod, st).tobytes()[:lib.config_size]
+        assert got == lib.config(st).raw, table
 
 
 def test_field_table_covers_the_settings(lib):
@@ -679,12 +680,14 @@ def e5_stream_of(streams, case, drift=0.0):
 
 
 def compare_sensor_run(lib, name, params, table, ys, us, inject=None):
-    """Replay (ys, us) through the C core and the Python filter (sensor FDI runs its numpy
-    path on either kernel setting); the criterion at every sample, sensor_fault and
-    sensor_detection_time exactly; returns the Python outputs."""
-    st = DualEKFSettings.from_dict(table)
+    """Replay (ys, us) through the C core and the Python filter's numpy path (its fast
+    path is this core: checked to run it); the criterion at every sample, sensor_fault
+    and sensor_detection_time exactly; returns the Python outputs."""
+    st = DualEKFSettings.from_dict({**table, "kernel": "reference"})
     assert st.sensor_fdi.enabled
     ref = DualEKF(params, st)
+    fast = DualEKF(params, dataclasses.replace(st, kernel="fast"))
+    assert fast.kernel == "fast" and "dual_ekf_core_lib-" in fast.kernel_note
     core, msg = lib.core(lib.config(st), params)
     assert core is not None, msg
     keys = REAL_OUTPUTS + ("sensor_bias_hat",)
@@ -695,6 +698,10 @@ def compare_sensor_run(lib, name, params, table, ys, us, inject=None):
         if inject is not None:
             y, u = inject(k, y, u)
         c, out = lib.step(core, y, u), ref.step(y, u)
+        f = fast.step(y, u)                 # the same core, set up by the production code
+        np.testing.assert_array_equal(f.x_hat, c["x_hat"])
+        assert f.sensor_fault == c["sensor_fault"] and f.status == (out.status if
+                                                                     c["status"] else "ok")
         p = python_outputs(out)
         p.update(sensor_fault=tuple(out.sensor_fault), sensor_bias_hat=out.sensor_bias_hat,
                  sensor_detection_time=out.sensor_detection_time)

@@ -1,9 +1,13 @@
 """The standalone MPCRNN core (src/auvftc/standalone/c/mpcrnn_core.c) against the Python
-controller (auvftc.controllers.mpc.MPCNPL with qp_backend = "rnn", kernel = "fast", as the
-MPCRNN FMU's ControllerSlave drives it): the core, mpc_build.c and rnn_fast.c compiled into
-one library here, driven through ctypes (mpcrnn_core_testapi.c), on closed-loop E4.2
-streams with the LOE fault G5 (the shipped MPC-RNN variants of scenarios/e4_2.toml and
-default.toml in their own loops; the other scalar settings replayed on those streams).
+orchestration of the compiled kernels (auvftc.controllers.mpc.MPCNPL with qp_backend =
+"rnn", kernel = "fast" and ``core=False``, driven as the MPCRNN FMU's ControllerSlave
+drives it): the unity library mpcrnn_core_lib.c (the core, mpc_build.c, rnn_fast.c)
+compiled here with warnings checked, driven through its flat ctypes entry points, on
+closed-loop E4.2 streams with the LOE fault G5 (the shipped MPC-RNN variants of
+scenarios/e4_2.toml and default.toml in their own loops; the other scalar settings
+replayed on those streams). The default fast MPCNPL runs this same core
+(controllers/kernel/core.py): it is checked against the numpy reference path (the
+oracle) to the network's tolerance.
 
 Agreement: every output (tau_cmd, excitation levels, violation) to 1e-9 relative
 (1e-12 absolute near zero), iterations, status and fallback exactly. The C core's median
@@ -25,7 +29,7 @@ import pytest
 from auvftc.bench.common import scenario_variant
 from auvftc.bench.qp import STRESS_DU
 from auvftc.controllers import MPCNPL, MPCSettings
-from auvftc.controllers.reference import Cosine, Setpoint, Waypoints
+from auvftc.controllers.kernel.core import setting_value as python_value
 from auvftc.experiments.experiment import (controller_settings, observer_settings,
                                            plant_config_extra)
 from auvftc.experiments.scenario import OBSERVER_FMUS, load_scenario
@@ -37,11 +41,8 @@ from auvftc.qp.rnn import RNNSolver
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "auvftc"
-SOURCES = [SRC / "standalone" / "c" / "mpcrnn_core.c",
-           SRC / "standalone" / "c" / "mpcrnn_core_testapi.c",
-           SRC / "standalone" / "c" / "auvftc_core.c",
-           SRC / "controllers" / "kernel" / "mpc_build.c",
-           SRC / "qp" / "rnn_fast.c"]
+#: the unity source: the core and everything it links (test_the_unity_source_...)
+SOURCES = [SRC / "standalone" / "c" / "mpcrnn_core_lib.c"]
 FLAGS = ["-std=c11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-fno-math-errno"]
 #: the agreement asked for: 1e-9 relative, 1e-12 absolute near zero
 REL, ABS = 1e-9, 1e-12
@@ -64,18 +65,18 @@ def lib(tmp_path_factory):
     assert "warning" not in res.stderr, res.stderr
     so = ctypes.CDLL(str(out))
     P, D, I, S = ctypes.c_void_p, ctypes.c_double, ctypes.c_int, ctypes.c_size_t
-    sig = {"mpcrnn_test_sizeof": (S, [I]), "mpcrnn_test_n_fields": (S, []),
-           "mpcrnn_test_field": (ctypes.c_char_p, [I, P, P]),
-           "mpcrnn_test_field_choice": (ctypes.c_char_p, [I, I]),
+    sig = {"mpcrnn_lib_sizeof": (S, [I]), "mpcrnn_lib_n_fields": (S, []),
+           "mpcrnn_lib_field": (ctypes.c_char_p, [I, P, P]),
+           "mpcrnn_lib_field_choice": (ctypes.c_char_p, [I, I]),
            "mpcrnn_config_defaults": (None, [P]),
            "mpcrnn_config_preset": (I, [P, ctypes.c_char_p, P]),
            "mpcrnn_config_set_real": (I, [P, ctypes.c_char_p, P, I, P]),
            "mpcrnn_config_set_diag": (I, [P, ctypes.c_char_p, I, D, P]),
            "mpcrnn_config_set_int": (I, [P, ctypes.c_char_p, I, P]),
            "mpcrnn_config_set_choice": (I, [P, ctypes.c_char_p, ctypes.c_char_p, P]),
-           "mpcrnn_test_init": (I, [P, P, P, P]),
-           "mpcrnn_test_sample": (I, [P, D, P, P, P, P]),
-           "mpcrnn_test_run": (I, [P, I, P, P, P, P, P])}
+           "mpcrnn_lib_init": (I, [P, P, P, P]),
+           "mpcrnn_lib_sample": (I, [P, D, P, P, P, P]),
+           "mpcrnn_lib_run": (I, [P, I, P, P, P, P, P])}
     for name, (res_t, args) in sig.items():
         fn = getattr(so, name)
         fn.restype, fn.argtypes = res_t, args
@@ -89,18 +90,18 @@ def _addr(a: np.ndarray) -> int:
 def fields(lib) -> dict:
     """The C field table: key -> (type, count, rows, fmu_parameter, list, width, choices)."""
     out = {}
-    for i in range(lib.mpcrnn_test_n_fields()):
+    for i in range(lib.mpcrnn_lib_n_fields()):
         ints = (ctypes.c_int * 7)()
         offs = (ctypes.c_size_t * 2)()
-        key = lib.mpcrnn_test_field(i, ints, offs).decode()
-        choices = tuple(lib.mpcrnn_test_field_choice(i, j).decode() for j in range(ints[6]))
+        key = lib.mpcrnn_lib_field(i, ints, offs).decode()
+        choices = tuple(lib.mpcrnn_lib_field_choice(i, j).decode() for j in range(ints[6]))
         out[key] = (*ints[:6], choices, offs[0])
     return out
 
 
 class Err:
     def __init__(self, lib):
-        self.buf = ctypes.create_string_buffer(lib.mpcrnn_test_sizeof(2))
+        self.buf = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(2))
 
     @property
     def text(self) -> str:
@@ -112,26 +113,10 @@ def vehicle_flat(p) -> np.ndarray:
                            p.tau_min, p.tau_max, [p.r_max, p.psi_max]]).astype(float)
 
 
-def python_value(s: MPCSettings, key: str):
-    """The value of a settings key (as the C table names it) in a Python MPCSettings, or
-    None if the settings do not hold it (a reference field of another kind)."""
-    if key.startswith("reference."):
-        sub, ref = key.split(".", 1)[1], s.reference
-        if sub == "kind":
-            return {Setpoint: "setpoint", Cosine: "cosine", Waypoints: "waypoints"}[type(ref)]
-        return getattr(ref, sub, None)
-    if key.startswith("qp_settings."):
-        table = {**RNNSolver.DEFAULTS, "kernel": s.kernel, **dict(s.qp_settings)}
-        return table[key.split(".", 1)[1]]
-    if key.startswith("excitation."):
-        return getattr(s.excitation, key.split(".", 1)[1])
-    return getattr(s, key)
-
-
 def c_config(lib, s: MPCSettings):
     """A C mpcrnn_config of the Python settings, set field by field through the table and
     the generic setters (as the FMI layer does)."""
-    cfg = ctypes.create_string_buffer(lib.mpcrnn_test_sizeof(0))
+    cfg = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(0))
     lib.mpcrnn_config_defaults(cfg)
     err = Err(lib)
     for key, (typ, count, rows, fmu, is_list, width, choices, _) in fields(lib).items():
@@ -153,11 +138,11 @@ def c_config(lib, s: MPCSettings):
 class CCore:
     def __init__(self, lib, params, settings: MPCSettings):
         self.lib = lib
-        self.core = ctypes.create_string_buffer(lib.mpcrnn_test_sizeof(1))
+        self.core = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(1))
         self.cfg = c_config(lib, settings)
         self.veh = vehicle_flat(params)
         self.err = Err(lib)
-        rc = lib.mpcrnn_test_init(self.core, self.cfg, _addr(self.veh), self.err.buf)
+        rc = lib.mpcrnn_lib_init(self.core, self.cfg, _addr(self.veh), self.err.buf)
         assert rc == 0, self.err.text
 
     def run(self, times: np.ndarray, ins: np.ndarray):
@@ -165,7 +150,7 @@ class CCore:
         outs, secs = np.zeros((n, 10)), np.zeros(n)
         t = np.ascontiguousarray(times, dtype=float)
         x = np.ascontiguousarray(ins, dtype=float)
-        rc = self.lib.mpcrnn_test_run(self.core, n, _addr(t), _addr(x), _addr(outs),
+        rc = self.lib.mpcrnn_lib_run(self.core, n, _addr(t), _addr(x), _addr(outs),
                                       _addr(secs), self.err.buf)
         assert rc == 0, (rc, self.err.text)
         return outs, secs
@@ -174,7 +159,7 @@ class CCore:
         out = np.zeros(10)
         status = ctypes.create_string_buffer(64)
         row = np.ascontiguousarray(row, dtype=float)
-        rc = self.lib.mpcrnn_test_sample(self.core, t, _addr(row), _addr(out), status,
+        rc = self.lib.mpcrnn_lib_sample(self.core, t, _addr(row), _addr(out), status,
                                          self.err.buf)
         return rc, out, status.value.decode()
 
@@ -211,8 +196,8 @@ def closed_loop(scenario: str, variant: str, case: str = "G5", drift: float = 0.
     faults = loe_faults(scn.cases[case], onset=scn.onset, ramp=scn.ramp)
     obs = make_observer(OBSERVER_FMUS[v.observer], model_p, observer_settings(scn, v))
     settings = MPCSettings.from_dict(controller_settings(scn, v))
-    ctrl = MPCNPL(model_p, settings)
-    assert ctrl.kernel == "fast", ctrl.kernel_note
+    ctrl = MPCNPL(model_p, settings, core=False)
+    assert ctrl.kernel == "fast" and ctrl._core is None, ctrl.kernel_note
     u = np.array(settings.u0, dtype=float)
     times, ins, outs, texts = [], [], [], []
     for k in range(steps):
@@ -231,9 +216,10 @@ def closed_loop(scenario: str, variant: str, case: str = "G5", drift: float = 0.
 
 
 def replay(params, settings: MPCSettings, times, ins):
-    """The recorded inputs through a fresh Python controller of other settings."""
-    ctrl = MPCNPL(params, settings)
-    assert ctrl.kernel == "fast", ctrl.kernel_note
+    """The recorded inputs through a fresh Python controller of other settings (the
+    Python orchestration of the compiled kernels, not the core)."""
+    ctrl = MPCNPL(params, settings, core=False)
+    assert ctrl.kernel == "fast" and ctrl._core is None, ctrl.kernel_note
     rows = [_step(ctrl, t, row) for t, row in zip(times, ins)]
     return np.array([r[0] for r in rows]), [r[1] for r in rows]
 
@@ -433,7 +419,7 @@ def test_the_replays_reach_the_paths_they_are_for(lib, e4_2):
     import auvftc.controllers.mpc as mpc_mod
     s = MPCSettings.from_dict({**settings.to_dict(),
                                **REPLAYS["large-norm linearisation (Ts 40 s)"][1]})
-    ctrl = MPCNPL(params, s)
+    ctrl = MPCNPL(params, s, core=False)
     calls = []
     orig = mpc_mod.MPCNPL.build_problem
     ctrl.build_problem = lambda *a, **k: calls.append(1) or orig(ctrl, *a, **k)
@@ -476,13 +462,13 @@ def test_a_bad_input_is_an_error_naming_it_and_changes_nothing(lib, e4_2, index,
 def _init_message(lib, settings_edit) -> str:
     """init's message for a C config edited by settings_edit(cfg, err) (empty: accepted)."""
     params = load_vehicle("thesis_code")
-    cfg = ctypes.create_string_buffer(lib.mpcrnn_test_sizeof(0))
+    cfg = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(0))
     lib.mpcrnn_config_defaults(cfg)
     err = Err(lib)
     settings_edit(cfg, err)
-    core = ctypes.create_string_buffer(lib.mpcrnn_test_sizeof(1))
+    core = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(1))
     veh = vehicle_flat(params)
-    rc = lib.mpcrnn_test_init(core, cfg, _addr(veh), err.buf)
+    rc = lib.mpcrnn_lib_init(core, cfg, _addr(veh), err.buf)
     return err.text if rc else ""
 
 
@@ -501,8 +487,7 @@ def _set(lib, key, value):
 
 
 @pytest.mark.parametrize("key, value, named", [
-    ("qp_backend", "osqp", "'qp_backend'"),
-    ("qp_backend", "daqp", "'qp_backend'"),
+    ("qp_settings.rho", 0.2, "'qp_settings.rho'"),     # an osqp key with qp_backend "rnn"
     ("N", 101, "'N'"),
     ("N", 0, "'N'"),
     ("Nu", 21, "'Nu'"),
@@ -568,7 +553,7 @@ def test_field_table_covers_the_settings(lib):
                    "du_min", "du_max", "output_constraints", "dmc_offset",
                    "drift_feedforward", "qp_backend", "accept_unconverged", "kernel"}
     # the setters follow the table: a diagonal entry, a preset
-    cfg = ctypes.create_string_buffer(lib.mpcrnn_test_sizeof(0))
+    cfg = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(0))
     err = Err(lib)
     lib.mpcrnn_config_defaults(cfg)
     assert lib.mpcrnn_config_set_diag(cfg, b"Q", 2, 7.0, err.buf) == 0
@@ -577,3 +562,113 @@ def test_field_table_covers_the_settings(lib):
     assert q[2, 2] == 7.0 and q[1, 1] == 5e4
     assert lib.mpcrnn_config_preset(cfg, b"E3.1", err.buf) == 0
     assert lib.mpcrnn_config_preset(cfg, b"E5", err.buf) != 0 and "'preset'" in err.text
+
+
+# ---- the Python controller's fast path is this core ------------------------------------------
+
+def test_the_unity_source_includes_every_file_the_core_links():
+    """mpcrnn_core_lib.c compiles every file the standalone MPCRNN unit links (besides its
+    FMI adapter) and the layer's auvftc_core.c (the library fixture compiles it with
+    warnings checked)."""
+    from auvftc import clib
+    from auvftc.standalone.build import STANDALONE_UNITS
+    included = {path for _, path in clib.includes(SOURCES[0]) if path.suffix == ".c"}
+    linked = {(SRC / f).resolve() for f in STANDALONE_UNITS["MPCRNN"].files
+              if f.endswith(".c")} | {(SRC / "standalone" / "c" / "auvftc_core.c").resolve()}
+    assert linked <= included, sorted(map(str, linked - included))
+
+
+def _oracle(params, settings):
+    qps = dict(settings.qp_settings)
+    return MPCNPL(params, dataclasses.replace(settings, kernel="reference",
+                                              qp_settings={**qps, "tol": 1e-13}))
+
+
+@pytest.mark.parametrize("which", ["e4_2", "afd"])
+def test_fast_controller_runs_the_core_and_follows_the_reference(lib, e4_2, e4_2_afd, which):
+    """The default MPCNPL (kernel = "fast", qp_backend = "rnn") runs the C core: its
+    outputs equal the core driven directly bit for bit, and follow the numpy reference
+    path (network run to 1e-13: the oracle) to 1e-9 in tau_cmd and in the plan du, with
+    the same statuses, on the recorded E4.2 streams (the excitation, DMC and drift
+    feedforward in "afd")."""
+    params, settings, times, ins, _, _ = e4_2 if which == "e4_2" else e4_2_afd
+    fast, oracle = MPCNPL(params, settings), _oracle(params, settings)
+    assert fast.kernel == "fast" and "mpcrnn_core_lib" in fast.kernel_note, fast.kernel_note
+    assert oracle.kernel == "reference"
+    py, worst_du, worst_u = [], 0.0, 0.0
+    for t, row in zip(times, ins):
+        a, _ = _step(fast, t, row)
+        b, _ = _step(oracle, t, row)
+        py.append(a)
+        assert a[7] == b[7] and a[8] == b[8], (t, a, b)
+        worst_u = max(worst_u, float(np.max(np.abs(a[:5] - b[:5]))))
+        if "du" in fast.last_info:
+            worst_du = max(worst_du, float(np.max(np.abs(fast.last_info["du"]
+                                                         - oracle.last_info["du"]))))
+        prob = fast.last_info["problem"]
+        assert prob.H.shape == (fast._nd, fast._nd) and prob.y0.shape == (fast.N, 6)
+    c, _ = CCore(lib, params, settings).run(times, ins)
+    assert np.array_equal(np.array(py)[:, :9], c[:, :9])
+    assert worst_du <= 1e-9 and worst_u <= 1e-9, (worst_du, worst_u)
+    print(f"\n{which}: fast (core) vs reference oracle: max |du| {worst_du:.2g}, "
+          f"max |tau_cmd, levels| {worst_u:.2g}")
+
+
+def test_fast_controller_reports_the_cores_qp_data(e4_2):
+    """last_info of the core-backed controller: the QP the core solved equals the Python
+    orchestration's (problem, du, iterations, residual), sample by sample."""
+    params, settings, times, ins, _, _ = e4_2
+    fast, py = MPCNPL(params, settings), MPCNPL(params, settings, core=False)
+    for t, row in zip(times[:120], ins[:120]):
+        _step(fast, t, row)
+        _step(py, t, row)
+        a, b = fast.last_info, py.last_info
+        for key in ("qp_status", "qp_iterations"):
+            assert a[key] == b[key], key
+        assert a["qp_residual"] == pytest.approx(b["qp_residual"], rel=1e-6, abs=1e-15)
+        np.testing.assert_allclose(a["du"], b["du"], rtol=0, atol=1e-12)
+        for key in ("y0", "r_bar", "G", "Ad", "Bd", "H", "f", "E", "lower", "upper"):
+            np.testing.assert_allclose(getattr(a["problem"], key), getattr(b["problem"], key),
+                                       rtol=1e-12, atol=1e-12, err_msg=key)
+
+
+def test_fast_controller_falls_back_to_python_where_the_core_refuses():
+    """Settings the core refuses run the Python orchestration, and kernel_note says why;
+    "osqp"/"daqp" and the reference network stay Python (the independent references)."""
+    p = load_vehicle("thesis_code")
+    cases = {"N": ({"N": 101, "Nu": 5}, "'N'"),
+             "osqp": ({"qp_backend": "osqp"}, "qp_backend"),
+             "daqp": ({"qp_backend": "daqp"}, "qp_backend"),
+             "reference network": ({"qp_settings": {"kernel": "reference"}}, "numpy network")}
+    x = np.array([0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0])
+    for name, (over, needle) in cases.items():
+        ctrl = MPCNPL(p, MPCSettings.preset("E4", **over))
+        assert ctrl.kernel == "fast" and ctrl._core is None, name
+        assert "Python orchestration" in ctrl.kernel_note and needle in ctrl.kernel_note, \
+            (name, ctrl.kernel_note)
+        assert not ctrl.step(x, np.ones(3), 0.0).fallback
+
+
+def test_core_backed_controller_state_pickles_and_resets(e4_2):
+    """Through the FMU state's own (safe) pickler: the core is its struct's bytes; a
+    restored copy continues bit for bit; reset(u0) starts the core at u0."""
+    import io
+    from auvftc.fmi.state import _StatePickler, _StateUnpickler
+    params, settings, times, ins, _, _ = e4_2
+    ctrl = MPCNPL(params, settings)
+    for t, row in zip(times[:100], ins[:100]):
+        _step(ctrl, t, row)
+    buf = io.BytesIO()
+    _StatePickler(buf, None).dump(ctrl)
+    copy = _StateUnpickler(io.BytesIO(buf.getvalue()), None).load()
+    a = np.array([_step(ctrl, t, row)[0] for t, row in zip(times[100:160], ins[100:160])])
+    b = np.array([_step(copy, t, row)[0] for t, row in zip(times[100:160], ins[100:160])])
+    assert np.array_equal(a, b)
+    u0 = np.array([1.0, -2.0, 0.5])
+    fresh = MPCNPL(params, settings, core=False)
+    ctrl.reset(u0)
+    fresh.reset(u0)
+    assert ctrl.excitation_level.tolist() == [0.0, 0.0]
+    a = np.array([_step(ctrl, t, row)[0] for t, row in zip(times[:40], ins[:40])])
+    b = np.array([_step(fresh, t, row)[0] for t, row in zip(times[:40], ins[:40])])
+    np.testing.assert_allclose(a[:, :6], b[:, :6], rtol=1e-9, atol=1e-12)

@@ -151,8 +151,7 @@ class Controller(ABC):
             raise InputError(f"'t' must be a finite number, got {t!r}")
         t = float(t)
         self.d_hat = d
-        if self.excitation is not None:
-            self.excitation.update(pw, adapt, g)
+        self._gate(pw, adapt, g)
         t0 = time.perf_counter()
         self.last_info = {}
         try:
@@ -195,6 +194,12 @@ class Controller(ABC):
 
     def _reset(self) -> None:
         """Controller-specific reset (warm starts, DMC memory)."""
+
+    def _gate(self, pw: np.ndarray, adapting: bool, g: np.ndarray) -> None:
+        """The excitation gate's inputs of this sample: Pw_diag (3,), adapting, gamma_hat
+        (3,) (a controller that runs the gate in compiled code takes them itself)."""
+        if self.excitation is not None:
+            self.excitation.update(pw, adapting, g)
 
     def _on_fallback(self) -> None:
         """Called after a fallback (e.g. to drop the warm start)."""

@@ -18,16 +18,23 @@ At each sample k, from ``x_hat(k)``, ``gamma_hat(k)`` and the last applied ``u(k
 6. QP (``auvftc.qp``, backend "rnn", "osqp" or "daqp"), warm-started from the previous
    solution; apply ``u(k) = sat(u(k-1) + du(k|k))``.
 
-``kernel = "fast"`` (default) computes steps 1-4 in compiled code
-(:mod:`.kernel`, one ctypes call), passes the QP through the lean
-:meth:`auvftc.qp.QP.trusted` constructor and runs the network's compiled integrator
-(``RNNSolver(kernel="fast")``); ``kernel = "reference"`` is the numpy code below, kept
+``kernel = "fast"`` (default) with ``qp_backend = "rnn"`` runs the whole sample (the
+input checks of :class:`~.base.Controller` aside) in the standalone MPCRNN core
+(:mod:`.kernel.core`, one ctypes call: excitation, preview, DMC, drift feedforward,
+steps 1-6, the fallbacks of SPEC §10); ``last_info`` and the outputs are read back from
+it. Where the core does not apply (``qp_backend`` "osqp"/"daqp", the numpy network in
+``qp_settings``, the core's capacities; ``kernel_note`` says why) or with
+``MPCNPL(..., core=False)`` the fast path is the Python orchestration below: steps 1-4
+in compiled code (:mod:`.kernel`, one ctypes call), the QP through the lean
+:meth:`auvftc.qp.QP.trusted` constructor and the network's compiled integrator
+(``RNNSolver(kernel="fast")``). ``kernel = "reference"`` is the numpy code below, kept
 as the oracle (:meth:`MPCNPL.build_problem`). Without a C compiler the fast path falls
 back to the reference with a :class:`~auvftc.clib.KernelFallbackWarning`; ``kernel_note``
-says which path runs and why.
+says which path runs and why (docs/controllers.md, "The compiled fast path").
 
 Reference preview: the reference path evaluates ``r(t + i Ts)``, i = 1..N, in full at
-every sample (the oracle). The fast path keeps it by sample index: at t = k Ts (the
+every sample (the oracle). The fast path (the core and the Python orchestration alike)
+keeps it by sample index: at t = k Ts (the
 units' own sample clock) the preview is ``r((k + i) Ts)``; from sample k - 1 it is shifted
 by one row and only ``r((k + N) Ts)`` is evaluated (:meth:`MPCNPL.reference_preview_fast`),
 any other k (the first sample, a jump, a reset) rebuilds it point by point with the same
@@ -55,6 +62,7 @@ from ..clib import warn_fallback
 from ..qp import QP, QPResult, make_solver
 from .base import Controller, failure
 from .kernel import EXPM_LARGE_NORM, STATUS_REASONS, build_kernel
+from .kernel.core import MESSAGES as CORE_MESSAGES, QP_STATUS, core_kernel
 from .settings import MPCSettings
 
 __all__ = ["MPCNPL", "MPCProblem", "step_response_G", "zoh_small", "impulse_response_G",
@@ -195,8 +203,15 @@ class MPCNPL(Controller):
 
     kind = "mpc"
     settings_type = MPCSettings
+    #: the C core (set in __init__; the class default keeps a controller pickled without
+    #: one on the Python orchestration)
+    _core = None
 
-    def __init__(self, params: VehicleParams, settings: MPCSettings | None = None) -> None:
+    def __init__(self, params: VehicleParams, settings: MPCSettings | None = None, *,
+                 core: bool = True) -> None:
+        """``core=False`` keeps ``kernel = "fast"`` on the Python orchestration of the
+        compiled kernels even where the C core would run (the core's independent
+        cross-check, tests/test_standalone_mpcrnn.py)."""
         super().__init__(params, settings)
         s = self.settings
         N, Nu = s.N, s.Nu
@@ -251,6 +266,17 @@ class MPCNPL(Controller):
                 self.kernel_note = f"fast kernel unavailable: {why}"
             else:
                 self.kernel, self.kernel_note = "fast", why
+        #: the C core of the whole sample (kernel.core; None: the Python orchestration)
+        self._core = None
+        if self._kernel is not None:
+            if core:
+                self._core, why = core_kernel(params, s)
+            else:
+                why = "core=False"
+            self.kernel_note = (why if self._core is not None else
+                                f"Python orchestration of the compiled kernels: {why}")
+        # the excitation gate's inputs of the current sample (the core's; see _gate)
+        self._pw, self._adapting = np.zeros(3), False
         self._zeros3, self._zeros6 = np.zeros(3), np.zeros(6)
         #: the fast path's preview cache (reference_preview_fast): nominal r((k + i) Ts),
         #: (N, 6), of sample ``_pv_k`` (None: empty), for the reference ``_pv_ref``, with
@@ -317,6 +343,31 @@ class MPCNPL(Controller):
         self._pv_k = None            # rebuild the fast path's reference preview
         self._plan = np.zeros(self._nd)
         self._pred_next: np.ndarray | None = None   # y(k+1|k) for the DMC offset
+        if self._core is not None:   # the core keeps its own (Controller.reset's u0)
+            self._core.reset(self._u_prev)
+
+    def _on_fallback(self) -> None:
+        # the core dropped its warm start and DMC memory itself (set_fallback)
+        if self._core is None:
+            self._reset()
+
+    def _gate(self, pw: np.ndarray, adapting: bool, g: np.ndarray) -> None:
+        if self._core is None:
+            super()._gate(pw, adapting, g)
+        else:                        # the core updates the levels itself
+            self._pw, self._adapting = pw, adapting
+
+    @property
+    def excitation_level(self) -> np.ndarray:
+        if self._core is None:
+            return super().excitation_level
+        return self._core.outputs[3:5].copy()
+
+    def _dmc_next(self) -> np.ndarray | None:
+        """y(k+1|k) of the DMC offset (the core's, if it runs), or None."""
+        if self._core is not None:
+            return self._core.dmc_memory()
+        return self._pred_next
 
     # -- QP construction -----------------------------------------------------------------
     def build_problem(self, x: np.ndarray, g: np.ndarray, t: float,
@@ -333,8 +384,9 @@ class MPCNPL(Controller):
         # prediction as the force J^T d_c of SPEC §1, held over the horizon
         d_c = self.d_hat if s.drift_feedforward else None
         y0 = free_trajectory(p, x, u_prev, s.Ts, N, g, s.model_substeps, d_c)
-        if s.dmc_offset and self._pred_next is not None:
-            d = x - self._pred_next
+        pred_next = self._dmc_next() if s.dmc_offset else None
+        if pred_next is not None:
+            d = x - pred_next
             d[2] = dynamics.wrap_angle(d[2])
             y0 += d
         A, B, _ = dynamics.jacobians(p, x, u_prev, g, d_c)
@@ -397,8 +449,9 @@ class MPCNPL(Controller):
         s = self.settings
         u_prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
         d_c = self.d_hat if s.drift_feedforward else self._zeros3
-        if s.dmc_offset and self._pred_next is not None:
-            dmc = x - self._pred_next
+        pred_next = self._dmc_next() if s.dmc_offset else None
+        if pred_next is not None:
+            dmc = x - pred_next
             dmc[2] = dynamics.wrap_angle(dmc[2])
         else:
             dmc = self._zeros6
@@ -455,10 +508,12 @@ class MPCNPL(Controller):
 
     # -- one sample ------------------------------------------------------------------------
     def _step(self, x: np.ndarray, g: np.ndarray, t: float):
+        if self._core is not None:
+            return self._step_core(x, g, t)
         s = self.settings
         u_prev = self._u_prev
         if self._kernel is not None:
-            # the controller built this data itself: the lean constructor (issue 15);
+            # the controller built this data itself: the lean constructor;
             # an H that is not positive definite is found by the solver (ConfigError)
             prob = self.build_problem_fast(x, g, t)
             qp = QP.trusted(prob.H, prob.f, prob.E, prob.lower, prob.upper)
@@ -506,3 +561,29 @@ class MPCNPL(Controller):
                                          d_c=self.d_hat if s.drift_feedforward else None,
                                          substeps=s.model_substeps)
         return u, iters, ("solved" if status == "solved" else status), viol
+
+    def _step_core(self, x: np.ndarray, g: np.ndarray, t: float):
+        """The sample by the C core (kernel.core): one ctypes call does SPEC §4 steps 1-6
+        and the fallbacks of §10; ``last_info`` is read back from it (``qp_time``: the
+        wall time of the call, the core has no clock)."""
+        core = self._core
+        if self.reference is not self.settings.reference:
+            raise ConfigError("MPC-NPL: the C core runs the settings' reference; build the "
+                              "controller with the new reference in its settings (or use "
+                              "kernel = 'reference')")
+        t0 = time.perf_counter()
+        text = core.step(t, x, g, self.d_hat, self._pw, self._adapting, self._u_prev)
+        qp_time = time.perf_counter() - t0
+        code, du, info = core.qp()
+        if 0 <= code < len(QP_STATUS) - 1:    # the network ran ("not_pd": qp_invalid)
+            self.last_info = {"qp_status": QP_STATUS[code], "qp_iterations": int(info[0]),
+                              "qp_time": qp_time, "qp_residual": float(info[1]),
+                              "problem": core.problem()}
+        out = core.outputs
+        if out[8]:
+            reason = text.partition(":")[2]
+            message = CORE_MESSAGES.get(reason, f"QP not solved: {reason[3:]}")
+            cls = SolverError if reason.startswith("qp_") else NumericalError
+            raise failure(cls, reason, message, int(out[6]))
+        self.last_info["du"] = self._plan = du
+        return out[0:3].copy(), int(out[6]), text, float(out[5])

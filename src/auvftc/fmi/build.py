@@ -23,9 +23,10 @@ from pathlib import Path
 
 from .. import clib
 from ..controllers.kernel import SOURCE as MPC_KERNEL_SOURCE
+from ..controllers.kernel.core import SOURCE as MPC_CORE_SOURCE
 from ..errors import ModelFileError
-from ..model.kernel import SOURCE as PLANT_KERNEL_SOURCE
-from ..observers.kernel import SOURCE as DUAL_EKF_KERNEL_SOURCE
+from ..model.kernel.core import SOURCE as PLANT_CORE_SOURCE
+from ..observers.kernel import CORE_SOURCE as DUAL_EKF_CORE_SOURCE
 from ..paths import BUILD_DIR, FMU_SOURCES, MODELS_DIR, PACKAGE_DIR
 from ..qp.rnn_fast import SOURCE as RNN_KERNEL_SOURCE
 from . import archive, native
@@ -59,8 +60,8 @@ def native_library(dest: Path, binary: str = "native") -> tuple[Path | None, str
 
 
 #: the C kernels of the fast path (docs/performance.md) every FMU carries compiled
-KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE, DUAL_EKF_KERNEL_SOURCE,
-                  PLANT_KERNEL_SOURCE)
+KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE, DUAL_EKF_CORE_SOURCE,
+                  PLANT_CORE_SOURCE, MPC_CORE_SOURCE)
 
 
 def kernel_libraries() -> tuple[dict[str, Path], str]:

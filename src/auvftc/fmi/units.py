@@ -95,8 +95,8 @@ OBSERVER_DESCRIPTIONS = {
                           "the selection",
     "q_mode": "Q is an intensity, Q_d = (Ad Q Ad^T + Q) Ts/2 (continuous), or the discrete "
               "covariance itself (discrete)",
-    "kernel": "dual EKF sample: fast (compiled C, shipped in the FMU) or reference (numpy); "
-              "sensor FDI always runs the reference",
+    "kernel": "dual EKF sample: fast (the compiled C core, shipped in the FMU) or reference "
+              "(numpy)",
 }
 CONTROLLER_UNITS = {"Ts": "s", "Q": _X_WEIGHT, "R": _U_WEIGHT, "u0": INPUT_UNITS,
                     "du_min": INPUT_UNITS, "du_max": INPUT_UNITS, "x0": STATE_UNITS,

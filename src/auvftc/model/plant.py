@@ -4,11 +4,18 @@ A small class with a step API. The true state is integrated with the input held 
 each communication step (zero-order hold), by fixed-step RK4 with steps of at most
 ``max_step`` (default) or by scipy's adaptive ``solve_ivp`` (``integrator = "solve_ivp"``).
 The drift force and the process force are held over a step too and advanced after it.
-The fixed-step RK4 runs in compiled code by default (``kernel = "fast"``,
-:mod:`auvftc.model.kernel`: the same state to the last bit, docs/performance.md);
-``kernel = "reference"`` is the Python code below, kept as the oracle, and without a C
-compiler the fast path falls back to it with a :class:`~auvftc.clib.KernelFallbackWarning`
-(``Plant.kernel`` / ``Plant.kernel_note`` say which path runs). solve_ivp is unaffected.
+
+With ``kernel = "fast"`` (the default) and ``integrator = "rk4"`` the whole sample runs
+in the standalone C plant core (``standalone/c/plant_core.c``, the core of the
+standalone AUVPlant FMU) through ctypes, one call per step
+(:mod:`auvftc.model.kernel.core`): the RK4, the drift random walk, the process force
+and the measurement draws, so the plant's numerics exist once; the same state to the
+last bit (docs/performance.md, "The compiled fast path"). ``kernel = "reference"`` is
+the Python code below, kept as the oracle; without a C compiler the fast path falls
+back to it with a :class:`~auvftc.clib.KernelFallbackWarning` (``Plant.kernel`` /
+``Plant.kernel_note`` say which path runs). ``integrator = "solve_ivp"`` always runs
+scipy's DOP853 in Python: it is the named reference integrator, and the core's C
+DOP853 agrees with it only to about 1e-11 (plant_core.h), not bit for bit.
 The work of one step is bounded: more than ``max_substeps`` integrator steps (RK4 steps,
 or DOP853 steps) is refused, and a step whose solution does not reach t + h finite is
 refused too (the plant then keeps its state).
@@ -28,7 +35,7 @@ from ..clib import KERNELS, warn_fallback
 from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
 from .dynamics import NX, f_current, integrate
 from ..errors import ConfigError, InputError, NumericalError
-from .kernel import plant_kernel
+from .kernel.core import CoreRefusal, core_covers, plant_core
 from .vehicle import VehicleParams
 
 #: SPEC §7 initial state [0, 0, pi/15, 0, 0, 0].
@@ -53,9 +60,10 @@ class PlantConfig:
     step); seed; integrator "rk4" | "solve_ivp"; max_step [s] of RK4; rtol/atol of
     solve_ivp; max_substeps: the most integrator steps one ``step`` may take (RK4 steps
     of at most max_step, or DOP853 steps), more is refused; kernel: "fast" (default: the
-    RK4 in compiled C, falling back to "reference" with a warning when no C compiler is
-    available) or "reference" (the Python code, the oracle); both give the same state
-    (docs/performance.md). solve_ivp has no compiled path.
+    whole rk4 step in the C plant core, falling back to "reference" with a warning when
+    no C compiler is available) or "reference" (the Python code, the oracle); both give
+    the same state (docs/performance.md). solve_ivp has no compiled path, nor have a
+    seed >= 2^32 or max_substeps >= 2^31 (the core's integer types).
     """
 
     x0: np.ndarray = field(default_factory=lambda: frozen(X0_THESIS))
@@ -110,26 +118,52 @@ class Plant:
 
     Attributes after each call: ``t`` [s], ``x`` (6,) true state, ``y`` (6,) measurement
     of x at t, ``d_c`` (3,) NED drift force acting over the next step, ``w`` (3,) process
-    force acting over the next step.
+    force acting over the next step. On the fast path they are copies of the C core's
+    state taken after each call (fresh arrays each step, as on the reference path;
+    writing into them does not change the plant).
     """
 
     def __init__(self, params: VehicleParams, config: PlantConfig | None = None) -> None:
         self.params = params
         self.config = config or PlantConfig()
-        #: the RK4 path that runs ("fast" or "reference") and why
+        #: the path that runs ("fast": the C plant core, or "reference") and why
         self.kernel, self.kernel_note = "reference", f"kernel = {self.config.kernel!r}"
-        self._kernel = None
-        if self.config.kernel == "fast" and self.config.integrator == "rk4":
-            self._kernel, why = plant_kernel(params)
-            if self._kernel is None:
-                warn_fallback("plant RK4", why)
-                self.kernel_note = f"fast kernel unavailable: {why}"
+        self._core = None
+        if self.config.kernel == "fast":
+            uncovered = core_covers(self.config)
+            if uncovered:                       # no compiled path for it: not a fallback
+                self.kernel_note = uncovered
             else:
-                self.kernel, self.kernel_note = "fast", why
+                self._core, why = plant_core(params, self.config)
+                if self._core is None:
+                    warn_fallback("plant core", why)
+                    self.kernel_note = f"fast kernel unavailable: {why}"
+                else:
+                    self.kernel, self.kernel_note = "fast", why   # names the library
         self.reset()
+
+    def _publish(self, out: np.ndarray) -> None:
+        """The attributes from the core's published state out (19,) (kernel.core OUT_*)."""
+        self.t = float(out[0])
+        self.x, self.y, self.d_c, self.w = out[1:7], out[7:13], out[13:16], out[16:19]
+
+    def _drop_core(self) -> None:
+        """The core's library is gone (a state restored in a process without it):
+        continue on the reference path from the core's streams (warned once)."""
+        why = self._core.why_unavailable()
+        self._rng = self._core.streams()
+        self._core = None
+        warn_fallback("plant core", why)
+        self.kernel, self.kernel_note = "reference", f"fast kernel unavailable: {why}"
 
     def reset(self) -> None:
         """Back to t = 0, x = x0, with the random streams restarted from the seed."""
+        if self._core is not None:
+            out = self._core.reset()
+            if out is not None:
+                self._publish(out)
+                return
+            self._drop_core()
         cfg = self.config
         self._rng = dist.streams(cfg.seed)
         self.t = 0.0
@@ -150,14 +184,27 @@ class Plant:
         ``max_substeps`` RK4 steps, NumericalError if the state became non-finite or
         solve_ivp needed more than ``max_substeps`` steps or did not reach t + h (the
         plant then keeps its previous state), or if a drawn force or the measurement
-        overflowed (absurd noise settings; the plant keeps its state, its random streams
-        have moved on: the C plant core keeps those too).
+        overflowed (absurd noise settings; the plant keeps its state; on the reference
+        path its random streams have moved on, the C plant core of the fast path keeps
+        them where they were).
         """
         tau = np.asarray(tau, dtype=float)
-        if tau.shape != (3,) or not np.isfinite(tau).all():
-            raise InputError(f"'tau' must be 3 finite values, got {tau.tolist()}")
-        if not (h > 0 and math.isfinite(h)):
-            raise InputError(f"step size must be positive and finite, got {h}")
+        if self._core is not None:
+            if tau.shape != (3,):
+                raise InputError(f"'tau' must be 3 finite values, got {tau.tolist()}")
+            try:
+                out = self._core.step(tau, float(h))
+            except CoreRefusal as exc:
+                # the core checks what the lines below check: the same refusals, reported
+                # with the plant's own messages and kinds (its state is unchanged)
+                self._check_input(tau, h)
+                self._substeps(h)
+                raise NumericalError(str(exc)) from None
+            if out is not None:
+                self._publish(out)
+                return self.y
+            self._drop_core()
+        self._check_input(tau, h)
         x_new = self._integrate(tau, h)
         if not np.isfinite(x_new).all():
             raise NumericalError(
@@ -175,11 +222,18 @@ class Plant:
         self.x, self.t, self.d_c, self.w, self.y = x_new, self.t + h, d_c, w, y
         return self.y
 
-    def _integrate(self, tau: np.ndarray, h: float) -> np.ndarray:
+    @staticmethod
+    def _check_input(tau: np.ndarray, h: float) -> None:
+        """InputError unless tau (3,) is finite and h [s] positive and finite."""
+        if tau.shape != (3,) or not np.isfinite(tau).all():
+            raise InputError(f"'tau' must be 3 finite values, got {tau.tolist()}")
+        if not (h > 0 and math.isfinite(h)):
+            raise InputError(f"step size must be positive and finite, got {h}")
+
+    def _substeps(self, h: float) -> int:
+        """The RK4 steps of a step of h [s] (steps of at most max_step); InputError if
+        more than max_substeps (plant_core.c integrate_rk4 counts them the same way)."""
         cfg = self.config
-        current = cfg.current if cfg.current.any() else None
-        if cfg.integrator == "solve_ivp":
-            return self._solve_ivp(tau, h, current)
         n = float(h) / float(cfg.max_step)       # Python floats: inf, no warning
         if not n - 1e-9 <= cfg.max_substeps:   # also catches an overflow to inf
             needed = math.ceil(n - 1e-9) if n < 1e15 else f"{n:.3g}"   # inf: no ceil
@@ -188,11 +242,14 @@ class Plant:
                 f"'max_step' = {cfg.max_step} s, more than 'max_substeps' = "
                 f"{cfg.max_substeps}: refused (use shorter communication steps, or raise "
                 "'max_step' or 'max_substeps')")
-        substeps = max(1, math.ceil(n - 1e-9))
-        if self._kernel is not None:
-            x = self._kernel.run(self.x, tau, self.d_c, self.w, current, h, substeps)
-            if x is not None:                  # None: the library is gone (warned)
-                return x
+        return max(1, math.ceil(n - 1e-9))
+
+    def _integrate(self, tau: np.ndarray, h: float) -> np.ndarray:
+        cfg = self.config
+        current = cfg.current if cfg.current.any() else None
+        if cfg.integrator == "solve_ivp":
+            return self._solve_ivp(tau, h, current)
+        substeps = self._substeps(h)
         if current is None:
             return integrate(self.params, self.x, tau, h, d_c=self.d_c, w=self.w,
                              substeps=substeps)

@@ -88,30 +88,44 @@ tensor T the mixed psi/d terms. C = [I6, 0]. gamma estimation is otherwise uncha
 Sample 0 (the first call after reset) updates the prior only: the prior does not depend
 on gamma, so dx-_0/dgamma = 0 and K_gamma = 0.
 
-Compiled fast path (``kernel = "fast"``, the default): one call of
-``observers/kernel/dual_ekf_step.c`` computes the whole sample above (:mod:`.kernel`),
-the same values as the numpy code below to about 1e-16 relative per sample
-(tests/test_fast_observer_plant.py); ``kernel = "reference"`` is the numpy code, kept as
-the oracle. Sensor FDI always runs the reference path (and the drift-free filter of
-``drift_select`` on a sample with a forced detection);
-without a C compiler the fast path falls back to it with a
-:class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say which path
-runs and why. The fault detector and the outputs are Python on both paths.
+Compiled fast path (``kernel = "fast"``, the default): ``reset`` and ``step`` run the
+standalone DualEKF core (``standalone/c/dual_ekf_core.c`` with ``sensor_fdi_core.c`` and
+the compiled sample ``observers/kernel/dual_ekf_step.c``; :mod:`.kernel`), one ctypes call
+per sample that does all of the above and what is around it here -- reject-and-hold, the
+change test, sensor FDI and its filter bank, the drift hypothesis with its drift-free
+twin (forced detections included), the fault detector and the outputs -- so that the
+numerics exist once, in the C the standalone DualEKF FMU runs. The filters' state (``x``,
+``P``, ``gamma``, ``P_gamma``, ``dx_dgamma``, ``dP_dgamma``, ``change_Z``, ``change_V``,
+``change_stat``, ``fast_end``, ``adapting``, ``fault_detected``, ``detection_time``,
+``drift_llr``, ...; ``alt`` for the twin) is then read from the core (the arrays also
+written into it); it equals the numpy code below to 1e-9 relative on the E4.2 and E5
+streams (tests/test_standalone_dual_ekf.py, tests/test_fast_observer_plant.py).
+``kernel = "reference"`` is the numpy code, kept as the oracle. Where the two differ
+(dual_ekf_core.h): a sample whose block matrix exponential has 1-norm above 64 (the numpy
+code takes scipy's expm; never at Ts = 0.2 s with the bundled models) is a numerical
+failure on the fast path (estimate held, the status says so); settings the core refuses
+(a sensor FDI window beyond 256 samples, a duration of 2^53 samples) run the numpy code,
+``kernel_note`` saying why; without a C compiler the fast path falls back to the numpy
+code with a :class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say
+which path runs and why.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 
 from ..clib import warn_fallback
 from ..model.dynamics import F, f, hessian_x, jacobians
 from ..errors import NumericalError
-from .base import Observer, expm_small, gain, joseph_update, symmetrize
+from .base import (STATUS_OK, Observer, ObserverOutput, expm_small, gain, joseph_update,
+                   symmetrize)
 from .fdi import FaultDetector
-from .kernel import covers, dual_ekf_kernel
+from .kernel import dual_ekf_core, unpack_outputs
+from .kernel.core import STATE_ARRAYS, STATE_SCALARS
 from .sensor_bank import bank_for
 from .sensor_fdi import SensorFDI, scaled_noise, score_statistic
 from .settings import DualEKFSettings
@@ -173,16 +187,17 @@ class DualEKF(Observer):
         self._Zb = np.zeros((4 * n + 3, 4 * n + 3))  # block matrix, recurrent variant
         #: the path that runs ("fast" or "reference") and why (module docstring)
         self.kernel, self.kernel_note = "reference", f"kernel = {st.kernel!r}"
-        self._kernel = None
+        #: the C core of the fast path (kernel.core.DualEKFCore; None: the numpy code)
+        self._core = None
         if st.kernel == "fast":
-            self._kernel, why = dual_ekf_kernel(p, st, n, Qc, self.hold)
-            if self._kernel is not None:
+            self._core, why, available = dual_ekf_core(p, st)
+            if self._core is not None:
                 self.kernel, self.kernel_note = "fast", why
-            elif covers(st)[0]:
+            elif available:                    # a documented setting the core refuses
+                self.kernel_note = f"reference path: {why}"
+            else:
                 warn_fallback("dual EKF sample", why)
                 self.kernel_note = f"fast kernel unavailable: {why}"
-            else:
-                self.kernel_note = f"reference path: {why}"
         # the drift hypothesis (drift_select): the same filter without the drift states,
         # weighed against this one by the log-likelihood of the innovations
         self.want_logdet = bool(st.drift_select)
@@ -192,8 +207,12 @@ class DualEKF(Observer):
         #: filter on its drift-free one, see _compute)
         self.forced_change = False
         if st.drift_select:
-            self.alt = DualEKF(p, dataclasses.replace(st, drift_aware=False, drift_select=False))
-            self.alt.want_logdet = True
+            alt_st = dataclasses.replace(st, drift_aware=False, drift_select=False)
+            if self._core is not None:                 # the core runs the twin too
+                self.alt = _CoreTwin(self, alt_st)
+            else:
+                self.alt = DualEKF(p, dataclasses.replace(alt_st, kernel="reference"))
+                self.alt.want_logdet = True
 
     def _reset_state(self) -> None:
         st, n = self.settings, self.n
@@ -228,6 +247,48 @@ class DualEKF(Observer):
         self.drift_selected = self.aug
         if self.alt is not None:
             self.alt.reset()
+
+    # -- the fast path: the C core (kernel "fast"; module docstring) -------------------
+    def __getattr__(self, name: str):
+        # reached only for an attribute that is not set: on the fast path the filters'
+        # state lives in the core (kernel.core.DualEKFCore.state) and is read from there
+        core = self.__dict__.get("_core")
+        if core is None or name not in _CORE_STATE:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute "
+                                 f"{name!r}")
+        return core.state(0)[name]
+
+    def __setattr__(self, name: str, value) -> None:
+        core = self.__dict__.get("_core")
+        if core is not None and name in _CORE_STATE:
+            core.set_state(0, name, value)     # the arrays; the rest is read-only
+        else:
+            object.__setattr__(self, name, value)
+
+    def reset(self) -> None:
+        """Back to the prior at t_0 (Observer.reset; on the fast path the core's)."""
+        if self._core is None:
+            super().reset()
+            return
+        self._core.reset()
+        self.k = 0
+        self.status = STATUS_OK
+        self.last = _core_output(self._core.outputs()[0], STATUS_OK, 0.0)
+
+    def step(self, y, u) -> ObserverOutput:
+        """One sample (Observer.step): y (6,) at t_k, u (3,) = u(k-1). On the fast path
+        one call of the C core computes it all, reject-and-hold included."""
+        if self._core is None:
+            return super().step(y, u)
+        t_start = time.perf_counter()
+        y = self._vector(y, 6, "y")
+        u = self._vector(u, 3, "u")
+        o, message = self._core.step(y, u)
+        self.k = int(o[46]) + 1
+        self.status = message if o[17] else STATUS_OK
+        out = _core_output(o, self.status, time.perf_counter() - t_start)
+        self.last = out
+        return out
 
     # -- model pieces -----------------------------------------------------------------
     def _d_c(self, x: np.ndarray) -> np.ndarray:
@@ -620,15 +681,6 @@ class DualEKF(Observer):
     def _compute_filter(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
         """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
         innovation eps = y - C x-, measurement updates of both filters, sensitivities."""
-        # the compiled sample (kernel "fast"); a forced detection (the drift hypothesis's,
-        # a few samples of a run) takes the reference path, whose change test has it
-        if self._kernel is not None and not self.forced_change:
-            values = self._kernel.run(self.x, self.P, self.gamma, self.P_gamma,
-                                      self.dx_dgamma, self.dP_dgamma, self.change_Z,
-                                      self.change_V, y, u, self.k, self.fast_end, first,
-                                      self.want_logdet)
-            if values is not None:                     # None: this sample needs scipy's expm
-                return values
         gamma_pred = self.gamma                        # parameter time update: gamma- = gamma
         if first:                                      # sample 0: update of the prior only
             x_pred, P_pred = self.x, self.P
@@ -692,6 +744,55 @@ class DualEKF(Observer):
                 "d_hat": ro(self._d_c(self.x)),
                 "adapting": bool(self.adapting), "change_stat": float(self.change_stat),
                 "drift_selected": bool(self.drift_selected)}
+
+
+#: the DualEKF attributes the core holds on the fast path (kernel.core.DualEKFCore.state)
+_CORE_STATE = frozenset(STATE_ARRAYS + STATE_SCALARS)
+
+
+def _ro(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _core_output(o: np.ndarray, status: str, step_time: float) -> ObserverOutput:
+    """The ObserverOutput of the core's outputs o (47,) (kernel.core.unpack_outputs), with
+    this status text and step_time [s]; d_hat (3,) with the moment 0, as _output_fields."""
+    v = unpack_outputs(o)
+    return ObserverOutput(
+        x_hat=_ro(v["x_hat"]), gamma_hat=_ro(v["gamma_hat"]), P_diag=_ro(v["P_diag"]),
+        innovation_norm=v["innovation_norm"], status=status, Pw_diag=_ro(v["Pw_diag"]),
+        fault_detected=v["fault_detected"], detection_time=v["detection_time"],
+        d_hat=_ro((o[18], o[19], 0.0)), adapting=v["adapting"],
+        change_stat=v["change_stat"], drift_selected=v["drift_selected"],
+        sensor_fault=v["sensor_fault"], sensor_bias_hat=_ro(v["sensor_bias_hat"]),
+        sensor_detection_time=v["sensor_detection_time"], step_time=float(step_time),
+        t=v["t"], k=v["k"])
+
+
+class _CoreTwin:
+    """The drift-free filter of drift_select on the fast path, where the core runs it: a
+    read-only view of the core's second filter with a DualEKF's attribute names (x, P,
+    gamma, P_gamma, dx_dgamma, dP_dgamma, change_Z, change_V, change_stat, fast_end,
+    adapting, innovation_norm, fault_detected, detection_time; ``settings`` those of the
+    twin, ``k`` the owner's)."""
+
+    def __init__(self, owner: DualEKF, settings: DualEKFSettings) -> None:
+        self._owner = owner
+        self.settings = settings
+        self.kernel, self.kernel_note = owner.kernel, owner.kernel_note
+        self.n = 6
+
+    @property
+    def k(self) -> int:
+        return self._owner.k
+
+    def __getattr__(self, name: str):
+        owner = self.__dict__.get("_owner")
+        if owner is None or name not in _CORE_STATE:
+            raise AttributeError(f"'_CoreTwin' object has no attribute {name!r}")
+        return owner._core.state(1)[name]
 
 
 class DriftAwareDualEKF(DualEKF):

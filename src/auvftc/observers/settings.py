@@ -213,11 +213,11 @@ class DualEKFSettings(_SettingsMixin):
     fdi: fault detection settings (FDISettings or a table); sensor_fdi: the sensor
     fault tests (SensorFDISettings or a table; SPEC §12; off by default).
 
-    kernel: "fast" (default: each sample in compiled C, falling back to "reference" with
-    a warning when no C compiler is available) or "reference" (the numpy code, kept as
-    the oracle); both give the same estimates to 1e-9 (docs/observers.md). The
-    configuration the compiled sample does not cover runs the reference path whatever
-    ``kernel`` says: sensor_fdi enabled.
+    kernel: "fast" (default: each sample in the compiled C core, falling back to
+    "reference" with a warning when no C compiler is available) or "reference" (the
+    numpy code, kept as the oracle); both give the same estimates to 1e-9
+    (docs/observers.md). Settings the core refuses run the reference path whatever
+    ``kernel`` says: a sensor_fdi window of more than 256 samples.
     """
 
     Ts: float = 0.2

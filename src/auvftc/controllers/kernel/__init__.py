@@ -6,7 +6,10 @@ G and the QP's H and f -- what :meth:`auvftc.controllers.mpc.MPCNPL.build_proble
 with numpy on the reference path (kept unchanged as the oracle; ``kernel = "reference"``).
 The library is compiled once per source hash (:mod:`auvftc.clib`); :func:`build_kernel`
 returns None and the reason when it cannot be had, and the controller then runs the
-reference path.
+reference path. With ``qp_backend = "rnn"`` the controller's sample runs in the C core
+instead (:mod:`.core`, which calls this kernel from C); this wrapper serves the Python
+orchestration (other QP backends, settings the core refuses) and
+:meth:`~auvftc.controllers.mpc.MPCNPL.build_problem_fast`.
 """
 
 from __future__ import annotations

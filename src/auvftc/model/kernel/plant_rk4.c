@@ -12,15 +12,16 @@
  * library is compiled in strict ISO C (no floating-point contraction), so the two paths give
  * the same state to the last bit with the same libm.
  *
- * Pure C11, no Python: compiled with the system compiler (auvftc.clib), loaded with ctypes.
+ * Pure C11, no Python: linked into the C plant core (standalone/c/plant_core.c), which the
+ * Python plant runs through ctypes (standalone/c/plant_core_lib.c, auvftc.model.kernel.core).
  */
 #include <math.h>
 
-/* the model (SPEC §1): the vehicle constants V_* (packed by the Python wrapper,
+/* the model (SPEC §1): the vehicle constants V_* (packed as
  * auvftc.model.kernel.pack_vehicle) and auv_xdot (dynamics._xdot) */
 #include "auv_dynamics.h"
 
-/* the input vector (auvftc.model.kernel.PlantKernel): x, tau, d_c (NED), w (body), V_c */
+/* the input vector (plant_core.c integrate_rk4): x, tau, d_c (NED), w (body), V_c */
 enum { IN_X = 0, IN_TAU = 6, IN_DC = 9, IN_W = 12, IN_VC = 15, IN_SIZE = 17 };
 
 #define NX 6

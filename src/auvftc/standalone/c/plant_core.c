@@ -26,7 +26,7 @@
 #endif
 
 /* src/auvftc/model/kernel/plant_rk4.c (it has no header of its own): one communication
- * step of `substeps` RK4 steps; `in` is laid out as IN_* there (PlantKernel's IN_*) */
+ * step of `substeps` RK4 steps; `in` is laid out as IN_* there */
 int plant_rk4(const double *veh, const double *in, int substeps, double h, int current,
               double *out);
 enum { IN_X = 0, IN_TAU = 6, IN_DC = 9, IN_W = 12, IN_VC = 15, IN_SIZE = 17 };
