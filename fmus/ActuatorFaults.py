@@ -3,8 +3,9 @@
 import numpy as np
 
 from auvftc.model.dynamics import INPUT_NAMES, INPUT_UNITS
-from auvftc.model.faults import (FAULT_TYPES, HARDOVER_SIDES, ActuatorFault, apply_faults,
-                                 check_fault_limits, effectiveness)
+from auvftc.clib import KERNELS
+from auvftc.model.faults import (FAULT_TYPES, HARDOVER_SIDES, ActuatorFault, ActuatorFaultMap,
+                                 check_fault_limits)
 from auvftc.errors import ConfigError
 from auvftc.fmi.slave import (INPUT, INPUT_LABELS, OUTPUT, PARAM, AuvftcSlave, check_choice,
                               rename_keys)
@@ -31,7 +32,9 @@ class ActuatorFaults(AuvftcSlave):
         self.tau_cmd = np.zeros(3)
         self.tau = np.zeros(3)
         self.gamma_true = np.ones(3)
+        self.kernel = "fast"
         self.faults = None
+        self.block = None
         names = [f"fault[{i}]" for i in range(1, 4)]
         for i, name in enumerate(names):
             self.string(f"{name}.type", self._item_getter(self.types, i),
@@ -60,8 +63,14 @@ class ActuatorFaults(AuvftcSlave):
         self.reals([f"gamma_true[{i}]" for i in range(1, 4)], self.gamma_true, OUTPUT, "1",
                    "true effectiveness of actuator {i} (1 healthy, gamma for LOE, 0 for "
                    "float/lock/hard-over)")
+        # registered last: the earlier value references are unchanged
+        self.string("kernel", lambda: self.kernel,
+                    "fault map: fast (the compiled C fault core, shipped in the FMU) or "
+                    "reference (Python); the same outputs to the last bit",
+                    lambda v: setattr(self, "kernel", v))
 
     def configure(self):
+        check_choice(self.kernel, "kernel", KERNELS)
         faults = []
         for i in range(3):
             where = f"fault[{i + 1}]"
@@ -89,11 +98,11 @@ class ActuatorFaults(AuvftcSlave):
                                   f"outside ['tau_min.{n}', 'tau_max.{n}'] = "
                                   f"[{self.tau_min[i]}, {self.tau_max[i]}]") from exc
         self.faults = tuple(faults)
-        self.tau[:] = apply_faults(self.tau_cmd, 0.0, self.faults, self.tau_min, self.tau_max)
+        self.block = ActuatorFaultMap(self.faults, self.tau_min, self.tau_max, self.kernel)
+        self.tau[:] = self.block.step(self.tau_cmd, 0.0)[0]
 
     def step(self, t, h):
         # A static map, evaluated at the step's start t for any h (SPEC §10): the plant
         # holds tau over its step, so a fault that sets in inside a step acts from the
         # next communication point on; one evaluation per doStep, so no work bound needed.
-        self.tau[:] = apply_faults(self.tau_cmd, t, self.faults, self.tau_min, self.tau_max)
-        self.gamma_true[:] = effectiveness(t, self.faults)
+        self.tau[:], self.gamma_true[:] = self.block.step(self.tau_cmd, t)

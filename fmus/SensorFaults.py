@@ -3,13 +3,13 @@ auvftc.model.sensor_faults), between the plant's y and the observer's y."""
 
 import numpy as np
 
+from auvftc.clib import KERNELS
 from auvftc.config import as_float
-from auvftc.errors import ConfigError
 from auvftc.fmi.slave import (INPUT, OUTPUT, PARAM, STATE_LABELS, AuvftcSlave, check_choice,
                               rename_keys)
 from auvftc.model.dynamics import STATE_NAMES, STATE_UNITS
 from auvftc.model.sensor_faults import (MEAS_STD_THESIS, SENSOR_FAULT_TYPES, SensorFault,
-                                        apply_sensor_faults, initial_state)
+                                        SensorFaultMap)
 
 
 class SensorFaults(AuvftcSlave):
@@ -32,8 +32,9 @@ class SensorFaults(AuvftcSlave):
         self.y = np.zeros(n)
         self.signal = np.zeros(n)
         self.active = [False] * n
+        self.kernel = "fast"
         self.faults = None
-        self.state = None
+        self.block = None
         for i, (c, label) in enumerate(zip(STATE_NAMES, STATE_LABELS)):
             self.string(f"fault.{c}.type", self._item_getter(self.types, i),
                         f"fault type of the {label} sensor: " + ", ".join(SENSOR_FAULT_TYPES),
@@ -68,8 +69,14 @@ class SensorFaults(AuvftcSlave):
         for i, label in enumerate(STATE_LABELS):
             self.boolean(f"active.{STATE_NAMES[i]}", self._item_getter(self.active, i),
                          OUTPUT, f"the {label} sensor fault is acting at this step")
+        # registered last: the earlier value references are unchanged
+        self.string("kernel", lambda: self.kernel,
+                    "fault sample: fast (the compiled C fault core, shipped in the FMU) or "
+                    "reference (Python); the same outputs and draws to the last bit",
+                    lambda v: setattr(self, "kernel", v))
 
     def configure(self):
+        check_choice(self.kernel, "kernel", KERNELS)
         faults = []
         for i, c in enumerate(STATE_NAMES):
             where = f"fault.{c}"
@@ -84,7 +91,7 @@ class SensorFaults(AuvftcSlave):
                     from exc
             as_float(float(self.meas_std[i]), f"meas_std.{c}", lo=0.0)
         self.faults = tuple(faults)
-        self.state = initial_state(self.seed)
+        self.block = SensorFaultMap(self.faults, self.meas_std, self.seed, self.kernel)
         self.y[:] = self.y_true
         self.signal[:] = 0.0
         self.active[:] = [False] * len(STATE_NAMES)
@@ -92,10 +99,7 @@ class SensorFaults(AuvftcSlave):
     def step(self, t, h):
         # A map evaluated once per doStep at its start t (as ActuatorFaults, SPEC §10):
         # the measurement the observer gets at t_k; random draws advance per doStep.
-        y, f, active, self.state = apply_sensor_faults(self.y_true, t, self.faults,
-                                                       self.meas_std, self.state)
-        if not np.all(np.isfinite(y)):
-            raise ConfigError(f"faulty measurement not finite at t = {t}: {y.tolist()}")
+        y, f, active = self.block.step(self.y_true, t)
         self.y[:] = y
         self.signal[:] = f
         self.active[:] = [bool(a) for a in active]

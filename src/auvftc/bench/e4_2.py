@@ -23,7 +23,7 @@ from .fmu import plant_step_ms
 __all__ = ["e4_2_fmus", "bench_e4_2", "KERNEL_UNITS"]
 
 #: the units whose ``kernel`` parameter ``bench_e4_2(kernel=...)`` sets (the fault unit
-#: has no compiled path: a static map)
+#: keeps its default: the scenario has no setting for it, and its map is a few µs)
 KERNEL_UNITS = ("controller", "observer", "plant")
 
 

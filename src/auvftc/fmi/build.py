@@ -26,6 +26,7 @@ from ..controllers.kernel import SOURCE as MPC_KERNEL_SOURCE
 from ..controllers.kernel.core import SOURCE as MPC_CORE_SOURCE
 from ..errors import ModelFileError
 from ..model.kernel.core import SOURCE as PLANT_CORE_SOURCE
+from ..model.kernel.faults_core import SOURCE as FAULTS_CORE_SOURCE
 from ..observers.kernel import CORE_SOURCE as DUAL_EKF_CORE_SOURCE
 from ..paths import BUILD_DIR, FMU_SOURCES, MODELS_DIR, PACKAGE_DIR
 from ..qp.rnn_fast import SOURCE as RNN_KERNEL_SOURCE
@@ -61,7 +62,7 @@ def native_library(dest: Path, binary: str = "native") -> tuple[Path | None, str
 
 #: the C kernels of the fast path (docs/performance.md) every FMU carries compiled
 KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE, DUAL_EKF_CORE_SOURCE,
-                  PLANT_CORE_SOURCE, MPC_CORE_SOURCE)
+                  PLANT_CORE_SOURCE, MPC_CORE_SOURCE, FAULTS_CORE_SOURCE)
 
 
 def kernel_libraries() -> tuple[dict[str, Path], str]:

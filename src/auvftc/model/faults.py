@@ -12,6 +12,12 @@ An incipient fault develops over ``ramp`` seconds: with the blend
 s(t) = clip((t - onset) / ramp, 0, 1) (s = 1 for t >= onset when ramp = 0), the applied
 input is (1 - s) tau_i + s faulty_i(tau_i). Before onset every actuator is healthy;
 a step starting within ONSET_TOLERANCE of the onset counts as at the onset.
+
+:class:`ActuatorFaultMap` is the block the ActuatorFaults FMU steps: with ``kernel =
+"fast"`` (the default) each step is one call of the standalone C fault core
+(``standalone/c/actuator_faults_core.c`` through :mod:`auvftc.model.kernel.faults_core`),
+with ``kernel = "reference"`` the functions below, which it equals to the last bit
+(tests/test_faults_core.py).
 """
 
 from __future__ import annotations
@@ -22,8 +28,11 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..clib import KERNELS, warn_fallback
 from ..config import as_choice, as_float, check_keys
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
+from .dynamics import INPUT_NAMES
+from .kernel.faults_core import CoreRefusal, actuator_faults_core
 
 FAULT_TYPES = ("none", "loe", "float", "lock", "hardover")
 HARDOVER_SIDES = ("max", "min")
@@ -127,3 +136,82 @@ def loe_faults(gamma: Sequence[float], onset: float = 0.0, ramp: float = 0.0) ->
     return tuple(ActuatorFault(type="none") if math.isclose(g, 1.0) else
                  ActuatorFault(type="loe", gamma=float(g), onset=onset, ramp=ramp)
                  for g in gamma)
+
+
+class ActuatorFaultMap:
+    """The three actuator faults as one block (what the ActuatorFaults FMU steps): per
+    step, the applied input and the true effectiveness at the step's start (SPEC §2,
+    eq. 2.22–2.23; SPEC §10 for evaluating at the start).
+
+    faults: three ActuatorFault (surge X, sway Y, yaw N); tau_min, tau_max (3,) the
+    actuator limits [N, N, N·m] (finite, tau_min < tau_max; a lock value within them);
+    kernel: "fast" (default: each step is one call of the C fault core, falling back to
+    "reference" with a :class:`~auvftc.clib.KernelFallbackWarning` when it cannot be
+    compiled or loaded) or "reference" (:func:`apply_faults` and :func:`effectiveness`,
+    the oracle the core equals to the last bit). ``kernel`` / ``kernel_note`` say which
+    path runs and why (the note names the core's library). Raises ConfigError for a bad
+    configuration (the same checks and messages on both paths).
+
+    Picklable (the FMU's state): the core pickles as its struct's bytes; restored in a
+    process without its library, the block continues on the reference path (warned).
+    """
+
+    def __init__(self, faults: Sequence[ActuatorFault], tau_min: np.ndarray,
+                 tau_max: np.ndarray, kernel: str = "fast") -> None:
+        as_choice(kernel, "kernel", KERNELS)
+        faults = tuple(faults)
+        if len(faults) != 3 or not all(isinstance(f, ActuatorFault) for f in faults):
+            raise ConfigError(f"'faults' must be 3 ActuatorFault (X, Y, N), got {faults!r}")
+        lo, hi = (np.array(v, dtype=float).reshape(-1) for v in (tau_min, tau_max))
+        if lo.shape != (3,) or hi.shape != (3,):
+            raise ConfigError(f"'tau_min' and 'tau_max' must be 3 values each, got "
+                              f"{lo.tolist()} and {hi.tolist()}")
+        for i, n in enumerate(INPUT_NAMES):
+            if not (math.isfinite(lo[i]) and math.isfinite(hi[i]) and lo[i] < hi[i]):
+                raise ConfigError(f"'tau_min.{n}' < 'tau_max.{n}' (finite) required, got "
+                                  f"{lo[i]} and {hi[i]}")
+        check_fault_limits(faults, lo, hi)
+        self.faults, self.tau_min, self.tau_max = faults, lo, hi
+        #: the path that runs ("fast": the C fault core, or "reference") and why
+        self.kernel, self.kernel_note = "reference", f"kernel = {kernel!r}"
+        self._core = None
+        if kernel == "fast":
+            self._core, why = actuator_faults_core(
+                [FAULT_TYPES.index(f.type) for f in faults],
+                [HARDOVER_SIDES.index(f.hardover) for f in faults],
+                [f.gamma for f in faults], [f.lock_value for f in faults],
+                [f.onset for f in faults], [f.ramp for f in faults], lo, hi)
+            if self._core is None:
+                warn_fallback("actuator fault core", why)
+                self.kernel_note = f"fast kernel unavailable: {why}"
+            else:
+                self.kernel, self.kernel_note = "fast", why   # names the library
+
+    def _drop_core(self) -> None:
+        """The core's library is gone (a state restored in a process without it): the
+        reference path computes the same map from the faults (warned once)."""
+        why = self._core.why_unavailable()
+        self._core = None
+        warn_fallback("actuator fault core", why)
+        self.kernel, self.kernel_note = "reference", f"fast kernel unavailable: {why}"
+
+    def step(self, tau_cmd: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(applied tau (3,) [N, N, N·m], true effectiveness gamma (3,) [-]) for the
+        commanded tau_cmd (3,) at the step's start t [s]: fresh arrays. Raises InputError
+        for a tau_cmd that is not 3 finite values (the core's message on both paths)."""
+        tau_cmd = np.asarray(tau_cmd, dtype=float)
+        if tau_cmd.shape != (3,):
+            raise InputError(f"'tau_cmd' must be 3 finite values, got {tau_cmd.tolist()}")
+        if self._core is not None:
+            try:
+                out = self._core.step(tau_cmd, float(t))
+            except CoreRefusal as exc:     # only a non-finite command is refused
+                raise InputError(str(exc)) from None
+            if out is not None:
+                return out[:3].copy(), out[3:].copy()
+            self._drop_core()
+        for i, n in enumerate(INPUT_NAMES):
+            if not math.isfinite(tau_cmd[i]):
+                raise InputError(f"input 'tau_cmd.{n}' = {float(tau_cmd[i])} is not finite")
+        return (apply_faults(tau_cmd, t, self.faults, self.tau_min, self.tau_max),
+                effectiveness(t, self.faults))

@@ -21,6 +21,12 @@ numpy's SeedSequence of [seed, channel]; SPEC §1 "Random streams"), so the real
 one channel does not depend on the faults of the others. A sample
 that starts within ONSET_TOLERANCE of an onset counts as at the onset (as for actuator
 faults, SPEC §2).
+
+:class:`SensorFaultMap` is the block the SensorFaults FMU steps: with ``kernel = "fast"``
+(the default) each sample is one call of the standalone C fault core
+(``standalone/c/sensor_faults_core.c`` through :mod:`auvftc.model.kernel.faults_core`,
+the same streams in C), with ``kernel = "reference"`` :func:`apply_sensor_faults`, which
+it equals to the last bit (tests/test_faults_core.py).
 """
 
 from __future__ import annotations
@@ -31,16 +37,18 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..clib import KERNELS, warn_fallback
 from ..config import as_choice, as_float, check_keys
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from .disturbances import MEAS_STD_THESIS
 from .dynamics import STATE_NAMES
 from .faults import ONSET_TOLERANCE
+from .kernel.faults_core import CoreRefusal, SEED_MAX, sensor_faults_core
 from .random import stream
 
 __all__ = ["SENSOR_FAULT_TYPES", "SENSOR_CHANNELS", "SensorFault", "SensorFaultState",
            "sensor_fault_from_dict", "sensor_faults_from_table", "initial_state",
-           "apply_sensor_faults", "MEAS_STD_THESIS"]
+           "apply_sensor_faults", "SensorFaultMap", "MEAS_STD_THESIS"]
 
 SENSOR_FAULT_TYPES = ("none", "bias", "drift", "freeze", "noise", "outlier")
 #: the measured channels, in the order of y (SPEC §1)
@@ -160,3 +168,107 @@ def apply_sensor_faults(y: np.ndarray, t: float, faults: Sequence[SensorFault],
             out[i] = y[i] + (sign * flt.magnitude if hit else 0.0)
     return out, out - np.asarray(y, dtype=float), active, \
         SensorFaultState(held, frozen, state.rngs)
+
+
+class SensorFaultMap:
+    """The six channels' sensor faults as one block with its state (what the SensorFaults
+    FMU steps): per sample at t, the faulty measurement of SPEC §12.
+
+    faults: six SensorFault (channels SENSOR_CHANNELS); meas_std (6,) the channels'
+    healthy noise std (>= 0, channel units); seed: the streams' seed
+    (:func:`initial_state`); kernel: "fast" (default: each sample is one call of the C
+    fault core, falling back to "reference" with a
+    :class:`~auvftc.clib.KernelFallbackWarning` when it cannot be compiled or loaded; a
+    seed beyond the core's 32 bits runs the reference, without a warning) or "reference"
+    (:func:`apply_sensor_faults`, the oracle the core equals to the last bit, random
+    draws included). ``kernel`` / ``kernel_note`` say which path runs and why (the note
+    names the core's library). Raises ConfigError for a bad configuration (the same
+    checks and messages on both paths).
+
+    Picklable (the FMU's state): the core pickles as its struct's bytes; restored in a
+    process without its library, the block continues on the reference path from the
+    core's streams and frozen values (warned).
+    """
+
+    def __init__(self, faults: Sequence[SensorFault], meas_std: np.ndarray, seed: int,
+                 kernel: str = "fast") -> None:
+        as_choice(kernel, "kernel", KERNELS)
+        faults = tuple(faults)
+        if len(faults) != 6 or not all(isinstance(f, SensorFault) for f in faults):
+            raise ConfigError(f"'faults' must be 6 SensorFault ({', '.join(SENSOR_CHANNELS)}), "
+                              f"got {faults!r}")
+        std = np.array(meas_std, dtype=float).reshape(-1)
+        if std.shape != (6,):
+            raise ConfigError(f"'meas_std' must be 6 values, got {std.tolist()}")
+        for c, v in zip(SENSOR_CHANNELS, std):
+            as_float(float(v), f"meas_std.{c}", lo=0.0)
+        self.faults, self.meas_std, self.seed = faults, std, int(seed)
+        #: the path that runs ("fast": the C fault core, or "reference") and why
+        self.kernel, self.kernel_note = "reference", f"kernel = {kernel!r}"
+        self._core = None
+        self._state = None
+        if kernel == "fast":
+            if not 0 <= self.seed <= SEED_MAX:   # no compiled path for it: not a fallback
+                self.kernel_note = (f"the sensor fault core's seed is 32-bit: seed = "
+                                    f"{self.seed} runs in Python")
+            else:
+                self._core, why = sensor_faults_core(
+                    [SENSOR_FAULT_TYPES.index(f.type) for f in faults],
+                    [f.onset for f in faults], [f.magnitude for f in faults],
+                    [f.rate for f in faults], [f.duration for f in faults], std, self.seed)
+                if self._core is None:
+                    warn_fallback("sensor fault core", why)
+                    self.kernel_note = f"fast kernel unavailable: {why}"
+                else:
+                    self.kernel, self.kernel_note = "fast", why   # names the library
+        if self._core is None:
+            self._state = initial_state(self.seed)
+
+    def state(self) -> SensorFaultState:
+        """The state between samples (held values, frozen flags, the streams at their
+        position): the reference path's own, or read from the core's struct (a copy)."""
+        if self._core is not None:
+            return SensorFaultState(*self._core.reference_state())
+        return self._state
+
+    def _drop_core(self) -> None:
+        """The core's library is gone (a state restored in a process without it):
+        continue on the reference path from the core's state (warned once)."""
+        why = self._core.why_unavailable()
+        self._state = self.state()
+        self._core = None
+        warn_fallback("sensor fault core", why)
+        self.kernel, self.kernel_note = "reference", f"fast kernel unavailable: {why}"
+
+    def step(self, y_true: np.ndarray, t: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One sample at t [s] of the healthy measurement y_true (6,) -> (faulty y (6,),
+        fault signal f = y - y_true (6,), active (6,) bools): fresh arrays; the streams
+        advance as :func:`apply_sensor_faults` says.
+
+        Raises InputError for a y_true that is not 6 finite values, ConfigError if the
+        faulty measurement is not finite (a fault's magnitude overflowed it); the same
+        messages on both paths. The state is then unchanged (on the reference path the
+        streams of a noise or outlier channel have moved on; the core's have not).
+        """
+        y = np.asarray(y_true, dtype=float)
+        if y.shape != (6,):
+            raise InputError(f"'y_true' must be 6 finite values, got {y.tolist()}")
+        if self._core is not None:
+            try:
+                out = self._core.step(y, float(t))
+            except CoreRefusal as exc:
+                kind = InputError if not np.isfinite(y).all() else ConfigError
+                raise kind(str(exc)) from None
+            if out is not None:
+                return out[:6].copy(), out[6:12].copy(), out[12:] != 0.0
+            self._drop_core()
+        for c, v in zip(SENSOR_CHANNELS, y):
+            if not math.isfinite(v):
+                raise InputError(f"input 'y_true.{c}' = {float(v)} is not finite")
+        out, f, active, state = apply_sensor_faults(y, t, self.faults, self.meas_std,
+                                                    self._state)
+        if not np.all(np.isfinite(out)):
+            raise ConfigError(f"faulty measurement not finite at t = {t}: {out.tolist()}")
+        self._state = state
+        return out, f, active

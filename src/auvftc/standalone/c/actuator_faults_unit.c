@@ -4,6 +4,7 @@
 
 #include "actuator_faults_core.h"
 #include "auvftc_fmi2.h"
+#include "auvftc_pyfmt.h"
 
 static const char *const INPUT[] = {"X", "Y", "N"};
 
@@ -26,7 +27,13 @@ static int configure(void *core, auvftc_store *s, const char *resources, auvftc_
     FaultsUnit *u = (FaultsUnit *)core;
     auvftc_actuator_faults_config cfg;
     char name[64];
-    int i;
+    int i, kernel;
+    /* kernel only chooses between the Python FMU's two paths of this same core (its
+     * fast path is this core through ctypes); checked first, as the Python FMU does */
+    static const char *const KERNELS[] = {"reference", "fast"};
+    if ((i = auvftc_index(s, "kernel", AUVFTC_STRING, err)) < 0 ||
+        auvftc_check_choice(auvftc_str(s, i), "kernel", KERNELS, 2, &kernel, err) != 0)
+        return -1;
     for (int k = 0; k < 3; k++) {
         snprintf(name, sizeof name, "fault[%d].type", k + 1);
         if ((i = auvftc_index(s, name, AUVFTC_STRING, err)) < 0 ||

@@ -4,6 +4,7 @@
 #include <stdio.h>
 
 #include "auvftc_fmi2.h"
+#include "auvftc_pyfmt.h"
 #include "sensor_faults_core.h"
 
 static const char *const STATE[] = {"x", "y", "psi", "u", "v", "r"};
@@ -28,7 +29,13 @@ static int configure(void *core, auvftc_store *s, const char *resources, auvftc_
     SensorUnit *u = (SensorUnit *)core;
     auvftc_sensor_faults_config cfg;
     char name[64];
-    int i;
+    int i, kernel;
+    /* kernel only chooses between the Python FMU's two paths of this same core (its
+     * fast path is this core through ctypes); checked first, as the Python FMU does */
+    static const char *const KERNELS[] = {"reference", "fast"};
+    if ((i = auvftc_index(s, "kernel", AUVFTC_STRING, err)) < 0 ||
+        auvftc_check_choice(auvftc_str(s, i), "kernel", KERNELS, 2, &kernel, err) != 0)
+        return -1;
     for (int k = 0; k < 6; k++) {
         snprintf(name, sizeof name, "fault.%s.type", STATE[k]);
         if ((i = auvftc_index(s, name, AUVFTC_STRING, err)) < 0 ||
