@@ -310,6 +310,9 @@ class DaskExecutor:
         self.cluster = None
         self.token = uuid.uuid4().hex[:8]
         self.futures: dict = {}
+        #: the LocalCluster's processes (nannies, workers), killed by close if they outlive
+        #: the cluster's own shutdown
+        self._local: list = []
         try:
             if scheduler:
                 try:
@@ -320,6 +323,8 @@ class DaskExecutor:
                                       f"Dask scheduler there ({exc})") from None
             else:
                 import dask
+                import psutil                   # a dependency of distributed
+                before = {c.pid for c in psutil.Process().children(recursive=True)}
                 # the worker's statistical profiler samples the running thread every
                 # 10 ms: about a third more CPU per run for our deep Python stacks
                 with dask.config.set({"distributed.worker.profile.enabled": False}):
@@ -327,6 +332,8 @@ class DaskExecutor:
                         n_workers=jobs, threads_per_worker=1, processes=True,
                         dashboard_address=None, silence_logs=logging.ERROR)
                 self.client = distributed.Client(self.cluster, set_as_default=False)
+                self._local = [c for c in psutil.Process().children(recursive=True)
+                               if c.pid not in before]
             self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
             self.blobs = {name: self.client.scatter(blob, broadcast=True)
                           for name, blob in blobs.items()}
@@ -370,6 +377,25 @@ class DaskExecutor:
             except Exception:
                 pass
             self.cluster = None
+        self._kill_local()
+
+    def _kill_local(self) -> None:
+        """Kill the LocalCluster's processes that outlived its shutdown (a close that
+        timed out): the interpreter's exit would otherwise wait for them (seen: 13 s
+        after an interrupt instead of about 1 s, now and then)."""
+        if not self._local:
+            return
+        import psutil
+        alive = []
+        for proc in self._local:
+            try:
+                if proc.is_running():
+                    proc.kill()
+                    alive.append(proc)
+            except psutil.Error:
+                pass
+        psutil.wait_procs(alive, timeout=2)
+        self._local = []
 
 
 def make_executor(executor: str, jobs: int, scheduler: str | None,
