@@ -30,7 +30,6 @@ import weakref
 from typing import Sequence
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import NumericalError
 from .vehicle import VehicleParams
@@ -240,6 +239,7 @@ def expm_small(Z: np.ndarray) -> np.ndarray:
     if not math.isfinite(norm):
         raise NumericalError("non-finite matrix in the matrix exponential")
     if norm > 64.0:
+        import scipy.linalg     # only for this rare case: an FMU starts without scipy
         return scipy.linalg.expm(Z)
     s = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
     X = Z * (0.5 ** s)

@@ -28,7 +28,6 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.integrate import DOP853
 
 from . import disturbances as dist
 from ..clib import KERNELS, warn_fallback
@@ -275,6 +274,7 @@ class Plant:
 
         where = f"solve_ivp (DOP853) from t = {self.t} s over {h} s"
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            from scipy.integrate import DOP853  # only here: an FMU starts without scipy
             solver = DOP853(fun, 0.0, self.x, h, rtol=cfg.rtol, atol=cfg.atol)
             steps, message = 0, ""
             while solver.status == "running":

@@ -3,17 +3,26 @@
 The MPC solves one small QP per sample (n ~ 15, m ~ 35), so the numpy/scipy wrappers'
 argument checking would cost more than the factorisations themselves; these call LAPACK
 through ``scipy.linalg.lapack`` directly. All matrices are float64, all quantities
-dimensionless (they carry the units of the QP's data).
+dimensionless (they carry the units of the QP's data). scipy is imported on first use:
+the compiled fast path never calls these, and an FMU that does not need scipy starts
+without its import (about a third of a second).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
-from scipy.linalg import lapack as _lapack
 
 __all__ = ["all_finite", "chol_solve", "cholesky", "eigvalsh", "lambda_max"]
+
+
+@functools.cache
+def _lapack():
+    """scipy's LAPACK wrappers (``scipy.linalg.lapack``), imported once, when first used."""
+    from scipy.linalg import lapack
+    return lapack
 
 
 def all_finite(arr: np.ndarray) -> bool:
@@ -31,7 +40,7 @@ def cholesky(H: np.ndarray) -> np.ndarray | None:
     The QP's strict convexity (SPEC §5, thesis eq. 3.11: ``H`` positive definite) is
     checked by this factorisation.
     """
-    c, info = _lapack.dpotrf(H, lower=1, clean=1)
+    c, info = _lapack().dpotrf(H, lower=1, clean=1)
     if info != 0 or not np.all(np.diag(c) > 0.0):
         return None
     return c
@@ -41,7 +50,7 @@ def chol_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     """``H^-1 B`` for ``B`` of shape ``(n,)`` or ``(n, r)`` from the lower Cholesky factor
     ``L`` of ``H`` (LAPACK dpotrs); no explicit inverse (the ``H^-1 E^T`` and ``H^-1 f``
     of thesis eq. 3.14-3.16)."""
-    x, info = _lapack.dpotrs(L, B, lower=1)
+    x, info = _lapack().dpotrs(L, B, lower=1)
     if info != 0:  # pragma: no cover - only for malformed input
         raise ValueError(f"dpotrs failed (info={info})")
     return x
@@ -50,7 +59,7 @@ def chol_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
 def eigvalsh(A: np.ndarray) -> np.ndarray:
     """Eigenvalues, ascending, ``(k,)``, of the symmetric ``(k, k)`` matrix ``A`` (LAPACK
     dsyevd without eigenvectors)."""
-    out = _lapack.dsyevd(A, compute_v=0)
+    out = _lapack().dsyevd(A, compute_v=0)
     if out[-1] != 0:  # pragma: no cover
         return np.linalg.eigvalsh(A)
     return out[0]
@@ -60,7 +69,7 @@ def lambda_max(A: np.ndarray) -> float:
     """Largest eigenvalue of the symmetric ``(k, k)`` matrix ``A``, ``k >= 1`` (LAPACK
     dsyevr, top eigenvalue only): the network's ``lambda_max(W)`` of SPEC §5."""
     k = A.shape[0]
-    out = _lapack.dsyevr(A, compute_v=0, range="I", il=k, iu=k)
+    out = _lapack().dsyevr(A, compute_v=0, range="I", il=k, iu=k)
     if out[-1] != 0:  # pragma: no cover
         return float(np.linalg.eigvalsh(A)[-1])
     return float(out[0][0])
