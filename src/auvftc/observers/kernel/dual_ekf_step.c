@@ -742,8 +742,8 @@ static int update(const double *cfg, const int *icfg, const double *in, const do
  * out  (size + 5)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),
  *                    innovation_norm, ln det S of the state filter's innovation
  *                    covariance (the drift hypothesis's likelihood)
- * Returns OK or a STATUS code (the Python wrapper raises NumericalError or, for
- * EXPM_LARGE_NORM, runs the reference path for this sample).
+ * Returns OK or a STATUS code (the dual EKF core, dual_ekf_core.c, holds the estimate and
+ * reports a numerical failure for either).
  */
 int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *out)
 {

@@ -4,7 +4,7 @@
  * What it computes (docs/spec.md §3.1, §3.4-3.6, §12, thesis Algorithm 2; docs/observers.md,
  * docs/sensor_faults.md):
  *   - the filter sample itself: dual_ekf_step (src/auvftc/observers/kernel/dual_ekf_step.c,
- *     the compiled sample of the Python fast path, linked as its own translation unit):
+ *     the compiled sample, linked as its own translation unit):
  *     time updates, the shared innovation, both measurement updates, forgetting
  *     (uniform, directional, change_triggered with its score test), the sensitivities
  *     (sensitivity "zoh", or "exact" with the exact Jacobians of the RK4 / Euler step);
@@ -22,8 +22,8 @@
  * Every setting of DualEKFSettings has a standalone form. Where it differs from the
  * Python filter (all outside the shipped runs):
  *   - a sample whose block matrix exponential has 1-norm above 64 (dual_ekf_step declines;
- *     Python then takes scipy's expm for that sample) is a numerical failure here
- *     (status 1, estimate held): never at Ts = 0.2 s with the bundled models;
+ *     the numpy reference takes scipy's expm there) is a numerical failure here (status 1,
+ *     estimate held): never at Ts = 0.2 s with the bundled models;
  *   - a duration whose sample count (change_hold_s, fdi.hold_time, drift_select_min_s
  *     over Ts) reaches 2^53 is refused at init, and so is a sensor FDI window
  *     (sensor_fdi.window_s, bank_window_s over Ts) of more than SFDI_WINDOW_MAX = 256
@@ -31,13 +31,12 @@
  *   - the chi-square thresholds of sensor FDI are sfdi_chi2_isf's, equal to scipy's to
  *     about 1e-14 relative (a decision on exactly the threshold could differ);
  *   - step_time is 0 (no clock in the core).
- * Accuracy: the core hands dual_ekf_step the configuration and state the Python fast path
- * hands it, so with the same compiler flags (strict ISO C, no floating-point contraction:
- * gcc -std=c11, or clang / zig cc with -ffp-contract=off) its outputs are the fast path's
- * bits, except on the samples where Python runs its numpy path (a forced detection of the
- * drift hypothesis; every sample with sensor FDI, which has no Python fast path); against
- * the numpy reference about 1e-11 relative over 450 samples, the sensor flags and
- * detection times exactly (tests/test_standalone_dual_ekf.py). Stack use of a sample:
+ * Accuracy: this core is the Python DualEKF's fast path too (dual_ekf_core_lib.c through
+ * observers/kernel/core.py), so the Python and the standalone FMU compute the same bits
+ * with the same compiler flags (strict ISO C, no floating-point contraction: gcc -std=c11,
+ * or clang / zig cc with -ffp-contract=off); against the numpy reference about 1e-11
+ * relative over 450 samples, the sensor flags and detection times exactly
+ * (tests/test_standalone_dual_ekf.py). Stack use of a sample:
  * about 25 kB (the sensor FDI state of the next sample is kept in the core).
  *
  * The configuration is a plain struct with one field per settings key
