@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 import zipfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -354,6 +355,10 @@ def ensure_standalone(names: list[str], dest: Path = STANDALONE_DIR) -> dict[str
     return out
 
 
+#: units built at the same time by :func:`build_standalone`
+BUILD_WORKERS = 2
+
+
 def build_standalone(names: list[str] | None = None, dest: Path = STANDALONE_DIR,
                      report=None, python_fmus: dict[str, Path] | None = None) -> list[Path]:
     """Build the standalone FMUs (all, or the named units) into ``dest``.
@@ -365,9 +370,12 @@ def build_standalone(names: list[str] | None = None, dest: Path = STANDALONE_DIR
     names = _check_names(names)
     if python_fmus is None:
         python_fmus = ensure_built(names)
+    # the units are built side by side: each build waits on its compilers (gcc, zig cc),
+    # external processes, so two at a time use both cores of a 2-core machine
+    with ThreadPoolExecutor(max_workers=BUILD_WORKERS) as pool:
+        built = list(pool.map(lambda unit: build_unit(unit, python_fmus[unit], dest), names))
     out = []
-    for unit in names:
-        path, notes = build_unit(unit, python_fmus[unit], dest)
+    for unit, (path, notes) in zip(names, built):
         for note in notes:
             if report is not None:
                 report(f"{unit}: {note}")
