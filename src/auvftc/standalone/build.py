@@ -288,8 +288,10 @@ def _guid(entries: dict[str, bytes]) -> str:
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
 
 
-def build_unit(unit: str, python_fmu: Path, dest: Path) -> tuple[Path, list[str]]:
-    """One standalone FMU from its Python FMU; returns its path and notes."""
+def build_unit(unit: str, python_fmu: Path, dest: Path,
+               outputs: dict[str, float] | None = None) -> tuple[Path, list[str]]:
+    """One standalone FMU from its Python FMU; returns its path and notes. ``outputs``:
+    :func:`initial_outputs` of the Python FMU (taken now if not given)."""
     spec = STANDALONE_UNITS[unit]
     with zipfile.ZipFile(python_fmu) as z:
         python_md = z.read("modelDescription.xml")
@@ -308,8 +310,9 @@ def build_unit(unit: str, python_fmu: Path, dest: Path) -> tuple[Path, list[str]
     entries[f"sources/{vars_name}"] = b""
     guid = _guid(entries)
     entries["modelDescription.xml"] = md.replace(b'guid=""', f'guid="{guid}"'.encode(), 1)
-    entries[f"sources/{vars_name}"] = variable_table(md, unit, guid,
-                                                     initial_outputs(python_fmu)).encode()
+    if outputs is None:
+        outputs = initial_outputs(python_fmu)
+    entries[f"sources/{vars_name}"] = variable_table(md, unit, guid, outputs).encode()
     notes = []
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "sources"
@@ -370,10 +373,15 @@ def build_standalone(names: list[str] | None = None, dest: Path = STANDALONE_DIR
     names = _check_names(names)
     if python_fmus is None:
         python_fmus = ensure_built(names)
+    # the Python FMUs run in this process one after the other: instances of FMUs that
+    # share one package copy must not see another's unzipped folder deleted while they
+    # import from it (fmi/native/bridge.py load_package), which threads would allow
+    outputs = {unit: initial_outputs(python_fmus[unit]) for unit in names}
     # the units are built side by side: each build waits on its compilers (gcc, zig cc),
     # external processes, so two at a time use both cores of a 2-core machine
     with ThreadPoolExecutor(max_workers=BUILD_WORKERS) as pool:
-        built = list(pool.map(lambda unit: build_unit(unit, python_fmus[unit], dest), names))
+        built = list(pool.map(
+            lambda unit: build_unit(unit, python_fmus[unit], dest, outputs[unit]), names))
     out = []
     for unit, (path, notes) in zip(names, built):
         for note in notes:
