@@ -308,11 +308,13 @@ def test_no_compiler_falls_back_to_the_reference_with_a_warning(no_compiler):
 
 
 def _copy_kernel_sources(dest):
-    """The three C kernels and the model header they include, at their places in a copy
+    """The three C kernels and the model headers they include, at their places in a copy
     ``dest`` of the package folder; returns (mpc_build.c, plant_rk4.c, auv_dynamics.h)."""
     header = plant_kernel_mod.SOURCE.parent / "auv_dynamics.h"
+    sens = plant_kernel_mod.SOURCE.parent / "auv_sensitivity.h"
     out = []
-    for path in (kernel_mod.SOURCE, plant_kernel_mod.SOURCE, obs_kernel_mod.SOURCE, header):
+    for path in (kernel_mod.SOURCE, plant_kernel_mod.SOURCE, obs_kernel_mod.SOURCE, header,
+                 sens):
         target = dest / path.relative_to(clib._PACKAGE_DIR)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, target)
@@ -325,7 +327,8 @@ def test_library_key_hashes_the_included_headers(tmp_path, monkeypatch):
     including file), not where the package is: editing the model header changes the key
     of every kernel including it (they are rebuilt); a missing header is reported."""
     mpc, plant, header = _copy_kernel_sources(tmp_path / "auvftc")
-    assert [n for n, _ in clib.includes(mpc)] == ["../../model/kernel/auv_dynamics.h"]
+    assert [n for n, _ in clib.includes(mpc)] == ["../../model/kernel/auv_dynamics.h",
+                                                  "../../model/kernel/auv_sensitivity.h"]
     assert clib.includes(plant) == [("auv_dynamics.h", header.resolve())]
     assert clib.includes(rnn_fast.SOURCE) == []
     # a copy elsewhere has the key of the package's own source (shipped libraries match)

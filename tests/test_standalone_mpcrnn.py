@@ -340,6 +340,14 @@ REPLAYS = {
         "e4_2", {"output_constraints": True,
                  "qp_settings": {"tol": 1e-7, "check_every": 3, "lam": 50.0, "shortcut": False}}),
     "dmc offset alone": ("e4_2", {"dmc_offset": True}),
+    # MPC-NPLT / MPC-NPLPT (docs/spec.md §4, "Linearisation along the trajectory")
+    "linearised along the trajectory": ("e4_2", {"linearisation": "trajectory"}),
+    "re-linearised, output constraints, dmc offset": ("e4_2", {
+        "linearisation": "trajectory_repeated", "output_constraints": True,
+        "dmc_offset": True}),
+    "re-linearised, drift feedforward, 2 substeps, tol 0": ("afd", {
+        "linearisation": "trajectory_repeated", "model_substeps": 2,
+        "linearisation_tol": 0.0, "max_linearisations": 4}),
     # H numerically indefinite (Cholesky fails in the network): fallback:qp_invalid
     "rank-one Q, tiny R (qp_invalid)": ("e4_2", {"N": 1, "Nu": 1, "Q": [1.0, 0, 0, 0, 0, 0],
                                                 "R": 1e-300}),
@@ -551,7 +559,8 @@ def test_field_table_covers_the_settings(lib):
     fmu = {k for k, v in table.items() if v[3]}
     assert fmu == {"Ts", "N", "Nu", "Q", "R", "u0", "wrap_heading", "model_substeps",
                    "du_min", "du_max", "output_constraints", "dmc_offset",
-                   "drift_feedforward", "qp_backend", "accept_unconverged", "kernel"}
+                   "drift_feedforward", "qp_backend", "accept_unconverged", "kernel",
+                   "linearisation", "max_linearisations", "linearisation_tol"}
     # the setters follow the table: a diagonal entry, a preset
     cfg = ctypes.create_string_buffer(lib.mpcrnn_lib_sizeof(0))
     err = Err(lib)

@@ -161,8 +161,9 @@ def finite_prediction(compute, what: str) -> np.ndarray:
 class MPCProblem:
     """The QP data of one sample (all arrays; see the module docstring for the symbols).
 
-    y0 (N, 6) free response (incl. DMC offset), r_bar (N, 6) heading-aligned reference,
-    G (6N, 3Nu), Ad (6, 6), Bd (6, 3), H (3Nu, 3Nu), f (3Nu,), E (rows, 3Nu),
+    y0 (N, 6) free response (incl. DMC offset; along a trajectory, the linear prediction's
+    offset, SPEC §4.8), r_bar (N, 6) heading-aligned reference, G (6N, 3Nu), Ad (6, 6),
+    Bd (6, 3) (None along a trajectory), H (3Nu, 3Nu), f (3Nu,), E (rows, 3Nu),
     lower/upper (rows,), and the row counts of the input, increment and output blocks.
     """
 
@@ -340,6 +341,7 @@ class MPCNPL(Controller):
     # -- state ------------------------------------------------------------------------
     def _reset(self) -> None:
         self._warm = None            # previous QPResult (the QP layer's warm start)
+        self._du_traj = None         # the plan MPC-NPLT linearises along (None: held input)
         self._pv_k = None            # rebuild the fast path's reference preview
         self._plan = np.zeros(self._nd)
         self._pred_next: np.ndarray | None = None   # y(k+1|k) for the DMC offset
@@ -399,6 +401,14 @@ class MPCNPL(Controller):
         r_bar = self.reference_preview(t + self._lead)
         if s.wrap_heading:
             align_heading(r_bar, float(x[2]))
+        H, f = self._qp_data(G, y0, r_bar)
+        return self._problem(u_prev, y0, r_bar, G, Ad, Bd, H, f)
+
+    def _qp_data(self, G: np.ndarray, y0: np.ndarray, r_bar: np.ndarray):
+        """H = 2 (G' Qbar G + Rbar), f = -2 G' Qbar (r_bar - y0) (SPEC §4 step 4) of the
+        dynamic matrix G (6N, 3Nu) and the prediction y0 (N, 6) it is linearised around;
+        NumericalError ``qp_nonfinite`` if they are not finite."""
+        N = self.N
         e = (r_bar - y0).ravel()
         if self._q_diag:
             Gs = G * self._qh_tiled[:, None]
@@ -410,7 +420,83 @@ class MPCNPL(Controller):
         f = -2.0 * (Gs.T @ es)
         if not (np.isfinite(H).all() and np.isfinite(f).all()):
             raise failure(NumericalError, "qp_nonfinite", "QP data is not finite")
-        return self._problem(u_prev, y0, r_bar, G, Ad, Bd, H, f)
+        return H, f
+
+    # -- linearisation along the trajectory (MPC-NPLT, MPC-NPLPT) ----------------------
+    def plan_inputs(self, du_plan: np.ndarray, u_prev: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The inputs U (Nu, 3) [N, N, N·m] of the increments du_plan (3Nu,) from u(k-1) =
+        u_prev, clipped to the input limits, and the increments (3Nu,) of the clipped plan
+        (docs/spec.md §4, "Linearisation along the trajectory")."""
+        U = u_prev + np.cumsum(np.reshape(du_plan, (self.Nu, 3)), axis=0)
+        U = np.minimum(np.maximum(U, self.u_min), self.u_max)
+        du = np.diff(U, axis=0, prepend=u_prev[None, :]).ravel()
+        return U, du
+
+    def trajectory_context(self, x: np.ndarray, t: float, fast: bool
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r_bar (N, 6) heading-aligned, dmc (6,) the DMC offset or zeros, d_c (3,) the
+        drift force of the prediction or zeros) of one sample, for every linearisation of
+        it; ``fast``: the preview by :meth:`reference_preview_fast`."""
+        s = self.settings
+        if fast:
+            r_bar, smooth = self.reference_preview_fast(t)
+        else:
+            r_bar, smooth = self.reference_preview(t + self._lead), False
+        if s.wrap_heading:
+            align_heading(r_bar, float(x[2]), smooth)
+        pred_next = self._dmc_next() if s.dmc_offset else None
+        dmc = np.zeros(6)
+        if pred_next is not None:
+            dmc = x - pred_next
+            dmc[2] = dynamics.wrap_angle(dmc[2])
+        d_c = np.array(self.d_hat, dtype=float) if s.drift_feedforward else np.zeros(3)
+        return r_bar, dmc, d_c
+
+    def build_problem_trajectory(self, x: np.ndarray, g: np.ndarray, du_plan: np.ndarray,
+                                 context, u_prev: np.ndarray | None = None, *,
+                                 fast: bool = False):
+        """The QP of one MPC-NPLT linearisation along the plan du_plan (3Nu,) (docs/spec.md
+        §4, "Linearisation along the trajectory"): ``(MPCProblem, Y (N, 6) the plan's
+        nonlinear prediction, du (3Nu,) the plan's increments after clipping to the input
+        limits)``. ``context`` is :meth:`trajectory_context`'s. ``fast``: the compiled
+        kernel (``mpc_build_traj``), else numpy (:func:`dynamics.rollout_sensitivity`, the
+        oracle). Ad and Bd of the problem are None (no point linearisation). Raises
+        NumericalError (with ``reason``) as :meth:`build_problem`."""
+        s = self.settings
+        u_prev = self._u_prev if u_prev is None else np.asarray(u_prev, dtype=float)
+        r_bar, dmc, d_c = context
+        U, du = self.plan_inputs(du_plan, u_prev)
+        if fast and self._kernel is not None:
+            code, y0, G, H, f, Y = self._kernel.run_traj(x, u_prev, g, d_c, dmc, r_bar, U)
+            if code:
+                reason, message = STATUS_REASONS[code]
+                raise failure(NumericalError, reason, message.replace("held-input",
+                                                                      "planned-input"))
+            return self._problem(u_prev, y0, r_bar, G, None, None, H, f), Y, du
+        N, nd = self.N, self._nd
+        try:
+            Y, S = dynamics.rollout_sensitivity(self.params, x, U, N, s.Ts, g, d_c,
+                                                s.model_substeps)
+        except (ValueError, OverflowError, ArithmeticError) as exc:
+            raise failure(NumericalError, "prediction_nonfinite",
+                          f"planned-input prediction overflowed: {exc}") from exc
+        if not (np.isfinite(Y).all() and np.isfinite(S).all()):
+            raise failure(NumericalError, "prediction_nonfinite",
+                          "planned-input prediction is not finite")
+        # dY/dU -> dY/d du = dY/dU Itil: column block w sums the input blocks j >= w
+        G = np.ascontiguousarray(
+            np.cumsum(S.reshape(6 * N, self.Nu, 3)[:, ::-1], axis=1)[:, ::-1].reshape(6 * N, nd))
+        y0 = Y + dmc - (G @ du).reshape(N, 6)
+        H, f = self._qp_data(G, y0, r_bar)
+        return self._problem(u_prev, y0, r_bar, G, None, None, H, f), Y, du
+
+    def nonlinear_cost(self, Y: np.ndarray, du: np.ndarray, context) -> float:
+        """The MPC cost (thesis eq. 3.2) of the increments du (3Nu,) with the nonlinear
+        prediction Y (N, 6) plus the DMC offset: sum_i |Q^1/2 (r_i - y_i)|^2 + du' Rbar du."""
+        r_bar, dmc, _ = context
+        e = (r_bar - Y - dmc) @ self._Qh
+        return float(np.sum(e * e) + 0.5 * du @ (self._Rbar2 @ du))
 
     def _problem(self, u_prev: np.ndarray, y0: np.ndarray, r_bar: np.ndarray,
                  G: np.ndarray, Ad: np.ndarray, Bd: np.ndarray, H: np.ndarray,
@@ -512,33 +598,24 @@ class MPCNPL(Controller):
             return self._step_core(x, g, t)
         s = self.settings
         u_prev = self._u_prev
-        if self._kernel is not None:
-            # the controller built this data itself: the lean constructor;
-            # an H that is not positive definite is found by the solver (ConfigError)
-            prob = self.build_problem_fast(x, g, t)
-            qp = QP.trusted(prob.H, prob.f, prob.E, prob.lower, prob.upper)
-            invalid = (ConfigError,)
-        else:
-            prob = self.build_problem(x, g, t)
-            try:
-                qp = QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
-            except ConfigError as exc:  # e.g. H not numerically positive definite
-                raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
-            invalid = ()
-        t0 = time.perf_counter()
-        try:
-            res = self._solver.solve(qp, warm_start=self._warm)
-        except invalid as exc:
-            raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
-        except (SolverError, ConfigError) as exc:
-            raise failure(SolverError, "qp_solver_error", f"QP solver failed: {exc}") from exc
+        if s.linearisation == "point":
+            if self._kernel is not None:
+                prob = self.build_problem_fast(x, g, t)
+            else:
+                prob = self.build_problem(x, g, t)
+            t0 = time.perf_counter()
+            res = self._solve_qp(prob, self._warm)
+            n_lin = 1
+        else:   # qp_time: every linearisation and QP of the sample
+            t0 = time.perf_counter()
+            prob, res, n_lin = self._solve_along_trajectory(x, g, t)
         qp_time = time.perf_counter() - t0
         status = str(res.status)
         iters = int(res.iterations)
         du = np.asarray(res.x, dtype=float)
         self.last_info = {"qp_status": status, "qp_iterations": iters, "qp_time": qp_time,
                           "qp_residual": float(getattr(res, "residual", math.nan)),
-                          "problem": prob}
+                          "problem": prob, "linearisations": n_lin}
         if du.shape != (self._nd,) or not np.isfinite(du).all():
             raise failure(SolverError, "qp_nonfinite", "QP solution is not finite", iters)
         if status != "solved" and not (status == "max_iter" and s.accept_unconverged):
@@ -550,6 +627,9 @@ class MPCNPL(Controller):
         viol = prob.violation(applied)
         self.last_info["du"] = du
         self._plan = du
+        # the plan of the next sample's linearisation along the trajectory: this one
+        # shifted by one block (first move as applied), the last block held
+        self._du_traj = np.concatenate((applied[3:], self._zeros3))
         if not self._shift_warm:
             self._warm = res
         elif self._z_only and res.z.shape == self._z_src.shape:
@@ -561,6 +641,67 @@ class MPCNPL(Controller):
                                          d_c=self.d_hat if s.drift_feedforward else None,
                                          substeps=s.model_substeps)
         return u, iters, ("solved" if status == "solved" else status), viol
+
+    def _solve_qp(self, prob: MPCProblem, warm):
+        """The QP of ``prob`` solved by the controller's solver from ``warm``; the QP
+        layer's errors as the controller's fallbacks (qp_invalid, qp_solver_error)."""
+        if self._kernel is not None:
+            # the controller built this data itself: the lean constructor;
+            # an H that is not positive definite is found by the solver (ConfigError)
+            qp = QP.trusted(prob.H, prob.f, prob.E, prob.lower, prob.upper)
+            invalid = (ConfigError,)
+        else:
+            try:
+                qp = QP(prob.H, prob.f, prob.E, prob.lower, prob.upper)
+            except ConfigError as exc:  # e.g. H not numerically positive definite
+                raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
+            invalid = ()
+        try:
+            return self._solver.solve(qp, warm_start=warm)
+        except invalid as exc:
+            raise failure(SolverError, "qp_invalid", f"QP data rejected: {exc}") from exc
+        except (SolverError, ConfigError) as exc:
+            raise failure(SolverError, "qp_solver_error", f"QP solver failed: {exc}") from exc
+
+    def _solve_along_trajectory(self, x: np.ndarray, g: np.ndarray, t: float):
+        """MPC-NPLT / MPC-NPLPT (docs/spec.md §4, "Linearisation along the trajectory"):
+        the QP linearised along the shifted previous plan; with "trajectory_repeated"
+        re-linearised along each new plan until no input moves by more than
+        ``linearisation_tol``, ``max_linearisations`` is reached, or a new plan's
+        nonlinear cost is not below that of the plan it was linearised along (then that
+        plan's QP solution stays). Returns (problem, QP result, linearisations)."""
+        s = self.settings
+        fast = self._kernel is not None
+        ctx = self.trajectory_context(x, t, fast)
+        du_plan = self._du_traj if self._du_traj is not None else np.zeros(self._nd)
+        prob, _, du_plan = self.build_problem_trajectory(x, g, du_plan, ctx, fast=fast)
+        res = self._solve_qp(prob, self._warm)
+        n_lin = 1
+        if s.linearisation != "trajectory_repeated":
+            return prob, res, n_lin
+        cost_plan = None          # the nonlinear cost of the plan of the last linearisation
+        res_plan = None
+        while n_lin < s.max_linearisations:
+            du = np.asarray(res.x, dtype=float)
+            if str(res.status) not in ("solved", "max_iter") or not np.isfinite(du).all():
+                break
+            if float(np.max(np.abs(du - du_plan))) <= s.linearisation_tol:
+                break
+            try:
+                prob_new, Y, du_new = self.build_problem_trajectory(x, g, du, ctx, fast=fast)
+            except NumericalError:
+                break
+            cost_new = self.nonlinear_cost(Y, du_new, ctx)
+            if cost_plan is not None and not cost_new < cost_plan:
+                # the plan stays: the solution that gave it, with the latest problem
+                # (linearised along the rejected plan; as the C core publishes it)
+                res, prob = res_plan, prob_new
+                break
+            res_plan = res
+            prob, du_plan, cost_plan = prob_new, du_new, cost_new
+            res = self._solve_qp(prob, res)
+            n_lin += 1
+        return prob, res, n_lin
 
     def _step_core(self, x: np.ndarray, g: np.ndarray, t: float):
         """The sample by the C core (kernel.core): one ctypes call does SPEC §4 steps 1-6
@@ -578,7 +719,8 @@ class MPCNPL(Controller):
         if 0 <= code < len(QP_STATUS) - 1:    # the network ran ("not_pd": qp_invalid)
             self.last_info = {"qp_status": QP_STATUS[code], "qp_iterations": int(info[0]),
                               "qp_time": qp_time, "qp_residual": float(info[1]),
-                              "problem": core.problem()}
+                              "problem": core.problem(),
+                              "linearisations": core.linearisations()}
         out = core.outputs
         if out[8]:
             reason = text.partition(":")[2]

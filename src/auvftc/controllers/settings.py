@@ -34,10 +34,18 @@ from .excitation import ExcitationSettings, excitation_from
 from .reference import CH4_COSINE, E31_SETPOINT, reference_from_dict
 
 __all__ = ["MPCSettings", "NMPCSettings", "LMPCSettings", "PRESETS", "QP_BACKENDS",
-           "NMPC_JACOBIANS", "KERNELS"]
+           "NMPC_JACOBIANS", "NMPC_SOLVERS", "NMPC_QP_SOLVERS", "LINEARISATIONS", "KERNELS"]
 
 QP_BACKENDS = ("rnn", "osqp", "daqp")
 NMPC_JACOBIANS = ("sensitivity", "fd")
+#: the NMPC's optimiser: Levenberg–Marquardt (the reference) or Gauss–Newton SQP
+NMPC_SOLVERS = ("lm", "sqp")
+#: the QP solver of the NMPC's SQP iterations
+NMPC_QP_SOLVERS = ("daqp", "rnn")
+#: where MPC-NPL linearises: at the current point (the thesis's MPC-NPL), along the
+#: predicted trajectory of the previous plan (MPC-NPLT) or repeatedly along the
+#: trajectory of the latest plan within the sample (MPC-NPLPT); docs/controllers.md
+LINEARISATIONS = ("point", "trajectory", "trajectory_repeated")
 _X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
 
 #: Named presets (SPEC §7); every settings class accepts them.
@@ -121,6 +129,14 @@ class MPCSettings(_Common):
             instead of falling back to the last input. Default False.
         excitation: information-gated excitation of the reference (ExcitationSettings
             or a table; off by default; docs/controllers.md).
+        linearisation: "point" (default, the thesis's MPC-NPL: the model linearised at
+            (x_hat(k), u(k-1))), "trajectory" (MPC-NPLT: linearised along the predicted
+            trajectory of the previous plan, shifted) or "trajectory_repeated"
+            (MPC-NPLPT: re-linearised along each new plan within the sample).
+        max_linearisations: the cap on linearisations per sample of
+            "trajectory_repeated" (1 is "trajectory").
+        linearisation_tol: "trajectory_repeated" stops when no input of the plan moved
+            by more than this between two linearisations [N, N, N·m].
     """
 
     du_min: Any = (-math.inf, -math.inf, -math.inf)
@@ -133,6 +149,9 @@ class MPCSettings(_Common):
     accept_unconverged: bool = False
     excitation: Any = field(default_factory=ExcitationSettings)
     kernel: str = "fast"
+    linearisation: str = "point"
+    max_linearisations: int = 5
+    linearisation_tol: float = 1e-3
 
     section: ClassVar[str] = "mpc"
 
@@ -156,23 +175,43 @@ class MPCSettings(_Common):
         s(self, "qp_settings", _scalar_table(self.qp_settings, f"{w}.qp_settings"))
         s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
         s(self, "excitation", excitation_from(self.excitation, f"{w}.excitation", self.Ts))
+        s(self, "linearisation", as_choice(self.linearisation, f"{w}.linearisation",
+                                           LINEARISATIONS))
+        s(self, "max_linearisations", as_int(self.max_linearisations,
+                                             f"{w}.max_linearisations", lo=1, hi=100))
+        s(self, "linearisation_tol", as_float(self.linearisation_tol,
+                                              f"{w}.linearisation_tol", lo=0.0))
 
 
 @dataclass(frozen=True, eq=False)
 class NMPCSettings(_Common):
-    """NMPC / FT-NMPC settings (SPEC §6): Levenberg–Marquardt on eq. 3.2.
+    """NMPC / FT-NMPC settings (SPEC §6): Levenberg–Marquardt or Gauss–Newton SQP on
+    eq. 3.2.
 
     Attributes (besides the common fields):
-        max_iter: LM iteration cap per sample.
+        max_iter: LM iteration cap per sample (the SQP's cap on its steps).
         gtol: scaled projected-gradient tolerance (max_j |J_j' r| / (|J_j| |r|)).
         xtol: relative step tolerance |s| <= xtol (|U| + xtol).
         ftol: relative cost-reduction tolerance (actual and predicted).
         mu0: initial damping mu = mu0 * max diag(J'J) (Marquardt's tau).
         jacobian: "sensitivity" (exact derivative of the RK4 model by forward tangent
             propagation) or "fd" (forward differences, for checking).
-        accept_unconverged: apply the best LM iterate when max_iter is hit (it is feasible
-            and has a lower cost than the warm start). Default True; False falls back.
+        accept_unconverged: apply the last LM (or SQP) iterate when max_iter is hit (it is
+            feasible and cheaper than the warm start). Default True; False falls back.
         excitation: information-gated excitation of the reference (as MPCSettings).
+        solver: "lm" (default: the projected Levenberg–Marquardt, the reference) or
+            "sqp" (Gauss–Newton SQP: per step the box-constrained QP
+            ``min p'(J'J)p + 2 (J'r)'p, lo - U <= p <= hi - U`` and an Armijo line search;
+            docs/controllers.md). The LM-only settings (gtol, xtol, ftol, mu0) do not
+            affect the SQP.
+        qp_solver: the QP solver of the SQP iterations, "daqp" (default: DAQP, dual
+            active set) or "rnn" (the compiled projection network of SPEC §5).
+        kkt_tol: the SQP's stop: "solved" when the scale-free KKT residual
+            ``max_j |J_j| |U_j - clip(U_j - J_j'r / |J_j|^2, lo_j, hi_j)| / |r|`` is at
+            most this (default 1e-6; for a variable off its bounds it is LM's gtol
+            measure).
+        rti: real-time iteration (SQP only): exactly one SQP step per sample from the
+            shifted previous plan, no KKT test. Default False.
     """
 
     max_iter: int = 50
@@ -183,6 +222,10 @@ class NMPCSettings(_Common):
     jacobian: str = "sensitivity"
     accept_unconverged: bool = True
     excitation: Any = field(default_factory=ExcitationSettings)
+    solver: str = "lm"
+    qp_solver: str = "daqp"
+    kkt_tol: float = 1e-6
+    rti: bool = False
 
     section: ClassVar[str] = "nmpc"
 
@@ -197,6 +240,10 @@ class NMPCSettings(_Common):
         s(self, "jacobian", as_choice(self.jacobian, f"{w}.jacobian", NMPC_JACOBIANS))
         s(self, "accept_unconverged", _bool(self.accept_unconverged, f"{w}.accept_unconverged"))
         s(self, "excitation", excitation_from(self.excitation, f"{w}.excitation", self.Ts))
+        s(self, "solver", as_choice(self.solver, f"{w}.solver", NMPC_SOLVERS))
+        s(self, "qp_solver", as_choice(self.qp_solver, f"{w}.qp_solver", NMPC_QP_SOLVERS))
+        s(self, "kkt_tol", as_float(self.kkt_tol, f"{w}.kkt_tol", lo=0.0, lo_open=True))
+        s(self, "rti", _bool(self.rti, f"{w}.rti"))
 
 
 @dataclass(frozen=True, eq=False)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from .. import clib
 from ..controllers.kernel import SOURCE as MPC_KERNEL_SOURCE
+from ..controllers.kernel.sensitivity import SOURCE as SENS_SOURCE
 from ..controllers.kernel.core import SOURCE as MPC_CORE_SOURCE
 from ..errors import ModelFileError
 from ..model.kernel.core import SOURCE as PLANT_CORE_SOURCE
@@ -61,7 +62,7 @@ def native_library(dest: Path, binary: str = "native") -> tuple[Path | None, str
 
 
 #: the C kernels of the fast path (docs/performance.md) every FMU carries compiled
-KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE, DUAL_EKF_CORE_SOURCE,
+KERNEL_SOURCES = (MPC_KERNEL_SOURCE, RNN_KERNEL_SOURCE, DUAL_EKF_CORE_SOURCE, SENS_SOURCE,
                   PLANT_CORE_SOURCE, MPC_CORE_SOURCE, FAULTS_CORE_SOURCE)
 
 

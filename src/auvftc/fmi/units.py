@@ -100,7 +100,9 @@ OBSERVER_DESCRIPTIONS = {
 }
 CONTROLLER_UNITS = {"Ts": "s", "Q": _X_WEIGHT, "R": _U_WEIGHT, "u0": INPUT_UNITS,
                     "du_min": INPUT_UNITS, "du_max": INPUT_UNITS, "x0": STATE_UNITS,
-                    "gtol": "1", "xtol": "1", "ftol": "1", "mu0": "1"}
+                    "gtol": "1", "xtol": "1", "ftol": "1", "mu0": "1", "kkt_tol": "1",
+                    # N for X and Y, N.m for N: one number, no single unit
+                    "linearisation_tol": None}
 CONTROLLER_COMPONENTS = {"Q": STATE_LABELS, "R": INPUT_LABELS, "u0": INPUT_LABELS,
                          "du_min": INPUT_LABELS, "du_max": INPUT_LABELS, "x0": STATE_LABELS}
 CONTROLLER_DESCRIPTIONS = {
@@ -124,13 +126,23 @@ CONTROLLER_DESCRIPTIONS = {
     "drift_feedforward": "predict with the drift-force estimate d_hat held over the horizon",
     "accept_unconverged": "apply the optimiser's unconverged result at its iteration cap "
                           "(saturated) instead of holding the last input",
-    "max_iter": "Levenberg-Marquardt iteration cap per sample",
+    "max_iter": "iteration cap per sample of the NMPC's optimiser (LM or SQP)",
     "gtol": "LM stop: scaled projected-gradient tolerance",
     "xtol": "LM stop: relative step tolerance",
     "ftol": "LM stop: relative cost-reduction tolerance",
     "mu0": "initial LM damping, relative to max diag(J'J) (Marquardt's tau)",
     "jacobian": "LM Jacobian: sensitivity (exact, forward tangent propagation) or fd "
                 "(forward differences)",
+    "solver": "NMPC optimiser: lm (projected Levenberg-Marquardt) or sqp (Gauss-Newton SQP)",
+    "qp_solver": "QP solver of the SQP steps: daqp or rnn (the compiled network)",
+    "kkt_tol": "SQP stop: scale-free projected-gradient (KKT) tolerance",
+    "rti": "real-time iteration: one SQP step per sample from the shifted previous plan",
+    "linearisation": "where the QP's model is linearised: point (MPC-NPL), trajectory "
+                     "(MPC-NPLT, along the shifted previous plan) or trajectory_repeated "
+                     "(MPC-NPLPT, re-linearised along each new plan)",
+    "max_linearisations": "cap on the linearisations per sample of trajectory_repeated",
+    "linearisation_tol": "trajectory_repeated stops when no input of the plan moves by "
+                         "more than this (N for X and Y, N.m for N)",
 }
 STATUS_CODES = {"ok": 0, "warning": 1, "fallback": 2}
 

@@ -354,6 +354,64 @@ def simulate_inputs(p: VehicleParams, x0: np.ndarray, taus: np.ndarray, Ts: floa
     return out
 
 
+def rollout_sensitivity(p: VehicleParams, x0: np.ndarray, U: np.ndarray, N: int,
+                        Ts: float, gamma: np.ndarray | None = None,
+                        d_c: np.ndarray | None = None,
+                        substeps: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The prediction of F under an input plan and its exact derivative (SPEC §3, §6).
+
+    x0: (6,) initial state; U: (Nu, 3) input blocks [N, N, N·m], block j applied at step j
+    and the last one held from step Nu - 1 to N - 1 (the NMPC's and MPC-NPLT's plan);
+    gamma (3,) effectiveness and d_c (3,) NED drift force held; ``substeps`` classical RK4
+    steps of Ts / substeps [s] per sample.
+
+    Returns ``Y`` (N, 6), rows x(1)..x(N), and ``dY`` (6N, 3Nu) with
+    ``dY[6 i + a, 3 j + b] = d x_a(i + 1) / d U[j, b]``: forward tangent propagation
+    through every RK4 stage (RK4 applied to the variational equation
+    ``X' = A(x) X + B E_j``, A = df/dx at the stage states, B = df/dtau), so the
+    derivative is that of the discrete model itself, not of the continuous one. Not
+    checked for finiteness (the callers decide what a non-finite prediction means).
+    The compiled form is ``auv_rollout_sensitivity`` (model/kernel/auv_sensitivity.h).
+    """
+    U = np.asarray(U, dtype=float).reshape(-1, 3)
+    Nu = U.shape[0]
+    nd = 3 * Nu
+    h = Ts / substeps
+    g = np.ones(3) if gamma is None else np.asarray(gamma, dtype=float)
+    dc = np.zeros(3) if d_c is None else np.asarray(d_c, dtype=float)
+    B = np.zeros((NX, 3))
+    B[3:6, :] = p.M_inv * g
+    Y = np.empty((N, NX))
+    dY = np.zeros((N, NX, nd))
+    X = np.zeros((NX, nd))
+    xk = np.array(x0, dtype=float)
+    for i in range(N):
+        j = min(i, Nu - 1)
+        tau = U[j]
+        c = 3 * (j + 1)                    # columns that can be non-zero so far
+        Xc = X[:, :c]
+        Bu = np.zeros((NX, c))
+        Bu[:, 3 * j:c] = B
+        for _ in range(substeps):
+            k1 = f(p, xk, tau, g, dc)
+            K1 = jacobians(p, xk, tau, g, dc)[0] @ Xc + Bu
+            x2 = xk + 0.5 * h * k1
+            k2 = f(p, x2, tau, g, dc)
+            K2 = jacobians(p, x2, tau, g, dc)[0] @ (Xc + 0.5 * h * K1) + Bu
+            x3 = xk + 0.5 * h * k2
+            k3 = f(p, x3, tau, g, dc)
+            K3 = jacobians(p, x3, tau, g, dc)[0] @ (Xc + 0.5 * h * K2) + Bu
+            x4 = xk + h * k3
+            k4 = f(p, x4, tau, g, dc)
+            K4 = jacobians(p, x4, tau, g, dc)[0] @ (Xc + h * K3) + Bu
+            xk = xk + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            Xc = Xc + (h / 6.0) * (K1 + 2.0 * K2 + 2.0 * K3 + K4)
+        X[:, :c] = Xc
+        Y[i] = xk
+        dY[i] = X
+    return Y, dY.reshape(NX * N, nd)
+
+
 def wrap_angle(a):
     """Wrap an angle (or array) to (-pi, pi] [rad]."""
     w = np.mod(np.asarray(a, dtype=float) + math.pi, 2 * math.pi) - math.pi

@@ -81,7 +81,8 @@ STANDALONE_UNITS: dict[str, StandaloneUnit] = {
     "MPCRNN": StandaloneUnit("standalone/c/mpcrnn_unit.c", (
         "standalone/c/mpcrnn_core.h", "standalone/c/mpcrnn_core.c",
         "controllers/kernel/mpc_build.c", "qp/rnn_fast.c", "model/kernel/auv_dynamics.h",
-        "standalone/c/auvftc_qp_dense.h", "standalone/c/auvftc_qp_dense.c")),
+        "model/kernel/auv_sensitivity.h", "standalone/c/auvftc_qp_dense.h",
+        "standalone/c/auvftc_qp_dense.c")),
 }
 
 #: gcc flags of the linux64 binary: strict ISO C11 (no floating-point contraction, as

@@ -42,9 +42,23 @@ ARGTYPES = ([ctypes.c_void_p] * 4 + [ctypes.c_int] * 3 + [ctypes.c_double, ctype
             + [ctypes.c_void_p] * 2)
 
 
+#: mpc_build_traj's arguments: veh, in, U, qh, rbar2, N, Nu, substeps, Ts, q_diag, out, Y,
+#: work
+TRAJ_ARGTYPES = ([ctypes.c_void_p] * 5 + [ctypes.c_int] * 3 + [ctypes.c_double, ctypes.c_int]
+                 + [ctypes.c_void_p] * 3)
+def _sens_work(Nu: int) -> int:
+    """Doubles of auv_rollout_sensitivity's work for Nu input blocks (AUV_SENS_WORK)."""
+    return 36 + 108 * Nu
+
+
 def _function():
     """The C function ``mpc_build`` and the reason, or None and why (auvftc.clib)."""
     return load_function(SOURCE, "mpc_build", ARGTYPES)
+
+
+def _traj_function():
+    """The C function ``mpc_build_traj`` (MPC-NPLT) and the reason, or None and why."""
+    return load_function(SOURCE, "mpc_build_traj", TRAJ_ARGTYPES)
 
 
 class BuildKernel(KernelObject):
@@ -72,13 +86,14 @@ class BuildKernel(KernelObject):
         self._qh = np.ascontiguousarray(Qh, dtype=float)
         self._rbar2 = np.ascontiguousarray(Rbar2, dtype=float)
         ny, nd = 6 * self.N, 3 * self.Nu
-        self._work = np.empty(ny * nd + ny)
+        self._work = np.empty(ny * nd + ny + _sens_work(self.Nu))
         self._sizes = (ny, 36, 18, ny * nd, nd * nd, nd)
         self._n_in = IN_FIXED + ny
         self._inp = np.empty(self._n_in)
         self._ptrs: tuple | None = None
 
-    def run(self, x, u_prev, gamma, d_c, dmc, r_bar):
+    def _packed(self, x, u_prev, gamma, d_c, dmc, r_bar) -> tuple:
+        """The addresses of the constant buffers, the inputs written into ``_inp``."""
         ptrs = self._ptrs
         if ptrs is None:
             ptrs = self._ptrs = tuple(address(a) for a in (self._veh, self._inp, self._qh,
@@ -90,6 +105,10 @@ class BuildKernel(KernelObject):
         inp[12:15] = d_c
         inp[15:21] = dmc
         inp[21:] = r_bar.ravel()
+        return ptrs
+
+    def run(self, x, u_prev, gamma, d_c, dmc, r_bar):
+        ptrs = self._packed(x, u_prev, gamma, d_c, dmc, r_bar)
         out = np.empty(sum(self._sizes))
         fn = _function()[0]
         status = fn(ptrs[0], ptrs[1], ptrs[2], ptrs[3], self.N, self.Nu, self.substeps,
@@ -108,6 +127,29 @@ class BuildKernel(KernelObject):
         o += nd * nd
         f = out[o:o + nd]
         return status, y0, Ad, Bd, G, H, f
+
+    def run_traj(self, x, u_prev, gamma, d_c, dmc, r_bar, U):
+        """The QP data of one MPC-NPLT linearisation along the plan U (Nu, 3) [N, N, N·m]
+        (inputs within the limits): ``(status, y0 (N, 6), G, H, f, Y (N, 6))`` with y0 the
+        linearised prediction's offset (y0 + G du; equal to the nonlinear prediction
+        Y + dmc at the plan's own increments) and Y the plan's nonlinear prediction; the
+        other arguments as :meth:`run`. Status as :meth:`run`'s (no EXPM_LARGE_NORM)."""
+        ptrs = self._packed(x, u_prev, gamma, d_c, dmc, r_bar)
+        Uc = np.ascontiguousarray(U, dtype=float)
+        ny, nd = 6 * self.N, 3 * self.Nu
+        out = np.empty(sum(self._sizes))
+        Y = np.empty((self.N, 6))
+        fn = _traj_function()[0]
+        status = fn(ptrs[0], ptrs[1], address(Uc), ptrs[2], ptrs[3], self.N, self.Nu,
+                    self.substeps, self.Ts, int(self.q_diag), address(out), address(Y),
+                    ptrs[4])
+        o = ny + 54
+        G = out[o:o + ny * nd].reshape(ny, nd)
+        o += ny * nd
+        H = out[o:o + nd * nd].reshape(nd, nd)
+        o += nd * nd
+        f = out[o:o + nd]
+        return status, out[:ny].reshape(self.N, 6), G, H, f, Y
 
 
 def build_kernel(params: VehicleParams, N: int, Nu: int, Ts: float, substeps: int,

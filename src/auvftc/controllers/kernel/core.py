@@ -44,7 +44,7 @@ SOURCE = Path(__file__).resolve().parents[2] / "standalone" / "c" / "mpcrnn_core
 REAL, INT, BOOL, CHOICE = range(4)
 #: the scratch blocks (mpcrnn_core.h MPCRNN_SCR_*), in order
 BLOCKS = ("in", "r_bar", "y0", "Ad", "Bd", "G", "H", "f", "work", "rbar2", "E", "lower",
-          "upper", "du", "z", "info", "qp")
+          "upper", "du", "z", "info", "qp", "traj")
 #: io of mpcrnn_lib_step: inputs x_hat (6), gamma_hat (3), d_hat (2), Pw_diag (3),
 #: adapting (1), u(k-1) (3); then the outputs from IO_OUT: tau_cmd (3), excitation levels
 #: (2), violation, qp_iterations, status, fallback, solve_time
@@ -305,6 +305,14 @@ class CoreKernel(KernelObject):
         du = s[o:o + self.nd].copy()
         du[:3] = s[q:q + 3]
         return int(s[q + 3]), du, s[i:i + len(INFO_KEYS)]
+
+    def linearisations(self) -> int:
+        """The last sample's number of linearisations (MPC-NPLPT; 1 otherwise, 0 if the
+        sample fell back before its QP): the traj block's U, du, Y, saved x, z, info,
+        then this count (mpcrnn_core.h)."""
+        o = (self._off[BLOCKS.index("traj")] + 3 * self.nd + 6 * self.N + self.m
+             + len(INFO_KEYS))
+        return int(self.scratch[o])
 
     def problem(self) -> CoreProblem:
         """The last sample's QP data (views of its scratch)."""

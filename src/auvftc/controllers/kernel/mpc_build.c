@@ -20,6 +20,8 @@
 /* the model (SPEC §1): the vehicle constants V_* (packed by auvftc.model.kernel.pack_vehicle),
  * auv_model_F (the discrete model F) and auv_jacobian_x (df/dx) */
 #include "../../model/kernel/auv_dynamics.h"
+/* auv_rollout_sensitivity: the prediction along a plan and its derivative (MPC-NPLT) */
+#include "../../model/kernel/auv_sensitivity.h"
 
 /* return codes (kernel/__init__.py, STATUS_*) */
 enum { OK = 0, PREDICTION_NONFINITE = 1, LINEARIZATION_NONFINITE = 2, QP_NONFINITE = 3,
@@ -102,6 +104,63 @@ static void jacobians(const double *k, const double *x, const double *gam, const
 }
 
 /*
+ * mpc_qp_data: H and f of the QP (SPEC §4 step 4) from the dynamic matrix G (6N x 3Nu,
+ * column block w zero above row 6 w), the prediction y0 (6N) it is linearised around and
+ * r_bar (6N). work: 6N x 3Nu + 6N doubles. Returns OK or QP_NONFINITE.
+ */
+int mpc_qp_data(int N, int Nu, const double *qh, int q_diag, const double *rbar2,
+                const double *rb, const double *y0, const double *G, double *H, double *f,
+                double *work)
+{
+    const int ny = 6 * N, nd = 3 * Nu;
+    double *Gs = work, *es = work + ny * nd;
+    int i, j, l, w;
+
+    /* Gs = Qbar^1/2 G, es = Qbar^1/2 (r_bar - y0); H = 2 Gs'Gs + 2 Rbar, f = -2 Gs'es.
+     *    Gs is stored transposed (work = Gs', 3Nu x 6N) so that the dot products of H and f
+     *    run over contiguous memory. */
+    if (q_diag) {
+        for (i = 0; i < ny; i++) {
+            const double qi = qh[7 * (i % 6)];
+            for (l = 0; l < nd; l++) Gs[l * ny + i] = G[i * nd + l] * qi;
+            es[i] = (rb[i] - y0[i]) * qi;
+        }
+    } else {
+        for (i = 0; i < N; i++)
+            for (j = 0; j < 6; j++) {
+                double acc = 0.0;
+                for (l = 0; l < nd; l++) {
+                    double g = 0.0;
+                    for (w = 0; w < 6; w++) g += qh[6 * j + w] * G[(6 * i + w) * nd + l];
+                    Gs[l * ny + 6 * i + j] = g;
+                }
+                for (w = 0; w < 6; w++) acc += (rb[6 * i + w] - y0[6 * i + w]) * qh[6 * j + w];
+                es[6 * i + j] = acc;
+            }
+    }
+    for (j = 0; j < nd; j++) {
+        /* column block w of G is zero above row 6 w */
+        const int wj = j / 3;
+        const double *gj = Gs + (size_t)j * ny;
+        for (l = j; l < nd; l++) {
+            const int r0 = 6 * (l / 3 > wj ? l / 3 : wj);
+            const double *gl = Gs + (size_t)l * ny;
+            double acc = 0.0;
+            for (i = r0; i < ny; i++) acc += gj[i] * gl[i];
+            H[j * nd + l] = 2.0 * acc + rbar2[j * nd + l];
+            H[l * nd + j] = H[j * nd + l];
+        }
+        {
+            double acc = 0.0;
+            for (i = 6 * wj; i < ny; i++) acc += gj[i] * es[i];
+            f[j] = -2.0 * acc;
+        }
+    }
+    if (!all_finite(H, nd * nd) || !all_finite(f, nd)) return QP_NONFINITE;
+    return OK;
+}
+
+/*
  * mpc_build: the QP data of one sample.
  *
  * veh    (24)      vehicle constants (V_*)
@@ -121,7 +180,6 @@ int mpc_build(const double *veh, const double *in, const double *qh, const doubl
     const double *rb = in + 21;
     double *y0 = out, *Ad = y0 + ny, *Bd = Ad + 36, *G = Bd + 18, *H = G + ny * nd;
     double *f = H + nd * nd;
-    double *Gs = work, *es = work + ny * nd;
     double A[36], B[18], Z[NAUG * NAUG], E[NAUG * NAUG], xs[6];
     int i, j, l, w, st;
 
@@ -177,46 +235,87 @@ int mpc_build(const double *veh, const double *in, const double *qh, const doubl
                 for (l = 0; l < 3; l++) G[i * nd + 3 * w + l] = G[(i - 6 * w) * nd + l];
     }
 
-    /* 4. Gs = Qbar^1/2 G, es = Qbar^1/2 (r_bar - y0); H = 2 Gs'Gs + 2 Rbar, f = -2 Gs'es.
-     *    Gs is stored transposed (work = Gs', 3Nu x 6N) so that the dot products of H and f
-     *    run over contiguous memory. */
-    if (q_diag) {
-        for (i = 0; i < ny; i++) {
-            const double qi = qh[7 * (i % 6)];
-            for (l = 0; l < nd; l++) Gs[l * ny + i] = G[i * nd + l] * qi;
-            es[i] = (rb[i] - y0[i]) * qi;
-        }
-    } else {
-        for (i = 0; i < N; i++)
-            for (j = 0; j < 6; j++) {
-                double acc = 0.0;
-                for (l = 0; l < nd; l++) {
-                    double g = 0.0;
-                    for (w = 0; w < 6; w++) g += qh[6 * j + w] * G[(6 * i + w) * nd + l];
-                    Gs[l * ny + 6 * i + j] = g;
-                }
-                for (w = 0; w < 6; w++) acc += (rb[6 * i + w] - y0[6 * i + w]) * qh[6 * j + w];
-                es[6 * i + j] = acc;
+    /* 4. H and f */
+    return mpc_qp_data(N, Nu, qh, q_diag, rbar2, rb, y0, G, H, f, work);
+}
+
+/*
+ * mpc_build_traj: the QP data of one MPC-NPLT linearisation (SPEC §4, "Linearisation along
+ * the trajectory"): the model linearised along the prediction of the input plan U.
+ *
+ * in     (21 + 6N) as mpc_build's
+ * U      (3 Nu)    the plan's inputs U_j = u(k-1) + sum_{l<=j} du_l, within the input limits
+ * out: y0 (6N), Ad (36), Bd (18) (zero: no point linearisation), G (6N x 3Nu), H, f as
+ *      mpc_build's
+ * Y    (6N)      the nonlinear prediction of the plan (without the DMC offset)
+ * work (6N x 3Nu + 6N + AUV_SENS_WORK(Nu))
+ * G = dY/dU Itil (the plan's sensitivity to the increments: column block w sums the input
+ * blocks j >= w), y0 = Y + DMC offset - G du_plan, so that y0 + G du is the linearised
+ * prediction at du and equals the nonlinear one at du = du_plan.
+ */
+int mpc_build_traj(const double *veh, const double *in, const double *U, const double *qh,
+                   const double *rbar2, int N, int Nu, int substeps, double Ts, int q_diag,
+                   double *out, double *Y, double *work)
+{
+    const int ny = 6 * N, nd = 3 * Nu;
+    const double *x = in, *u = in + 6, *gam = in + 9, *dc = in + 12, *dmc = in + 15;
+    const double *rb = in + 21;
+    double *y0 = out, *Ad = y0 + ny, *Bd = Ad + 36, *G = Bd + 18, *H = G + ny * nd;
+    double *f = H + nd * nd;
+    double du[3 * 64];
+    int i, j, w;
+
+    if (Nu > 64) return QP_NONFINITE;   /* the core's capacity (MPCRNN_MAX_NU) is 20 */
+    memset(Ad, 0, 54 * sizeof(double));
+    if (auv_rollout_sensitivity(veh, x, U, N, Nu, gam, dc, Ts, substeps, Y, G,
+                                work + (size_t)ny * nd + ny))
+        return PREDICTION_NONFINITE;
+    /* dY/dU -> dY/d du: column block w += column block w + 1, from the last block back */
+    for (i = 0; i < ny; i++)
+        for (w = Nu - 2; w >= 0; w--)
+            for (j = 0; j < 3; j++) {
+                double *gi = G + (size_t)i * nd + 3 * w + j;
+                gi[0] += gi[3];
             }
+    for (j = 0; j < 3; j++) du[j] = U[j] - u[j];
+    for (i = 3; i < nd; i++) du[i] = U[i] - U[i - 3];
+    for (i = 0; i < ny; i++) {
+        const double *gi = G + (size_t)i * nd;
+        double acc = 0.0;
+        for (j = 0; j < nd; j++) acc += gi[j] * du[j];
+        y0[i] = Y[i] + dmc[i % 6] - acc;
     }
-    for (j = 0; j < nd; j++) {
-        /* column block w of G is zero above row 6 w */
-        const int wj = j / 3;
-        const double *gj = Gs + (size_t)j * ny;
-        for (l = j; l < nd; l++) {
-            const int r0 = 6 * (l / 3 > wj ? l / 3 : wj);
-            const double *gl = Gs + (size_t)l * ny;
+    if (!all_finite(y0, ny)) return PREDICTION_NONFINITE;
+    return mpc_qp_data(N, Nu, qh, q_diag, rbar2, rb, y0, G, H, f, work);
+}
+
+/*
+ * mpc_nl_cost: the MPC cost (thesis eq. 3.2) of the increments du (3Nu) with the nonlinear
+ * prediction y (6N) plus the DMC offset dmc (6): sum_i |Qh (r_i - y_i - dmc)|^2 + du' Rbar du
+ * (rbar2 = 2 Rbar). MPC-NPLPT's test of a new plan.
+ */
+double mpc_nl_cost(int N, int Nu, const double *qh, int q_diag, const double *rbar2,
+                   const double *rb, const double *y, const double *dmc, const double *du)
+{
+    const int nd = 3 * Nu;
+    double J = 0.0, Jr = 0.0;
+    int i, j, w;
+    for (i = 0; i < N; i++) {
+        double e[6];
+        for (j = 0; j < 6; j++) e[j] = rb[6 * i + j] - y[6 * i + j] - dmc[j];
+        for (j = 0; j < 6; j++) {
             double acc = 0.0;
-            for (i = r0; i < ny; i++) acc += gj[i] * gl[i];
-            H[j * nd + l] = 2.0 * acc + rbar2[j * nd + l];
-            H[l * nd + j] = H[j * nd + l];
-        }
-        {
-            double acc = 0.0;
-            for (i = 6 * wj; i < ny; i++) acc += gj[i] * es[i];
-            f[j] = -2.0 * acc;
+            if (q_diag)
+                acc = qh[7 * j] * e[j];
+            else
+                for (w = 0; w < 6; w++) acc += qh[6 * j + w] * e[w];
+            J += acc * acc;
         }
     }
-    if (!all_finite(H, nd * nd) || !all_finite(f, nd)) return QP_NONFINITE;
-    return OK;
+    for (i = 0; i < nd; i++) {
+        double acc = 0.0;
+        for (j = 0; j < nd; j++) acc += rbar2[i * nd + j] * du[j];
+        Jr += du[i] * acc;
+    }
+    return J + 0.5 * Jr;
 }

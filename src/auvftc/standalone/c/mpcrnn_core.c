@@ -30,6 +30,11 @@
 /* ---- the two kernels (separate translation units) ------------------------------------- */
 int mpc_build(const double *veh, const double *in, const double *qh, const double *rbar2,
               int N, int Nu, int substeps, double Ts, int q_diag, double *out, double *work);
+int mpc_build_traj(const double *veh, const double *in, const double *U, const double *qh,
+                   const double *rbar2, int N, int Nu, int substeps, double Ts, int q_diag,
+                   double *out, double *Y, double *work);
+double mpc_nl_cost(int N, int Nu, const double *qh, int q_diag, const double *rbar2,
+                   const double *rb, const double *y, const double *dmc, const double *du);
 int rnn_fast(int n, int m, const double *H, const double *f, const double *E,
              const double *lower, const double *upper, const double *zwarm,
              const double *set, double *x, double *z_out, double *info);
@@ -52,6 +57,7 @@ static const char *const QP_BACKENDS[] = {"rnn", "osqp", "daqp", NULL};
 static const char *const KERNELS[] = {"reference", "fast", NULL};
 static const char *const GATINGS[] = {"max", "per_channel", NULL};
 static const char *const XY_SCALES[] = {"fixed", "gamma_hat", NULL};
+static const char *const LINEARISATIONS[] = {"point", "trajectory", "trajectory_repeated", NULL};
 static const char *const STATE_NAMES[] = {"x", "y", "psi", "u", "v", "r"};
 
 #define OFF(member) offsetof(mpcrnn_config, member)
@@ -142,6 +148,9 @@ const mpcrnn_field mpcrnn_fields[] = {
     CHOICE("excitation.xy_scale", excitation.xy_scale, XY_SCALES, 0),
     SCALAR("excitation.xy_scale_min", MPCRNN_REAL, excitation.xy_scale_min, 0),
     CHOICE("kernel", kernel, KERNELS, 1),
+    CHOICE("linearisation", linearisation, LINEARISATIONS, 1),
+    SCALAR("max_linearisations", MPCRNN_INT, max_linearisations, 1),
+    SCALAR("linearisation_tol", MPCRNN_REAL, linearisation_tol, 1),
 };
 const size_t mpcrnn_n_fields = sizeof mpcrnn_fields / sizeof mpcrnn_fields[0];
 
@@ -242,6 +251,9 @@ void mpcrnn_config_defaults(mpcrnn_config *cfg)
     cfg->excitation.sd_off = 0.006;
     cfg->excitation.ramp_s = 2.0;
     cfg->kernel = MPCRNN_KERNEL_FAST;
+    cfg->linearisation = MPCRNN_LIN_POINT;
+    cfg->max_linearisations = 5;
+    cfg->linearisation_tol = 1e-3;
 }
 
 int mpcrnn_config_preset(mpcrnn_config *cfg, const char *name, auvftc_err *err)
@@ -949,6 +961,9 @@ static int check_config(mpcrnn_config *c, const auvftc_vehicle *veh, auvftc_err 
         check_choice("qp_backend", c->qp_backend, QP_BACKENDS, err) ||
         check_choice("kernel", c->kernel, KERNELS, err) ||
         check_bool("accept_unconverged", c->accept_unconverged, err) ||
+        check_choice("linearisation", c->linearisation, LINEARISATIONS, err) ||
+        check_int("max_linearisations", c->max_linearisations, 1, 100, err) ||
+        check_real("linearisation_tol", c->linearisation_tol, 0.0, INFINITY, 0, 0, err) ||
         check_excitation(&c->excitation, c->Ts, err))
         return -1;
     /* Controller.__init__: u0 within the input limits */
@@ -1408,6 +1423,78 @@ static int dense_qp(mpcrnn_core *c, int nd, int m, const double *H, const double
     return code;
 }
 
+/* MPCNPL._problem (docs/spec.md §4.5): E = [Itil; increment rows; G rows of psi and r],
+ * the input bounds as increments from u(k-1), the output bounds around y0 */
+static void qp_rows(const mpcrnn_core *c, const double *G, const double *y0, double *E,
+                    double *lo, double *hi)
+{
+    const mpcrnn_config *s = &c->cfg;
+    const int nd = c->nd, Nu = s->Nu;
+    int i, j;
+    for (i = 0; i < Nu; i++)
+        for (j = 0; j <= i; j++)
+            for (int l = 0; l < 3; l++) E[(3 * i + l) * nd + 3 * j + l] = 1.0;
+    for (i = 0; i < nd; i++) {
+        lo[i] = c->u_min[i % 3] - c->u_prev[i % 3];
+        hi[i] = c->u_max[i % 3] - c->u_prev[i % 3];
+    }
+    for (i = 0; i < c->n_du; i++) {
+        const int e = c->du_rows[i];
+        E[(nd + i) * nd + e] = 1.0;
+        lo[nd + i] = s->du_min[e % 3];
+        hi[nd + i] = s->du_max[e % 3];
+    }
+    for (i = 0; i < c->n_y; i++) {
+        const int row = 6 * (i / 2) + (i % 2 ? 5 : 2);   /* psi, r of sample i / 2 */
+        const double bound = i % 2 ? c->r_max : c->psi_max;
+        memcpy(E + (size_t)(nd + c->n_du + i) * nd, G + (size_t)row * nd,
+               (size_t)nd * sizeof(double));
+        lo[nd + c->n_du + i] = -bound - y0[row];
+        hi[nd + c->n_du + i] = bound - y0[row];
+    }
+}
+
+/* the QP (docs/spec.md §5) by the backend qp_backend names: the network (RNNSolver's fast
+ * integrator) from the warm z, or the dense solver (dense_qp); the status code, or -1 for
+ * an H the network finds not positive definite (qp_invalid); qpout[3] the network's code */
+static int qp_solve(mpcrnn_core *c, const double *H, const double *f, const double *E,
+                    const double *lo, const double *hi, const double *zw, const double *xw,
+                    double *qpwork, double *du, double *z, double *info, double *qpout,
+                    int *iters)
+{
+    const int nd = c->nd, m = c->m;
+    int code, i;
+    if (c->cfg.qp_backend == MPCRNN_QP_RNN) {
+        code = rnn_fast(nd, m, H, f, E, lo, hi, zw, c->qp_set, du, z, info);
+        qpout[3] = (double)code;
+        *iters = (int)info[0];
+        if (code == QP_NOT_PD) {      /* ConfigError from the solver: qp_invalid */
+            *iters = 0;
+            return -1;
+        }
+        if (code == QP_NUMERICAL)     /* fallback_x: zeros (the warm start is a plain z) */
+            for (i = 0; i < nd; i++) du[i] = 0.0;
+        return code;
+    }
+    code = dense_qp(c, nd, m, H, f, E, lo, hi, xw, zw, qpwork, du, z, iters);
+    qpout[3] = (double)code;
+    return code;
+}
+
+/* MPCNPL.plan_inputs: the inputs U (3Nu) of the increments du_plan from u(k-1), clipped to
+ * the input limits, and the increments du (3Nu) of the clipped plan */
+static void plan_inputs(const mpcrnn_core *c, const double *du_plan, double *U, double *du)
+{
+    double acc[3] = {0.0, 0.0, 0.0};
+    int i;
+    for (i = 0; i < c->nd; i++) {
+        const int a = i % 3;
+        acc[a] = acc[a] + du_plan[i];
+        U[i] = fmin(fmax(c->u_prev[a] + acc[a], c->u_min[a]), c->u_max[a]);
+        du[i] = U[i] - (i < 3 ? c->u_prev[a] : U[i - 3]);
+    }
+}
+
 int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in,
                             double *scratch, auvftc_err *err)
 {
@@ -1417,6 +1504,7 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
     double x[6], g[3], d[3], dmc[6];
     double *buf, *inp, *rb, *out, *y0, *G, *H, *f, *work, *rbar2, *E, *lo, *hi, *du, *z, *info;
     double *qpout, *qpwork = NULL;
+    double *tU, *tdu, *tY, *tsx, *tsz, *tsinfo, *tnl;
     size_t total, off[MPCRNN_SCR_COUNT];
 
     if (c == NULL || c->magic != MPCRNN_MAGIC)
@@ -1478,6 +1566,14 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
     info = buf + off[MPCRNN_SCR_INFO];
     qpout = buf + off[MPCRNN_SCR_QP];
     qpout[3] = -1.0;                   /* the network has not run */
+    /* MPC-NPLT's block: the plan's U and increments, its prediction, the saved solution */
+    tU = buf + off[MPCRNN_SCR_TRAJ];
+    tdu = tU + nd;
+    tY = tdu + nd;
+    tsx = tY + ny;
+    tsz = tsx + nd;
+    tsinfo = tsz + m;
+    tnl = tsinfo + RNN_INFO_SIZE;
 
     for (i = 0; i < 6; i++) x[i] = in->x_hat[i];
     for (i = 0; i < 3; i++) g[i] = in->gamma_hat[i];
@@ -1508,13 +1604,25 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
         /* 2 Rbar = 2 kron(I_Nu, R) */
         for (i = 0; i < Nu; i++)
             for (j = 0; j < 9; j++) rbar2[(3 * i + j / 3) * nd + 3 * i + j % 3] = 2.0 * s->R[j];
-        code = mpc_build(c->veh, inp, c->qh, rbar2, N, Nu, s->model_substeps, s->Ts,
-                         c->q_diag, out, work);
-        if (code == BUILD_LARGE_NORM) {
-            /* Python's build_problem: the full preview at t + i Ts, then the numpy QP data */
-            preview(c, t, 0, x, rb);
-            code = build_large_norm(c, x, g, dc, rb, y0, rbar2, G, H, f, work,
-                                    work + (size_t)ny * nd);
+        if (s->linearisation == MPCRNN_LIN_POINT) {
+            code = mpc_build(c->veh, inp, c->qh, rbar2, N, Nu, s->model_substeps, s->Ts,
+                             c->q_diag, out, work);
+            if (code == BUILD_LARGE_NORM) {
+                /* Python's build_problem: the full preview at t + i Ts, then the numpy QP
+                 * data */
+                preview(c, t, 0, x, rb);
+                code = build_large_norm(c, x, g, dc, rb, y0, rbar2, G, H, f, work,
+                                        work + (size_t)ny * nd);
+            }
+        } else {
+            /* MPCNPL._solve_along_trajectory: linearised along the shifted previous plan
+             * (the held input without one) */
+            int ok = c->has_warm;
+            for (i = 0; i < nd && ok; i++) ok = isfinite(c->warm_x[i]);
+            for (i = 0; i < nd; i++) tdu[i] = ok ? c->warm_x[i] : 0.0;
+            plan_inputs(c, tdu, tU, tdu);
+            code = mpc_build_traj(c->veh, inp, tU, c->qh, rbar2, N, Nu, s->model_substeps,
+                                  s->Ts, c->q_diag, out, tY, work);
         }
         if (code != BUILD_OK) {
             set_fallback(c, code >= 1 && code <= 3 ? BUILD_REASONS[code] : "numerical_error", 0);
@@ -1522,29 +1630,7 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
         }
     }
 
-    /* MPCNPL._problem (docs/spec.md §4.5): E = [Itil; increment rows; G rows of psi and r],
-     * the input bounds as increments from u(k-1), the output bounds around y0 */
-    for (i = 0; i < Nu; i++)
-        for (j = 0; j <= i; j++)
-            for (int l = 0; l < 3; l++) E[(3 * i + l) * nd + 3 * j + l] = 1.0;
-    for (i = 0; i < nd; i++) {
-        lo[i] = c->u_min[i % 3] - c->u_prev[i % 3];
-        hi[i] = c->u_max[i % 3] - c->u_prev[i % 3];
-    }
-    for (i = 0; i < c->n_du; i++) {
-        const int e = c->du_rows[i];
-        E[(nd + i) * nd + e] = 1.0;
-        lo[nd + i] = s->du_min[e % 3];
-        hi[nd + i] = s->du_max[e % 3];
-    }
-    for (i = 0; i < c->n_y; i++) {
-        const int row = 6 * (i / 2) + (i % 2 ? 5 : 2);   /* psi, r of sample i / 2 */
-        const double bound = i % 2 ? c->r_max : c->psi_max;
-        memcpy(E + (size_t)(nd + c->n_du + i) * nd, G + (size_t)row * nd,
-               (size_t)nd * sizeof(double));
-        lo[nd + c->n_du + i] = -bound - y0[row];
-        hi[nd + c->n_du + i] = bound - y0[row];
-    }
+    qp_rows(c, G, y0, E, lo, hi);
 
     /* the QP (docs/spec.md §5): the network (RNNSolver._solve_fast) or the dense solver of
      * qp_backend, warm-started from the shifted previous solution (warm_vector: ignored
@@ -1560,19 +1646,58 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
             for (i = 0; i < nd; i++)
                 if (!isfinite(c->warm_x[i])) xw = NULL;
         }
-        if (s->qp_backend == MPCRNN_QP_RNN) {
-            code = rnn_fast(nd, m, H, f, E, lo, hi, zw, c->qp_set, du, z, info);
-            qpout[3] = (double)code;
-            if (code == QP_NOT_PD) {     /* ConfigError from the solver: qp_invalid */
-                set_fallback(c, "qp_invalid", 0);
-                goto publish;
+        code = qp_solve(c, H, f, E, lo, hi, zw, xw, qpwork, du, z, info, qpout, &iters);
+        if (code < 0) {
+            set_fallback(c, "qp_invalid", 0);
+            goto publish;
+        }
+        tnl[0] = 1.0;
+        if (s->linearisation == MPCRNN_LIN_REPEATED) {
+            /* MPC-NPLPT: re-linearise along each new plan until no input moves by more than
+             * linearisation_tol, max_linearisations, or a plan no better than the one it was
+             * linearised along (that plan's solution, saved, stays) */
+            int have_cost = 0, n_lin = 1, saved_code = 0, saved_iters = 0;
+            double cost_plan = 0.0;
+            while (n_lin < s->max_linearisations) {
+                double diff = 0.0, cost_new;
+                int finite = 1;
+                if (code != QP_SOLVED && code != QP_MAX_ITER) break;
+                for (i = 0; i < nd; i++) {
+                    finite = finite && isfinite(du[i]);
+                    diff = fmax(diff, fabs(du[i] - tdu[i]));
+                }
+                if (!finite || diff <= s->linearisation_tol) break;
+                plan_inputs(c, du, tU, tdu);
+                if (mpc_build_traj(c->veh, inp, tU, c->qh, rbar2, N, Nu, s->model_substeps,
+                                   s->Ts, c->q_diag, out, tY, work) != BUILD_OK)
+                    break;
+                qp_rows(c, G, y0, E, lo, hi);
+                cost_new = mpc_nl_cost(N, Nu, c->qh, c->q_diag, rbar2, rb, tY, dmc, tdu);
+                if (have_cost && !(cost_new < cost_plan)) {
+                    memcpy(du, tsx, (size_t)nd * sizeof(double));
+                    memcpy(z, tsz, (size_t)m * sizeof(double));
+                    memcpy(info, tsinfo, RNN_INFO_SIZE * sizeof(double));
+                    code = saved_code;
+                    iters = saved_iters;
+                    break;
+                }
+                memcpy(tsx, du, (size_t)nd * sizeof(double));
+                memcpy(tsz, z, (size_t)m * sizeof(double));
+                memcpy(tsinfo, info, RNN_INFO_SIZE * sizeof(double));
+                saved_code = code;
+                saved_iters = iters;
+                cost_plan = cost_new;
+                have_cost = 1;
+                code = qp_solve(c, H, f, E, lo, hi, tsz, tsx, qpwork, du, z, info, qpout,
+                                &iters);
+                if (code < 0) {
+                    set_fallback(c, "qp_invalid", 0);
+                    goto publish;
+                }
+                n_lin++;
             }
-            iters = (int)info[0];
-            if (code == QP_NUMERICAL)    /* fallback_x: zeros (the warm start is a plain z) */
-                for (i = 0; i < nd; i++) du[i] = 0.0;
-        } else {
-            code = dense_qp(c, nd, m, H, f, E, lo, hi, xw, zw, qpwork, du, z, &iters);
-            qpout[3] = (double)code;
+            tnl[0] = (double)n_lin;
+            if (s->qp_backend == MPCRNN_QP_RNN) qpout[3] = (double)code;
         }
         for (i = 0; i < nd; i++)
             if (!isfinite(du[i])) {
@@ -1650,8 +1775,8 @@ size_t mpcrnn_core_scratch_layout(const mpcrnn_core *core, size_t *off)
      * d_c, DMC offset) directly followed by r_bar, its out (y0, Ad, Bd, G, H, f) in one
      * block, its work, then the constraint rows and the network's outputs */
     const size_t size[MPCRNN_SCR_COUNT] = {
-        21, ny, ny, 36, 18, ny * nd, nd * nd, nd, ny * nd + ny, nd * nd, m * nd, m, m, nd,
-        m, RNN_INFO_SIZE, 4};
+        21, ny, ny, 36, 18, ny * nd, nd * nd, nd, ny * nd + ny + 36 + 36 * nd, nd * nd, m * nd,
+        m, m, nd, m, RNN_INFO_SIZE, 4, 3 * nd + ny + m + RNN_INFO_SIZE + 3};
     size_t o = 0;
     int i;
     for (i = 0; i < MPCRNN_SCR_COUNT; i++) {

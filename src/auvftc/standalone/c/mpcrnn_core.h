@@ -10,7 +10,9 @@
  *     sample grid t + i Ts as MPCNPL.reference_preview), its heading alignment
  *     (align_heading, wrap_heading), the DMC offset and the drift feedforward;
  *   - the QP data by mpc_build (src/auvftc/controllers/kernel/mpc_build.c, linked as its own
- *     translation unit), the constraint rows (MPCNPL._problem: input, increment and output
+ *     translation unit), or with linearisation "trajectory" / "trajectory_repeated" by
+ *     mpc_build_traj along the shifted previous plan (MPC-NPLT / MPC-NPLPT:
+ *     MPCNPL._solve_along_trajectory, docs/spec.md §4), the constraint rows (MPCNPL._problem: input, increment and output
  *     rows), the QP solved by the backend qp_backend names: the network rnn_fast
  *     (src/auvftc/qp/rnn_fast.c, its own translation unit) warm-started from the shifted
  *     previous z (MPCNPL._shift_maps, the z-only shift), or the dense C solvers of
@@ -67,6 +69,7 @@ enum { MPCRNN_QP_RNN = 0, MPCRNN_QP_OSQP = 1, MPCRNN_QP_DAQP = 2 };
 enum { MPCRNN_KERNEL_REFERENCE = 0, MPCRNN_KERNEL_FAST = 1 };   /* clib.KERNELS order */
 enum { MPCRNN_GATING_MAX = 0, MPCRNN_GATING_PER_CHANNEL = 1 };
 enum { MPCRNN_XY_FIXED = 0, MPCRNN_XY_GAMMA_HAT = 1 };
+enum { MPCRNN_LIN_POINT = 0, MPCRNN_LIN_TRAJECTORY = 1, MPCRNN_LIN_REPEATED = 2 };
 
 /* reference.* (controllers/reference.py): the fields of all three kinds; `kind` picks */
 typedef struct {
@@ -146,6 +149,9 @@ typedef struct {
     int accept_unconverged;            /* bool */
     mpcrnn_excitation_config excitation;
     int kernel;                        /* choice: reference, fast (reference refused) */
+    int linearisation;                 /* choice: point, trajectory, trajectory_repeated */
+    int max_linearisations;            /* [1, 100] */
+    double linearisation_tol;          /* >= 0 [N, N, N.m] */
 } mpcrnn_config;
 
 /* the field table: what the FMI layer needs to set a field from an FMU parameter or from
@@ -290,11 +296,14 @@ int mpcrnn_core_sample(mpcrnn_core *core, double t_k, const mpcrnn_inputs *in,
  * (m; docs/spec.md §4.5), the network's x (3Nu: the applied plan, its first move replaced
  * by the applied one), z (m) and info (qp/rnn_fast.py INFO_KEYS), and QP: the first move
  * as the network returned it (3) and rnn_fast's return code (-1: the network did not run;
- * qp/rnn_fast.py STATUS). Blocks the sample did not reach stay 0. */
+ * qp/rnn_fast.py STATUS), and TRAJ, MPC-NPLT's: the plan's inputs U (3Nu), increments
+ * (3Nu), nonlinear prediction Y (6N), the saved solution of the previous linearisation
+ * (x 3Nu, z m, info), the number of linearisations (1), mpc_build_traj's extra work.
+ * Blocks the sample did not reach stay 0. */
 enum { MPCRNN_SCR_IN, MPCRNN_SCR_RBAR, MPCRNN_SCR_Y0, MPCRNN_SCR_AD, MPCRNN_SCR_BD,
        MPCRNN_SCR_G, MPCRNN_SCR_H, MPCRNN_SCR_F, MPCRNN_SCR_WORK, MPCRNN_SCR_RBAR2,
        MPCRNN_SCR_E, MPCRNN_SCR_LOWER, MPCRNN_SCR_UPPER, MPCRNN_SCR_DU, MPCRNN_SCR_Z,
-       MPCRNN_SCR_INFO, MPCRNN_SCR_QP, MPCRNN_SCR_COUNT };
+       MPCRNN_SCR_INFO, MPCRNN_SCR_QP, MPCRNN_SCR_TRAJ, MPCRNN_SCR_COUNT };
 
 /* the offsets (doubles) of the MPCRNN_SCR_* blocks into off[MPCRNN_SCR_COUNT]; returns the
  * scratch's size in doubles (initialised core) */
