@@ -18,7 +18,8 @@ from auvftc.errors import ConfigError
 TINY = BenchConfig(grid_N=(8, 9), grid_Nu=(1, 5), warmup=1, steps=3, repeats=1,
                    e4_warmup=1, e4_steps=3, e3_1_qp_steps=8, e4_2_qp_steps=8,
                    stress_qp_steps=4, fmu_rounds=30, e4_2_steps=6, scale_runs=2,
-                   scale_steps=2, scale_executors=("processes",))
+                   scale_steps=2, scale_executors=("processes",), peers_N=(3,),
+                   peers_Nu=(1,), peers_steps=3, nplt_steps=3)
 
 CONTROLLER_KEYS = {"controller", "backend", "N", "Nu", "median_ms", "p95_ms"}
 QP_KEYS = {"rnn_ms_median", "osqp_ms_median", "ratio_rnn_osqp", "rnn_iterations_median"}
@@ -215,3 +216,23 @@ def test_standalone_family(bench):
     # the plant integrates 20 RK4 substeps per step; the actuator block maps 3 numbers
     assert by_unit["AUVPlant"] > 5 * by_unit["ActuatorFaults"]
     assert any("instructions per step" in m for m in messages)
+
+
+def test_linearisation_study_keys(bench):
+    """``controllers``: MPC-NPLT / MPC-NPLPT against NMPC and MPC-NPL (the ratios are
+    reported against their targets, never asserted: three samples here)."""
+    doc = bench[0]
+    c = doc["controllers"]
+    assert (c["N"], c["Nu"]) == (40, 5)
+    assert set(c["nplt_rows"]) == {"nmpc", "mpc-rnn/point", "mpc-rnn/trajectory",
+                                   "mpc-rnn/trajectory_repeated"}
+    for row in c["nplt_rows"].values():
+        assert row["steps"] == 3 and positive(row["cpu_ms_median"]) and len(row["mse"]) == 3
+    rows = c["nplt_rows"]
+    assert c["nplt_ratio_cost"] == pytest.approx(
+        rows["mpc-rnn/trajectory_repeated"]["control_cost"] / rows["nmpc"]["control_cost"])
+    assert c["nplt_ratio_time"] == pytest.approx(
+        rows["mpc-rnn/trajectory_repeated"]["cpu_ms_median"]
+        / rows["mpc-rnn/point"]["cpu_ms_median"])
+    names = {t["name"] for t in doc["targets"]}
+    assert any(n.startswith("MPC-NPLPT / NMPC control cost") for n in names)

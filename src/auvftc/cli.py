@@ -117,14 +117,23 @@ def _cmd_bench(args) -> int:
     # bench also limits an already loaded OpenBLAS at run time and reports both).
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
-    from .bench import format_tables, run_bench
+    import dataclasses
+    from .bench import BenchConfig, format_tables, run_bench
     from .experiments.results import check_output_dir, fresh_output_dir
+    only = tuple(dict.fromkeys(f.strip() for arg in args.only or () for f in arg.split(",")
+                               if f.strip()))
+    cfg = dataclasses.replace(BenchConfig.preset(args.quick), only=only)
     out = Path(args.out) if args.out else fresh_output_dir(Path("results") / "bench")
     check_output_dir(out, args.force)
-    doc = run_bench(out, quick=args.quick, force=args.force)
+    doc = run_bench(out, force=args.force, config=cfg)
     print(format_tables(doc))
-    print(f"\nwrote {out / 'bench.json'}, {out / 'table.txt'}, growth.png, qp_times.png "
+    figures = ", growth.png, qp_times.png" if (out / "growth.png").is_file() else ""
+    print(f"\nwrote {out / 'bench.json'}, {out / 'table.txt'}{figures} "
           f"({doc['total_s']:.0f} s)")
+    failed = (doc.get("peers") or {}).get("failed")
+    if failed:
+        print(f"auvftc bench: peers: {failed}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -189,6 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="a subset of the grid and shorter loops (under two minutes)")
     p.add_argument("--force", action="store_true", help="replace an existing results folder")
+    p.add_argument("--only", action="append", metavar="FAMILY",
+                   help="run only these benchmark families (repeat or comma-separate: "
+                        "qp, kernel, controllers, observers, fmu, e4_2, standalone, scale, "
+                        "peers; default all; kernel and observers run qp too)")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("export", help="write one run of a scenario as an OSP system structure "
                                       "or an SSP archive with its FMUs (docs/interop.md)")

@@ -30,8 +30,8 @@ import numpy as np
 from .. import __version__
 from ..errors import ConfigError
 
-__all__ = ["BLAS_ENV", "CONTROLLER_CASES", "TS", "E31_VARIANT", "E42_VARIANT", "E42_CASE",
-           "BenchConfig", "scenario_variant", "limit_blas_threads", "no_gc",
+__all__ = ["BLAS_ENV", "CONTROLLER_CASES", "FAMILIES", "TS", "E31_VARIANT", "E42_VARIANT",
+           "E42_CASE", "BenchConfig", "scenario_variant", "limit_blas_threads", "no_gc",
            "quiet_c_stdout", "machine_info", "to_ms", "median", "p95"]
 
 #: environment variables that fix the BLAS/OpenMP thread count (set to 1 by the CLI)
@@ -40,6 +40,12 @@ BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: (controller, backend) pairs of the grid: MPC-RNN with each QP backend, NMPC, LMPC
 CONTROLLER_CASES = (("mpc-rnn", "rnn"), ("mpc-rnn", "osqp"), ("nmpc", "lm"),
                     ("lmpc", "closed_form"))
+
+#: the benchmark families (``BenchConfig.only``, ``auvftc bench --only``), in run order;
+#: "kernel" and "observers" replay the QP family's recorded streams (selecting either
+#: runs "qp" too)
+FAMILIES = ("qp", "kernel", "controllers", "observers", "fmu", "e4_2", "standalone",
+            "scale", "peers")
 
 #: sample time [s] of the closed loops and of the FMU rounds
 TS = 0.2
@@ -65,7 +71,11 @@ class BenchConfig:
     runs of scale_steps steps through each executor with 1 and 2 workers);
     kernel_N, kernel_Nu, kernel_steps: the growth table of the compiled fast path
     (empty: :data:`auvftc.bench.kernel.GROWTH_N` x ``GROWTH_NU``; timed steps per point);
-    figures: write the PNGs.
+    peers_N, peers_Nu, peers_steps: the peers family (:mod:`.peers`: do-mpc and CasADi
+    beside our controllers on E3.1, every (N, Nu) with Nu <= N; samples of each
+    interleaved closed loop); nplt_steps: samples of the linearisation study
+    (:func:`.controllers.bench_nplt`); only: the families to run (empty: all of
+    :data:`FAMILIES`); figures: write the PNGs.
     """
 
     quick: bool = False
@@ -89,13 +99,19 @@ class BenchConfig:
     kernel_N: tuple = ()
     kernel_Nu: tuple = ()
     kernel_steps: int = 30
+    peers_N: tuple = (9, 20, 40)
+    peers_Nu: tuple = (1, 5)
+    peers_steps: int = 100
+    nplt_steps: int = 150
+    only: tuple = ()
 
     def __post_init__(self) -> None:
         for name in ("warmup", "e4_warmup"):
             if int(getattr(self, name)) < 0:
                 raise ConfigError(f"bench '{name}' must be >= 0")
         for name in ("steps", "repeats", "e4_steps", "fmu_rounds", "stress_qp_steps",
-                     "scale_runs", "scale_steps", "kernel_steps"):
+                     "scale_runs", "scale_steps", "kernel_steps", "peers_steps",
+                     "nplt_steps"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"bench '{name}' must be >= 1")
         for name in ("e3_1_qp_steps", "e4_2_qp_steps", "e4_2_steps"):
@@ -108,6 +124,12 @@ class BenchConfig:
             if ex not in ("processes", "dask"):
                 raise ConfigError(f"bench scale executor {ex!r} unknown; allowed: "
                                   "processes, dask")
+        if not self.peers_cases():
+            raise ConfigError("bench 'peers_N' x 'peers_Nu' has no case with Nu <= N")
+        for fam in self.only:
+            if fam not in FAMILIES:
+                raise ConfigError(f"bench family {fam!r} unknown; allowed: "
+                                  f"{', '.join(FAMILIES)}")
         known = set(CONTROLLER_CASES)
         for case in self.controllers:
             if tuple(case) not in known:
@@ -120,13 +142,25 @@ class BenchConfig:
         E4.2 controllers 60 timed steps from k = 40; whole QP streams (100 + 1000 QPs).
         ``--quick``: grid N in {8, 9, 11, 20} x Nu in {1, 5}, 20 timed steps after 3,
         one repeat; E4.2 controllers 20 timed steps from k = 45; E4.2 QP stream 300
-        steps. Both run the E4.2 master run over its full 1000 steps."""
+        steps. Both run the E4.2 master run over its full 1000 steps. The peers: N in
+        {9, 20, 40} x Nu in {1, 5} in both, closed loops of 100 samples (full) or 20
+        (quick). The linearisation study: 150 samples (full) or 40 (quick)."""
         if not quick:
             return cls()
         return cls(quick=True, grid_N=(8, 9, 11, 20), grid_Nu=(1, 5), warmup=3, steps=20,
                    repeats=1, e4_warmup=45, e4_steps=20, e4_2_qp_steps=300,
                    stress_qp_steps=100, fmu_rounds=3000, scale_steps=50,
-                   kernel_N=(5, 20, 50), kernel_Nu=(1, 5, 20), kernel_steps=15)
+                   kernel_N=(5, 20, 50), kernel_Nu=(1, 5, 20), kernel_steps=15,
+                   peers_steps=20, nplt_steps=40)
+
+    def runs(self, family: str) -> bool:
+        """Whether the family (one of :data:`FAMILIES`) is selected."""
+        return not self.only or family in self.only
+
+    def peers_cases(self) -> list[tuple[int, int]]:
+        """The peers family's (N, Nu), Nu <= N."""
+        return [(int(N), int(Nu)) for N in self.peers_N for Nu in self.peers_Nu
+                if Nu <= N]
 
     def grid(self) -> list[tuple[int, int]]:
         return [(int(N), int(Nu)) for N in self.grid_N for Nu in self.grid_Nu if Nu <= N]
@@ -137,6 +171,8 @@ class BenchConfig:
         d["grid_N"], d["grid_Nu"] = list(self.grid_N), list(self.grid_Nu)
         d["scale_executors"] = list(self.scale_executors)
         d["kernel_N"], d["kernel_Nu"] = list(self.kernel_N), list(self.kernel_Nu)
+        d["peers_N"], d["peers_Nu"] = list(self.peers_N), list(self.peers_Nu)
+        d["only"] = list(self.only)
         return d
 
 

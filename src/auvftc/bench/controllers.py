@@ -20,7 +20,7 @@ import numpy as np
 
 from .common import TS, BenchConfig, median, no_gc, p95, quiet_c_stdout, to_ms
 
-__all__ = ["bench_controllers", "bench_controllers_e4", "G5", "E4_ONSET_STEP"]
+__all__ = ["bench_controllers", "bench_controllers_e4", "bench_nplt", "G5", "E4_ONSET_STEP"]
 
 #: the E4.2 fault case (loss of effectiveness per thruster channel)
 G5 = (0.25, 0.5, 0.75)
@@ -215,3 +215,68 @@ def _profile_mpc(params, states: list, rows: list[dict]) -> dict:
         out["nmpc_ms_per_lm_iteration"] = nmpc["median_ms"] / nmpc["iterations_median"]
         out["nmpc_lm_iterations_median"] = nmpc["iterations_median"]
     return out
+
+
+#: the horizon of the linearisation study (E3.1, where MPC-NPL loses most to NMPC)
+NPLT_N, NPLT_NU = 40, 5
+
+
+def bench_nplt(steps: int, log: Callable[[str], None]) -> dict:
+    """``controllers`` in bench.json: MPC-NPLT / MPC-NPLPT against NMPC and MPC-NPL
+    (docs/spec.md §4.8) on E3.1 at N = 40, Nu = 5: one closed loop per controller
+    (true-state feedback, plant RK4 with 4 substeps, no noise) of ``steps`` samples, the
+    loops interleaved sample by sample so that the machine's load falls on all alike.
+
+    Keys: ``nplt_ratio_cost`` (MPC-NPLPT's control cost over NMPC's), ``nplt_ratio_mse``
+    (the largest of its MSE ratios over x, y, psi), ``nplt_ratio_time`` (its CPU median
+    per step over MPC-NPL's), ``nplt_ratio_time_wall``, and ``nplt_rows`` (per
+    controller: control cost, MSE per axis, CPU and wall median / p95 [ms], mean
+    linearisations per sample)."""
+    from ..controllers import MPCNPL, NMPC, MPCSettings, NMPCSettings
+    from ..model import dynamics
+    from ..model.plant import X0_THESIS
+    from ..model.vehicle import load_vehicle
+    params = load_vehicle("thesis_code")
+    N, Nu = NPLT_N, NPLT_NU
+    ctrls = {"nmpc": NMPC(params, NMPCSettings.preset("E3.1", N=N, Nu=Nu))}
+    for lin in ("point", "trajectory", "trajectory_repeated"):
+        ctrls[f"mpc-rnn/{lin}"] = MPCNPL(params, MPCSettings.preset(
+            "E3.1", N=N, Nu=Nu, linearisation=lin))
+    ref = np.asarray(ctrls["nmpc"].settings.reference.point, dtype=float)
+    state = {k: np.array(X0_THESIS, dtype=float) for k in ctrls}
+    rec = {k: {"u": [], "x": [], "cpu": [], "wall": [], "lin": []} for k in ctrls}
+    ones = np.ones(3)
+    with quiet_c_stdout(), no_gc():
+        for k in range(steps):
+            for name, ctrl in ctrls.items():
+                r = rec[name]
+                w0, c0 = time.perf_counter(), time.process_time()
+                out = ctrl.step(state[name], ones, TS * k)
+                r["cpu"].append(time.process_time() - c0)
+                r["wall"].append(time.perf_counter() - w0)
+                r["lin"].append(ctrl.last_info.get("linearisations", 0))
+                r["u"].append(out.tau_cmd)
+                state[name] = dynamics.integrate(params, state[name], out.tau_cmd, TS,
+                                                 substeps=4)
+                r["x"].append(state[name])
+    rows = {}
+    for name, r in rec.items():
+        u = np.array(r["u"])
+        du = np.diff(np.vstack([ctrls[name].settings.u0, u]), axis=0)
+        x = np.array(r["x"])
+        e = ref[None, :] - x[:, :3]
+        e[:, 2] = dynamics.wrap_angle(e[:, 2])
+        cpu, wall = to_ms(r["cpu"]), to_ms(r["wall"])
+        rows[name] = {"control_cost": float((du ** 2).mean(axis=0).sum()),
+                      "mse": [float(v) for v in (e ** 2).mean(axis=0)],
+                      "cpu_ms_median": median(cpu), "cpu_ms_p95": p95(cpu),
+                      "wall_ms_median": median(wall), "wall_ms_p95": p95(wall),
+                      "linearisations_mean": float(np.mean(r["lin"])), "steps": steps}
+        log(f"controllers (E3.1, N={N}, Nu={Nu}) {name}: control cost "
+            f"{rows[name]['control_cost']:.2f}, CPU median {rows[name]['cpu_ms_median']:.3f} ms")
+    best, nplpt, npl = rows["nmpc"], rows["mpc-rnn/trajectory_repeated"], rows["mpc-rnn/point"]
+    return {"N": N, "Nu": Nu, "nplt_rows": rows,
+            "nplt_ratio_cost": nplpt["control_cost"] / best["control_cost"],
+            "nplt_ratio_mse": max(a / b for a, b in zip(nplpt["mse"], best["mse"])),
+            "nplt_ratio_time": nplpt["cpu_ms_median"] / npl["cpu_ms_median"],
+            "nplt_ratio_time_wall": nplpt["wall_ms_median"] / npl["wall_ms_median"]}

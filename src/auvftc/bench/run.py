@@ -15,13 +15,14 @@ import numpy as np
 
 from ..errors import ConfigError
 from .common import BenchConfig, limit_blas_threads, machine_info
-from .controllers import bench_controllers, bench_controllers_e4
+from .controllers import bench_controllers, bench_controllers_e4, bench_nplt
 from .e4_2 import bench_e4_2, e4_2_fmus
 from .standalone import bench_standalone
 from .figures import write_figures
 from .fmu import bench_fmu_calls
 from .kernel import GROWTH_N, GROWTH_NU, bench_kernel, fast_growth
 from .observers import bench_observers
+from .peers import bench_peers
 from .qp import Stream, bench_qp, bench_qp_stress
 from .scale import bench_scale
 from .tables import format_tables, targets, thesis_block
@@ -144,6 +145,8 @@ def _e4_2_fast_and_reference(fmus: Mapping[str, Path], steps: int | None,
 def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
              standalone_fmus: Mapping[str, Path] | None,
              log: Callable[[str], None]) -> tuple[dict, dict]:
+    """Every selected family (``cfg.only``; all by default) in a fixed order. A family
+    not selected leaves its keys out of the document."""
     t_start = time.perf_counter()
     cpu_start = _cpu_s()
     threads = limit_blas_threads(1)
@@ -151,53 +154,54 @@ def _measure(cfg: BenchConfig, fmus: Mapping[str, Path] | None,
     mach["blas_threads"] = threads
     log(f"machine: {mach['cpu_model']}, {mach['cores']} cores, load {mach['loadavg']}, "
         f"BLAS threads {threads or mach['blas_threads_env']}")
-    fmus, build_s = _available_fmus(fmus)
-    qp_doc, streams, reps = bench_qp(cfg, log)
-    stress, reps["e4_2_du_limits"] = bench_qp_stress(cfg, log)
-    conv = _convergence(cfg, streams["e4_2"], reps, log)
-    kernel = bench_kernel(streams["e4_2"], log)
-    kernel["growth"] = fast_growth(cfg.kernel_N or GROWTH_N, cfg.kernel_Nu or GROWTH_NU,
-                                   cfg.warmup, cfg.kernel_steps, log)
-    controller = bench_controllers(cfg, log)
-    controller_e4, profile = bench_controllers_e4(cfg, log)
-    observers = bench_observers(streams["e4_2"], log)
-    fmu = bench_fmu_calls(Path(fmus["ActuatorFaults"]), cfg.fmu_rounds)
-    log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
-    e42, e42_ref = _e4_2_fast_and_reference(fmus, cfg.e4_2_steps, log)
-    e42["reference"] = {k: e42_ref[k] for k in ("wall_s", "cpu_s", "controller_ms_median",
-                                                 "per_step_ms_median", "controller_fallbacks",
-                                                 "observer_ms_median", "controller_s_total",
-                                                 "observer_s_total",
-                                                 "plant_faults_master_s_total",
-                                                 "plant_step_ms_in_process")}
-    e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
-    e42["cpu_ratio_fast_reference"] = e42["cpu_s"] / max(1e-9, e42_ref["cpu_s"])
-    standalone = bench_standalone(cfg, python_fmus=fmus, standalone_fmus=standalone_fmus,
-                                  log=log)
-    scale = bench_scale(cfg.scale_runs, cfg.scale_steps, tuple(cfg.scale_executors), fmus,
-                        log)
+    runs = cfg.runs
+    doc: dict = {"machine": mach, "settings": {**cfg.to_dict(), **SETTING_NOTES}}
+    reps: dict = {}
+    build_s = 0.0
+    if any(runs(f) for f in ("fmu", "e4_2", "standalone", "scale")):
+        fmus, build_s = _available_fmus(fmus)
+    if any(runs(f) for f in ("qp", "kernel", "observers")):
+        # kernel and observers replay the QP family's recorded streams
+        qp_doc, streams, reps = bench_qp(cfg, log)
+        stress, reps["e4_2_du_limits"] = bench_qp_stress(cfg, log)
+        doc.update(qp=qp_doc, qp_stress=stress,
+                   rnn_convergence=_convergence(cfg, streams["e4_2"], reps, log))
+    if runs("kernel"):
+        kernel = bench_kernel(streams["e4_2"], log)
+        kernel["growth"] = fast_growth(cfg.kernel_N or GROWTH_N,
+                                       cfg.kernel_Nu or GROWTH_NU, cfg.warmup,
+                                       cfg.kernel_steps, log)
+        doc["kernel"] = kernel
+    if runs("controllers"):
+        doc["controller"] = bench_controllers(cfg, log)
+        doc["controller_e4_2"], doc["profile"] = bench_controllers_e4(cfg, log)
+        doc["controllers"] = bench_nplt(cfg.nplt_steps, log)
+    if runs("observers"):
+        doc["observer"] = bench_observers(streams["e4_2"], log)
+    if runs("fmu"):
+        fmu = bench_fmu_calls(Path(fmus["ActuatorFaults"]), cfg.fmu_rounds)
+        log(f"FMU call overhead: {fmu['per_call_us']:.1f} us per call")
+        doc.update(fmu_overhead_us_per_call=fmu["per_call_us"], fmu_overhead=fmu)
+    if runs("e4_2"):
+        e42, e42_ref = _e4_2_fast_and_reference(fmus, cfg.e4_2_steps, log)
+        e42["reference"] = {k: e42_ref[k] for k in (
+            "wall_s", "cpu_s", "controller_ms_median", "per_step_ms_median",
+            "controller_fallbacks", "observer_ms_median", "controller_s_total",
+            "observer_s_total", "plant_faults_master_s_total", "plant_step_ms_in_process")}
+        e42["wall_ratio_fast_reference"] = e42["wall_s"] / e42_ref["wall_s"]
+        e42["cpu_ratio_fast_reference"] = e42["cpu_s"] / max(1e-9, e42_ref["cpu_s"])
+        doc.update(e4_2_wall_s=e42["wall_s"], e4_2_steps=e42["steps"], e4_2=e42)
+    if runs("standalone"):
+        doc["standalone"] = bench_standalone(cfg, python_fmus=fmus,
+                                             standalone_fmus=standalone_fmus, log=log)
+    if runs("scale"):
+        doc["scale"] = bench_scale(cfg.scale_runs, cfg.scale_steps,
+                                   tuple(cfg.scale_executors), fmus, log)
+    if runs("peers"):
+        doc["peers"] = bench_peers(cfg, log)
     _finish_machine(mach, t_start, cpu_start)
-    doc = {
-        "machine": mach,
-        "settings": {**cfg.to_dict(), **SETTING_NOTES},
-        "qp": qp_doc,
-        "qp_stress": stress,
-        "rnn_convergence": conv,
-        "kernel": kernel,
-        "controller": controller,
-        "controller_e4_2": controller_e4,
-        "profile": profile,
-        "observer": observers,
-        "fmu_overhead_us_per_call": fmu["per_call_us"],
-        "fmu_overhead": fmu,
-        "e4_2_wall_s": e42["wall_s"],
-        "e4_2_steps": e42["steps"],
-        "e4_2": e42,
-        "standalone": standalone,
-        "scale": scale,
-        "fmu_build_s": build_s,
-        "thesis": thesis_block(),
-    }
+    doc["fmu_build_s"] = build_s
+    doc["thesis"] = thesis_block()
     doc["targets"] = targets(doc)
     doc["total_s"] = time.perf_counter() - t_start
     return doc, reps
@@ -207,8 +211,9 @@ def run_bench(out: Path, *, quick: bool = False, force: bool = False,
               config: BenchConfig | None = None, fmus: Mapping[str, Path] | None = None,
               standalone_fmus: Mapping[str, Path] | None = None,
               log: Callable[[str], None] | None = None) -> dict:
-    """Measure and write ``out`` (bench.json, growth.png, qp_times.png, table.txt);
-    never overwrites a non-empty ``out`` unless ``force``. Returns the document."""
+    """Measure and write ``out`` (bench.json, growth.png, qp_times.png, table.txt;
+    the PNGs only when the controller and QP families ran); never overwrites a
+    non-empty ``out`` unless ``force``. Returns the document."""
     from ..experiments.results import check_output_dir, prepare_output_dir
     cfg = config or BenchConfig.preset(quick)
     out = Path(out)
@@ -219,7 +224,8 @@ def run_bench(out: Path, *, quick: bool = False, force: bool = False,
         (tmp / "bench.json").write_text(text + "\n")
         (tmp / "table.txt").write_text(format_tables(doc) + "\n")
         convergence = reps.pop("convergence", None)
-        if cfg.figures:
+        # the figures draw the controller grid and the QP streams
+        if cfg.figures and "controller" in doc and "qp" in doc:
             write_figures(doc, reps, tmp)
             if convergence is not None:
                 from ..experiments.report import network_convergence_figure

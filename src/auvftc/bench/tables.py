@@ -25,6 +25,17 @@ TARGETS = {
     # the standalone C FMUs (docs/interop.md "Standalone FMUs")
     "standalone_e4_2_wall_ratio": 0.25,
     "standalone_mpcrnn_step_us": 100.0,
+    # the peers (docs/performance.md "Peers: do-mpc and CasADi"): our SQP NMPC against
+    # do-mpc's IPOPT, MPC-RNN against CasADi's qrqp on the same QP (CPU medians, the
+    # largest over the cases), and the two NMPCs' closed loops within 0.1 mm
+    "peers_ratio_nmpc_dompc": 0.5,
+    "peers_ratio_mpcrnn_casadi_qp": 0.7,
+    "peers_trajectory_diff_m": 1e-4,
+    # MPC-NPLPT on E3.1 at N = 40, Nu = 5 (docs/controllers.md): within 5 % of NMPC's
+    # control cost and MSE, at most 3 times MPC-NPL's step time (CPU medians)
+    "nplt_ratio_cost": 1.05,
+    "nplt_ratio_mse": 1.05,
+    "nplt_ratio_time": 3.0,
 }
 
 
@@ -45,7 +56,57 @@ def _target(name: str, value: float | None, limit: float, unit: str, note: str =
 
 
 def targets(doc: dict) -> list[dict]:
-    """The TARGETS judged on the document (``met`` None: no value, or not evaluable)."""
+    """The TARGETS judged on the document (``met`` None: no value, or not evaluable).
+    Only the families that ran are judged (``auvftc bench --only``)."""
+    out: list[dict] = []
+    if "controller" in doc and "qp" in doc:
+        out += _core_targets(doc)
+    out += _peers_targets(doc)
+    out += _nplt_targets(doc)
+    return out
+
+
+def _nplt_targets(doc: dict) -> list[dict]:
+    c = doc.get("controllers")
+    if not c:
+        return []
+    return [
+        _target("MPC-NPLPT / NMPC control cost (E3.1, N=40 Nu=5)", c.get("nplt_ratio_cost"),
+                TARGETS["nplt_ratio_cost"], "x"),
+        _target("MPC-NPLPT / NMPC MSE, worst axis (E3.1, N=40 Nu=5)", c.get("nplt_ratio_mse"),
+                TARGETS["nplt_ratio_mse"], "x"),
+        _target("MPC-NPLPT / MPC-NPL step CPU median (E3.1, N=40 Nu=5)",
+                c.get("nplt_ratio_time"), TARGETS["nplt_ratio_time"], "x"),
+    ]
+
+
+def _peers_targets(doc: dict) -> list[dict]:
+    p = doc.get("peers")
+    if not p:
+        return []
+    note = ""
+    if p.get("skipped"):
+        note = "peers skipped"
+    elif p.get("failed"):
+        note = "formulation checks failed"
+    ok = not note
+    sqp = next((r["status"] for r in p.get("rows", []) if r["controller"] == "nmpc-sqp"
+                and r["status"] != "ok"), None)
+    sqp_note = note or ("" if sqp is None else f"SQP NMPC {sqp}")
+    return [
+        _target("peers: SQP NMPC / do-mpc CPU median (max over N, Nu)",
+                p.get("ratio_nmpc_dompc"), TARGETS["peers_ratio_nmpc_dompc"], "x",
+                sqp_note, evaluable=ok),
+        _target("peers: MPC-RNN / CasADi qrqp CPU median (max over N, Nu)",
+                p.get("ratio_mpcrnn_casadi_qp"), TARGETS["peers_ratio_mpcrnn_casadi_qp"],
+                "x", note, evaluable=ok),
+        _target("peers: SQP NMPC vs do-mpc closed-loop position difference",
+                p.get("trajectory_diff_m"), TARGETS["peers_trajectory_diff_m"], "m",
+                sqp_note, evaluable=ok),
+    ]
+
+
+def _core_targets(doc: dict) -> list[dict]:
     rows, e4 = doc["controller"], doc.get("controller_e4_2", [])
     g = _row(rows, "mpc-rnn", "rnn", 20, 5)
     e = _row(e4, "mpc-rnn", "rnn", 20, 5)
@@ -352,13 +413,76 @@ def _targets_table(doc: dict) -> list[str]:
     return ["\nTargets (reported, not asserted)", _table(t)]
 
 
+def _peers_lines(doc: dict) -> list[str]:
+    """The peers side by side: CPU median [p95] per controller and (N, Nu), wall medians
+    below, the checks and the ratios."""
+    p = doc.get("peers")
+    if not p:
+        return []
+    if p.get("skipped"):
+        return [f"\nPeers: skipped, {p['skipped']}"]
+    rows = p["rows"]
+    cases = [tuple(c) for c in p.get("cases") or
+             dict.fromkeys((r["N"], r["Nu"]) for r in rows)]
+    names = list(dict.fromkeys(r["controller"] for r in rows))
+
+    def cell(name, N, Nu, key):
+        r = next((r for r in rows if r["controller"] == name and r["N"] == N
+                  and r["Nu"] == Nu), None)
+        if r is None or r[f"{key}_median"] is None:
+            return "-"
+        return f"{_fmt_ms(r[f'{key}_median'])} [{_fmt_ms(r[f'{key}_p95'])}]"
+    out = [f"\nPeers (E3.1, interleaved closed loop of {p.get('steps')} samples, plant F): "
+           "per step, median [p95] [ms]"]
+    for key, label in (("cpu_ms", "CPU"), ("wall_ms", "wall")):
+        t = [[f"controller ({label})"] + [f"N={N} Nu={Nu}" for N, Nu in cases]]
+        for name in names:
+            t.append([name] + [cell(name, N, Nu, key) for N, Nu in cases])
+        out.append(_table(t))
+    for r in rows:
+        if r["status"] != "ok" and (r["N"], r["Nu"]) == cases[0]:
+            out.append(f"({r['controller']}: {r['status']})")
+    c = p.get("checks") or {}
+    pr = c.get("prediction") or {}
+    opt = [o["rel_diff"] for o in c.get("optimum", []) if o.get("rel_diff") is not None]
+    qps = c.get("qp", [])
+
+    def mx(key):
+        v = [q[key] for q in qps if q.get(key) is not None]
+        return f"{max(v):.2g}" if v else "-"
+    out.append(f"checks {'ok' if c.get('ok') else 'FAILED'}: prediction "
+               f"{pr.get('max_rel_diff', float('nan')):.2g}; optimum do-mpc vs NMPC "
+               f"{max(opt) if opt else float('nan'):.2g} (NMPC "
+               f"{', '.join(sorted({o['nmpc_solver'] for o in c.get('optimum', [])}))}); "
+               f"CasADi QP H {mx('H_max_rel_diff')}, f {mx('f_max_rel_diff')}, du vs DAQP "
+               f"{mx('du_max_rel_diff_daqp')}, vs our network {mx('du_max_rel_diff_rnn')}")
+    if p.get("failed"):
+        out.append(f"PEERS FAILED: {p['failed']}")
+
+    def fmt(v, spec=".3g"):
+        return "-" if v is None else format(v, spec)
+    out.append(f"SQP NMPC / do-mpc CPU {fmt(p.get('ratio_nmpc_dompc'))} (LM "
+               f"{fmt(p.get('ratio_nmpc_lm_dompc'))}); MPC-RNN / CasADi qrqp "
+               f"{fmt(p.get('ratio_mpcrnn_casadi_qp'))}; SQP NMPC vs do-mpc positions "
+               f"{fmt(p.get('trajectory_diff_m'), '.2g')} m (LM "
+               f"{fmt(p.get('trajectory_diff_m_lm'), '.2g')} m); max input violation "
+               f"{fmt(p.get('max_input_violation'), '.2g')}")
+    return out
+
+
 def format_tables(doc: dict) -> str:
     """The printed report: the thesis's Tables 3.5, 3.7, 4.11 beside ours, QP, observers,
-    FMU overhead, E4.2 wall, targets."""
-    out = [_machine_line(doc)]
+    FMU overhead, E4.2 wall, the peers, targets (the sections of the families that ran:
+    each with the bench.json key it needs, None: always)."""
     from .scale import scale_lines
-    for section in (_table_3_5, _table_3_7, _grid_table, _table_4_11, _qp_table,
-                    _kernel_lines, _observer_table, _fmu_and_e4_2_lines, _standalone_lines,
-                    scale_lines, _targets_table):
-        out += section(doc)
+    sections = ((_table_3_5, "controller"), (_table_3_7, "controller"),
+                (_grid_table, "controller"), (_table_4_11, "controller"),
+                (_qp_table, "qp"), (_kernel_lines, "kernel"), (_observer_table, "observer"),
+                (_fmu_and_e4_2_lines, "e4_2"), (_standalone_lines, "standalone"),
+                (scale_lines, "scale"), (_peers_lines, "peers"), (_targets_table, None))
+    out = [_machine_line(doc)]
+    for section, key in sections:
+        if key is None or (key in doc and (section is not _fmu_and_e4_2_lines
+                                           or "fmu_overhead" in doc)):
+            out += section(doc)
     return "\n".join(out)
