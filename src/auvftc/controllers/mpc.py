@@ -227,6 +227,9 @@ class MPCNPL(Controller):
         self._Itil = np.kron(np.tril(np.ones((Nu, Nu))), np.eye(3))
         self._u_min_t = np.tile(self.u_min, Nu)
         self._u_max_t = np.tile(self.u_max, Nu)
+        # MPC-NPLPT's stop measures moves relative to the input ranges (1 if unbounded)
+        span = self.u_max - self.u_min
+        self._u_range_t = np.tile(np.where(np.isfinite(span) & (span > 0), span, 1.0), Nu)
         # increment rows with at least one finite bound
         dmin, dmax = np.tile(s.du_min, Nu), np.tile(s.du_max, Nu)
         keep = np.isfinite(dmin) | np.isfinite(dmax)
@@ -667,7 +670,7 @@ class MPCNPL(Controller):
         """MPC-NPLT / MPC-NPLPT (docs/spec.md §4, "Linearisation along the trajectory"):
         the QP linearised along the shifted previous plan; with "trajectory_repeated"
         re-linearised along each new plan until no input moves by more than
-        ``linearisation_tol``, ``max_linearisations`` is reached, or a new plan's
+        ``linearisation_tol`` of its range, ``max_linearisations`` is reached, or a new plan's
         nonlinear cost is not below that of the plan it was linearised along (then that
         plan's QP solution stays). Returns (problem, QP result, linearisations)."""
         s = self.settings
@@ -685,7 +688,7 @@ class MPCNPL(Controller):
             du = np.asarray(res.x, dtype=float)
             if str(res.status) not in ("solved", "max_iter") or not np.isfinite(du).all():
                 break
-            if float(np.max(np.abs(du - du_plan))) <= s.linearisation_tol:
+            if float(np.max(np.abs(du - du_plan) / self._u_range_t)) <= s.linearisation_tol:
                 break
             try:
                 prob_new, Y, du_new = self.build_problem_trajectory(x, g, du, ctx, fast=fast)

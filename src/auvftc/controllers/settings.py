@@ -136,7 +136,8 @@ class MPCSettings(_Common):
         max_linearisations: the cap on linearisations per sample of
             "trajectory_repeated" (1 is "trajectory").
         linearisation_tol: "trajectory_repeated" stops when no input of the plan moved
-            by more than this between two linearisations [N, N, N·m].
+            by more than this fraction of its range (u_max - u_min) between two
+            linearisations [-].
     """
 
     du_min: Any = (-math.inf, -math.inf, -math.inf)
@@ -151,7 +152,7 @@ class MPCSettings(_Common):
     kernel: str = "fast"
     linearisation: str = "point"
     max_linearisations: int = 5
-    linearisation_tol: float = 1e-3
+    linearisation_tol: float = 1e-6
 
     section: ClassVar[str] = "mpc"
 

@@ -101,8 +101,7 @@ OBSERVER_DESCRIPTIONS = {
 CONTROLLER_UNITS = {"Ts": "s", "Q": _X_WEIGHT, "R": _U_WEIGHT, "u0": INPUT_UNITS,
                     "du_min": INPUT_UNITS, "du_max": INPUT_UNITS, "x0": STATE_UNITS,
                     "gtol": "1", "xtol": "1", "ftol": "1", "mu0": "1", "kkt_tol": "1",
-                    # N for X and Y, N.m for N: one number, no single unit
-                    "linearisation_tol": None}
+                    "linearisation_tol": "1"}
 CONTROLLER_COMPONENTS = {"Q": STATE_LABELS, "R": INPUT_LABELS, "u0": INPUT_LABELS,
                          "du_min": INPUT_LABELS, "du_max": INPUT_LABELS, "x0": STATE_LABELS}
 CONTROLLER_DESCRIPTIONS = {
@@ -142,7 +141,7 @@ CONTROLLER_DESCRIPTIONS = {
                      "(MPC-NPLPT, re-linearised along each new plan)",
     "max_linearisations": "cap on the linearisations per sample of trajectory_repeated",
     "linearisation_tol": "trajectory_repeated stops when no input of the plan moves by "
-                         "more than this (N for X and Y, N.m for N)",
+                         "more than this fraction of its range (u_max - u_min)",
 }
 STATUS_CODES = {"ok": 0, "warning": 1, "fallback": 2}
 

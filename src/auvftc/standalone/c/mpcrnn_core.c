@@ -253,7 +253,7 @@ void mpcrnn_config_defaults(mpcrnn_config *cfg)
     cfg->kernel = MPCRNN_KERNEL_FAST;
     cfg->linearisation = MPCRNN_LIN_POINT;
     cfg->max_linearisations = 5;
-    cfg->linearisation_tol = 1e-3;
+    cfg->linearisation_tol = 1e-6;
 }
 
 int mpcrnn_config_preset(mpcrnn_config *cfg, const char *name, auvftc_err *err)
@@ -1654,7 +1654,7 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
         tnl[0] = 1.0;
         if (s->linearisation == MPCRNN_LIN_REPEATED) {
             /* MPC-NPLPT: re-linearise along each new plan until no input moves by more than
-             * linearisation_tol, max_linearisations, or a plan no better than the one it was
+             * linearisation_tol of its range, max_linearisations, or a plan no better than the one it was
              * linearised along (that plan's solution, saved, stays) */
             int have_cost = 0, n_lin = 1, saved_code = 0, saved_iters = 0;
             double cost_plan = 0.0;
@@ -1662,9 +1662,11 @@ int mpcrnn_core_sample_into(mpcrnn_core *core, double t, const mpcrnn_inputs *in
                 double diff = 0.0, cost_new;
                 int finite = 1;
                 if (code != QP_SOLVED && code != QP_MAX_ITER) break;
-                for (i = 0; i < nd; i++) {
+                for (i = 0; i < nd; i++) {   /* relative to the input's range (MPCNPL) */
+                    const double span = c->u_max[i % 3] - c->u_min[i % 3];
+                    const double range = isfinite(span) && span > 0 ? span : 1.0;
                     finite = finite && isfinite(du[i]);
-                    diff = fmax(diff, fabs(du[i] - tdu[i]));
+                    diff = fmax(diff, fabs(du[i] - tdu[i]) / range);
                 }
                 if (!finite || diff <= s->linearisation_tol) break;
                 plan_inputs(c, du, tU, tdu);

@@ -151,7 +151,7 @@ typedef struct {
     int kernel;                        /* choice: reference, fast (reference refused) */
     int linearisation;                 /* choice: point, trajectory, trajectory_repeated */
     int max_linearisations;            /* [1, 100] */
-    double linearisation_tol;          /* >= 0 [N, N, N.m] */
+    double linearisation_tol;          /* >= 0, relative to u_max - u_min */
 } mpcrnn_config;
 
 /* the field table: what the FMI layer needs to set a field from an FMU parameter or from
