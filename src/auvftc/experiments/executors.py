@@ -23,6 +23,7 @@ import pickle
 import signal
 import sys
 import tempfile
+import threading
 import time
 import traceback
 import uuid
@@ -39,6 +40,10 @@ EXECUTORS = ("processes", "dask")
 MAX_JOBS = 256
 #: seconds a local worker has to exit after SIGTERM before SIGKILL
 TERM_GRACE_S = 1.0
+#: seconds DaskExecutor.close waits for the Dask client and cluster to close: after the
+#: last run, after an interrupt or error (``now``)
+DASK_CLOSE_S = 20.0
+DASK_CLOSE_NOW_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -310,9 +315,12 @@ class DaskExecutor:
         self.cluster = None
         self.token = uuid.uuid4().hex[:8]
         self.futures: dict = {}
-        #: the LocalCluster's processes (nannies, workers), killed by close if they outlive
-        #: the cluster's own shutdown
+        #: the processes the LocalCluster started (its workers; the nannies run in this
+        #: process), killed by close if they outlive the cluster's own shutdown
         self._local: list = []
+        #: close: the closing (in a helper thread) began / ended
+        self._closing, self._closed = threading.Event(), threading.Event()
+        self._close_once = threading.Lock()
         try:
             if scheduler:
                 try:
@@ -359,35 +367,106 @@ class DaskExecutor:
             yield index, result
 
     def close(self, now: bool = False) -> None:
+        """Cancel the pending runs, close the client, then the LocalCluster (if any),
+        within DASK_CLOSE_S (``now``: DASK_CLOSE_NOW_S).
+
+        The closing runs in a helper thread that this (the main) thread waits for:
+        SIGINT/SIGTERM raise :class:`~.runner.Interrupted` in the main thread, and raised
+        while it waited in Dask's own ``cluster.close()`` (the signal just after the last
+        run) Dask cancelled the cluster's close coroutine halfway, which left the
+        cluster "closing" for good: ``close(now=True)`` then waited 3 s for it, and
+        distributed's atexit hook another 10 s (13 s to stop). Now an interrupt only
+        ends the wait, and ``close(now=True)`` waits for the same close. Should that not
+        end in time, the LocalCluster's worker processes are killed and the cluster is
+        left out of distributed's atexit hook.
+        """
         client = getattr(self, "client", None)
-        if client is not None:
+        if client is not None and self.futures:
             try:
-                if self.futures:
-                    client.cancel(list(self.futures), force=True)
+                client.cancel(list(self.futures), force=True)
             except Exception:
                 pass
-            self.futures = {}
-            try:
-                client.close(timeout=2 if now else 10)
-            except Exception:
-                pass
-        if self.cluster is not None:
-            try:
-                self.cluster.close(timeout=3 if now else 20)
-            except Exception:
-                pass
-            self.cluster = None
+        self.futures = {}
+        if client is not None or self.cluster is not None:
+            if not self._closing.is_set():
+                # a new thread each time: an interrupt in Thread.start() may come before
+                # or after the thread runs; the lock lets only one of them close
+                threading.Thread(target=self._close_quietly,
+                                 args=(client, self.cluster, now), name="auvftc-dask-close",
+                                 daemon=True).start()
+            # an Event, not Thread.join: a join that a signal interrupts marks the thread
+            # as ended although it runs on (CPython 3.11, gh-90882)
+            done = self._closed.wait(DASK_CLOSE_NOW_S if now else DASK_CLOSE_S)
+            if not done and self._local:
+                self._stop_nannies()
+                self._kill_local()              # a nanny waiting for its worker: done
+                done = self._closed.wait(1.0)
+            if not done and self.cluster is not None:
+                self._forget(self.cluster)
+        self.cluster = None
         self._kill_local()
 
+    def _close_quietly(self, client, cluster, now: bool) -> None:
+        """In the helper thread: the client, then the cluster, closed as Dask does it
+        (once). No timeout on the cluster's close: the waiting thread has it (a timeout
+        here would again cancel the close halfway)."""
+        if not self._close_once.acquire(blocking=False):
+            return
+        self._closing.set()
+        try:
+            if client is not None:
+                try:
+                    client.close(timeout=2 if now else 10)
+                except BaseException:
+                    pass
+            if cluster is not None:
+                try:
+                    cluster.close()
+                except BaseException:
+                    pass
+        finally:
+            self._closed.set()
+
+    def _stop_nannies(self) -> None:
+        """The LocalCluster's nannies (in this process) marked closing, so that none
+        starts a new worker process for the one :meth:`_kill_local` kills."""
+        try:
+            from distributed import Nanny
+            from distributed.core import Status
+            for nanny in list(getattr(self.cluster, "workers", {}).values()):
+                if isinstance(nanny, Nanny) and nanny.status not in (Status.closing,
+                                                                     Status.closed):
+                    nanny.status = Status.closing
+        except Exception:  # pragma: no cover
+            pass
+
+    @staticmethod
+    def _forget(cluster) -> None:
+        """The cluster left out of distributed's atexit hook, which would wait another
+        10 s for a close that did not end (its processes are killed already)."""
+        try:
+            from distributed.deploy.spec import SpecCluster
+            SpecCluster._instances.discard(cluster)
+        except Exception:  # pragma: no cover
+            pass
+
     def _kill_local(self) -> None:
-        """Kill the LocalCluster's processes that outlived its shutdown (a close that
-        timed out): the interpreter's exit would otherwise wait for them (seen: 13 s
-        after an interrupt instead of about 1 s, now and then)."""
+        """Kill the LocalCluster's worker processes that are still running (after a close
+        that did not end in time; after a clean close there are none). Not
+        multiprocessing's resource tracker, which this process may still use and which
+        ends by itself when this process does."""
         if not self._local:
             return
         import psutil
+        try:
+            from multiprocessing import resource_tracker
+            tracker = getattr(resource_tracker._resource_tracker, "_pid", None)
+        except Exception:  # pragma: no cover
+            tracker = None
         alive = []
         for proc in self._local:
+            if proc.pid == tracker:
+                continue
             try:
                 if proc.is_running():
                     proc.kill()
@@ -395,7 +474,7 @@ class DaskExecutor:
             except psutil.Error:
                 pass
         psutil.wait_procs(alive, timeout=2)
-        self._local = []
+        self._local = [p for p in self._local if p.pid == tracker]
 
 
 def make_executor(executor: str, jobs: int, scheduler: str | None,
