@@ -12,5 +12,5 @@ class KalmanFilter(ObserverSlave):
     def __init__(self, **kwargs):
         # Defined here on purpose: pythonfmu 0.7 finds the slave's module through a
         # method defined in this script; without one, a second instance in the same
-        # process fails to instantiate (upstream PythonFMU issue #228).
+        # process fails to instantiate (a PythonFMU 0.7 defect, reported upstream).
         super().__init__(**kwargs)
