@@ -104,7 +104,8 @@ def test_schema_and_values(bench):
     assert wall["met"] is None
 
 
-#: the contract keys of issue 15 (present in every run; no value is judged here)
+#: the fast path's contract keys (docs/performance.md, "bench.json"; present in every
+#: run; no value is judged here)
 KERNEL_KEYS = {"reference_ms_median", "fast_ms_median", "ratio_fast_reference",
                "max_abs_diff", "reference_cpu_ms_median", "fast_cpu_ms_median"}
 QP_DAQP_KEYS = {"daqp_ms_median", "ratio_rnn_daqp", "daqp_cpu_ms_median",

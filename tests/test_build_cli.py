@@ -104,7 +104,7 @@ def test_build_unknown_unit_is_a_usage_error(capsys):
 
 
 def test_two_builds_of_the_same_tree_are_byte_identical(tmp_path):
-    """Reproducible FMUs (issue 11): fixed timestamps, sorted entries, no generation
+    """Reproducible FMUs (SPEC §10): fixed timestamps, sorted entries, no generation
     time, and a GUID that is a hash of the content."""
     from auvftc.fmi.build import build_all
     a = build_all(tmp_path / "a", ["ActuatorFaults"])[0]

@@ -1,4 +1,4 @@
-"""Native hosts (issue 12): tests/c/fmi2_host.c, compiled with gcc, does what any C/C++
+"""Native hosts (docs/interop.md): tests/c/fmi2_host.c, compiled with gcc, does what any C/C++
 tool does — dlopen each FMU's binaries/linux64/<id>.so, dlsym the fmi2* functions, step,
 terminate, free, return from main — started with ``env -i`` (no PYTHONHOME, PYTHONPATH,
 LD_PRELOAD, nothing). Our native binary must need nothing else: it finds the Python the
@@ -30,7 +30,7 @@ NAMES = [s.stem for s in fmu_scripts()]
 TS = 0.2
 STEPS = 15
 ROLLBACK = 5
-RUNS = 20                   # exit statuses counted per configuration (issue 12)
+RUNS = 20                   # exit statuses counted per configuration (docs/interop.md)
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -1,4 +1,4 @@
-"""FMI conformance suite over every FMU (issue 6; SPEC §10): each check is one test
+"""FMI conformance suite over every FMU (SPEC §10): each check is one test
 parametrized by FMU, so the pytest report is the conformance matrix of docs/interop.md.
 
 Checks: fmpy validation; model description (units declared, descriptions, no direct

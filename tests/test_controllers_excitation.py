@@ -1,4 +1,4 @@
-"""Information-gated excitation of MPC-RNN and NMPC (issue 13; docs/controllers.md,
+"""Information-gated excitation of MPC-RNN and NMPC (docs/controllers.md,
 "Information-gated excitation"): the gate, the signals, bit-for-bit off, FMU = library,
 the scenario wiring and files."""
 

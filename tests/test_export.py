@@ -1,4 +1,4 @@
-"""Export to OSP and SSP (issues 6 and 11): the files, and the exported systems run in
+"""Export to OSP and SSP (docs/interop.md): the files, and the exported systems run in
 libcosim, ecos and fmpy.ssp.
 
 libcosim's fixed-step algorithm gives every connection one step of delay; it must match

@@ -1,5 +1,5 @@
 """The FMI 2.0 state machine and error reporting of every FMU, as a host sees them through
-fmpy's FMI API (issue 11, items 4 and 5): calls the standard forbids in the current state
+fmpy's FMI API (SPEC §10): calls the standard forbids in the current state
 return fmi2Error with a message; every non-OK status comes with a message through the
 logger of the instance that produced it, in the category of its status, whether or not
 logging is on; debug detail only when it is."""

@@ -1,4 +1,4 @@
-"""No per-instance growth (issue 11, item 3): create / step / free an FMU many times in
+"""No per-instance growth: create / step / free an FMU many times in
 one process and the process must not grow.
 
 Each FMU runs in a fresh Python (``sys.executable``) on one extracted copy, through

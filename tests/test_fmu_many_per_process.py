@@ -1,4 +1,4 @@
-"""Many FMUs in one process (issue 11, item 9).
+"""Many FMUs in one process (docs/interop.md, "The native layer").
 
 Each test runs a fresh Python (``sys.executable``) so that ``sys.modules`` starts clean,
 and drives the FMUs through ``fmpy.simulate_fmu`` with fmpy's default settings: no stop

@@ -1,4 +1,4 @@
-"""The metadata a tool user reads (issue 11, items 4 and 8): every variable of every built
+"""The metadata a tool user reads (SPEC §10): every variable of every built
 FMU has its own meaningful description and (Reals) a unit; an invalid parameter is
 reported by the FMU variable that holds it, exactly as modelDescription.xml spells it
 (never by a library-internal settings key such as 'mpc.N'); and the FMU Manipulation

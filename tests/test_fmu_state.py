@@ -1,4 +1,4 @@
-"""Full FMU state (issue 6): fmi2GetFMUstate/fmi2SetFMUstate hold the whole internal state
+"""Full FMU state (docs/interop.md): fmi2GetFMUstate/fmi2SetFMUstate hold the whole internal state
 (covariances, warm starts, caches, random generators), so a rollback master works:
 save at t, run 10 s, restore, run again -> identical outputs."""
 

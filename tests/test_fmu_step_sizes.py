@@ -1,4 +1,4 @@
-"""Any communication step (SPEC §10, issue 11): the discrete FMUs keep their own sample
+"""Any communication step (SPEC §10): the discrete FMUs keep their own sample
 clock, every FMU declares the same DefaultExperiment, and a doStep does bounded work.
 
 The discrete units (observers, controllers) sample at t0 + k Ts whatever the host's

@@ -1,4 +1,4 @@
-"""The compiled fast path (issue 15): the QP data of MPC-NPL by the C kernel against the
+"""The compiled fast path: the QP data of MPC-NPL by the C kernel against the
 numpy reference, element-wise, on every QP of the E3.1 and E4.2 streams and of the
 constrained stress stream; the compiled network against the reference network (run to a
 tight tolerance: the oracle) and OSQP; the fallback without a compiler; the kernels

@@ -1,4 +1,4 @@
-"""The gamma-estimation metrics of a run (experiments/metrics.py, issue 13) on a small
+"""The gamma-estimation metrics of a run (experiments/metrics.py) on a small
 synthetic run: an open-loop trajectory with G5 from 10 s and hand-made estimates."""
 
 import numpy as np

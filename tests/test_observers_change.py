@@ -1,4 +1,4 @@
-"""Change-triggered forgetting of the dual EKF (issue 13): the windowed score test on the
+"""Change-triggered forgetting of the dual EKF (docs/observers.md): the windowed score test on the
 gamma-filter innovations, its fast phases, outputs, settings and FMU variables.
 
 Open loop with the persistently exciting multisine of auvftc.observers.accuracy on all

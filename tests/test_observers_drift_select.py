@@ -1,4 +1,4 @@
-"""The dual EKF's drift hypothesis (``drift_select``, issue 13; docs/observers.md "Drift
+"""The dual EKF's drift hypothesis (``drift_select``; docs/observers.md "Drift
 hypothesis"): the drift-aware filter weighed against the same filter without the drift
 states by the windowed log-likelihood ratio of their innovations.
 

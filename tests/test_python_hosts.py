@@ -1,4 +1,4 @@
-"""Python hosts leave with exit status 0 (issue 12): fmpy, our FMUInstance and libcosimpy
+"""Python hosts leave with exit status 0 (docs/interop.md): fmpy, our FMUInstance and libcosimpy
 each run our FMUs in a fresh process that ends normally, 20 times in a row, and every run
 gives bitwise the same results as the test process itself (pythonfmu 0.7's binary
 crashed such processes at exit in 4 of 6 to 19 of 40 tries)."""

@@ -1,4 +1,4 @@
-"""The DAQP backend (``qp_backend = "daqp"``, issue 15) against OSQP on the random QPs
+"""The DAQP backend (``qp_backend = "daqp"``, docs/qp.md) against OSQP on the random QPs
 of tests/test_qp.py, its multiplier convention, warm start and statuses."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The QP backends on the QPs the MPC really generates (issue 4): every QP of an E3.1
+"""The QP backends on the QPs the MPC really generates: every QP of an E3.1
 run and of an E4.2 run (and a constrained E4.2 stream), the closed loops with an EKF or
 the dual EKF, and the network's convergence in neural time (thesis Figure 3.2)."""
 

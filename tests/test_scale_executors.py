@@ -1,4 +1,4 @@
-"""Issue 14, item 1: executors. The same results (timing columns aside) from worker
+"""Executors (docs/scale.md): the same results (timing columns aside) from worker
 processes (1 and 2), a Dask LocalCluster and a `dask scheduler` + two `dask worker`
 processes on 127.0.0.1 started here (bounded in time, always torn down); the FMUs reach
 the workers as bytes, extracted once per worker."""
@@ -212,7 +212,7 @@ def test_loopback_scheduler_and_two_workers_give_the_same_results(
 
 def test_workers_without_a_checkout_give_the_same_results(
         small, built, reference, tmp_path, installed_cluster):
-    """Issue 14, item 1: no checkout and no shared files on the workers. The vehicle
+    """No checkout and no shared files on the workers (docs/scale.md). The vehicle
     and observer-settings files then come from the plant FMU's resources."""
     address, work = installed_cluster
     from distributed import Client

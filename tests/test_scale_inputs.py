@@ -1,4 +1,4 @@
-"""Issue 14, item 4: every bad file or flag exits 2 with a message naming the key, and
+"""Every bad file or flag exits 2 with a message naming the key, and
 writes nothing; seeds are unsigned 32-bit and never wrap; work is bounded; errors name
 the unit that raised them."""
 

@@ -1,6 +1,7 @@
-"""Issue 14, item 4, with real signals: SIGINT or SIGTERM to `auvftc run` stops it within
-5 s, leaves no process behind, keeps every finished run in runs.parquet and writes no
-metrics.json; --resume then finishes; two concurrent runs never share a folder."""
+"""Interrupt and resume (docs/scale.md) with real signals: SIGINT or SIGTERM to `auvftc
+run` stops it within 5 s, leaves no process behind, keeps every finished run in
+runs.parquet and writes no metrics.json; --resume then finishes; two concurrent runs never
+share a folder."""
 
 from __future__ import annotations
 

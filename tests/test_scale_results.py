@@ -1,4 +1,4 @@
-"""Issue 14, items 2 and 4: one row per run (runs.parquet), the time series in Parquet,
+"""One row per run (runs.parquet), the time series in Parquet,
 metrics.json's stats and the report's confidence intervals; output folders claimed
 atomically, never shared or overwritten; a stopped run keeps what finished and
 --resume completes it exactly."""

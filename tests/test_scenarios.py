@@ -1,4 +1,4 @@
-"""Scenarios and the main job (issue 5): validation, master against in-process, every
+"""Scenarios and the main job (docs/scenarios.md): validation, master against in-process, every
 scenario end to end (shortened), metrics.json, never overwriting."""
 
 import dataclasses
@@ -203,8 +203,9 @@ def test_cli_run_default_never_overwrites(tmp_path, capsys, monkeypatch, fmus):
 def test_afd_variant_estimates_gamma_in_closed_loop(case, seed, limits):
     """e4_2_afd's variant "AFT MPC-RNN + active fault diagnosis", in process, 200 s
     without drift: the final |gamma_hat - gamma| within the limits on every channel
-    (issue 13's criterion is 0.02; measured 0.0007 / 0.0003 / 0.0047 and 0.0056 /
-    0.0025 / 0.0088), with the drift-free filter's estimate out at the end."""
+    (the criterion of docs/results.md, "Fault estimation at the information limit", is
+    0.02; measured 0.0007 / 0.0003 / 0.0047 and 0.0056 / 0.0025 / 0.0088), with the
+    drift-free filter's estimate out at the end."""
     scn = load_scenario("e4_2_afd")
     scn = dataclasses.replace(scn, runs=1, seed=seed, cases={case: scn.cases[case]},
                               drift=(0.0,))

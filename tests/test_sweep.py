@@ -1,4 +1,4 @@
-"""Issue 14, item 3: a [sweep] varies any scenario key, as a grid or as seeded
+"""A [sweep] (docs/scale.md, "Sweeps") varies any scenario key, as a grid or as seeded
 Latin-hypercube samples; scenarios/sweep_loe.toml; the heat map."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """``auvftc bench``: runtime and scaling of the controllers, the QP solvers, the
-observers, the FMI layer and a full E4.2 run, in one run on one machine (issue 7);
+observers, the FMI layer and a full E4.2 run, in one run on one machine;
 docs/performance.md has the latest figures. One module per benchmark family:
 
 * :mod:`.qp` -- QP solvers (rnn vs osqp) on the QPs an MPC-RNN closed loop of E3.1 and

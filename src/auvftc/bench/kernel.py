@@ -1,4 +1,4 @@
-"""The compiled fast path against the reference (``kernel`` in bench.json, issue 15).
+"""The compiled fast path against the reference (``kernel`` in bench.json, docs/performance.md).
 
 The MPC-RNN step (N = 20, Nu = 5) on the E4.2 stream: the controller inputs the recorded
 closed loop saw, ``(x_hat, gamma_hat, t)`` per sample (:class:`~.qp.Stream`), are fed to

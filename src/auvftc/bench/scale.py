@@ -1,4 +1,4 @@
-"""Throughput of ``auvftc run`` (``scale`` in bench.json, issue 14): runs per second with
+"""Throughput of ``auvftc run`` (``scale`` in bench.json, docs/scale.md): runs per second with
 1 and 2 workers for each executor (worker processes; a Dask LocalCluster), the CPU time
 beside the wall time, and the per-run overhead.
 

@@ -20,7 +20,7 @@ TARGETS = {
     "qp_stress_ratio_rnn_osqp_p95": 1.0,
     "qp_ratio_rnn_daqp": 3.0,
     "e4_2_wall_ratio_fast_reference": 0.5,
-    # issue 15's next goal
+    # the next goal (docs/performance.md, "The compiled fast path")
     "qp_ratio_rnn_daqp_next": 2.0,
     # the standalone C FMUs (docs/interop.md "Standalone FMUs")
     "standalone_e4_2_wall_ratio": 0.25,

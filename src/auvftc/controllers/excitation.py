@@ -1,4 +1,4 @@
-"""Information-gated excitation of the reference (issue 13; docs/controllers.md).
+"""Information-gated excitation of the reference (docs/controllers.md).
 
 A small multisine is added to the controller's output reference while the observer is
 uncertain about the actuator effectiveness gamma, so that the closed loop carries the

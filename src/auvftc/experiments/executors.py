@@ -1,4 +1,4 @@
-"""Where the runs of ``auvftc run`` run (issue 14): ``--executor processes`` (worker
+"""Where the runs of ``auvftc run`` run (docs/scale.md): ``--executor processes`` (worker
 processes on this machine, the default) or ``--executor dask`` (a Dask cluster: a
 LocalCluster of ``--jobs`` workers, or the scheduler at ``--scheduler ADDRESS``).
 

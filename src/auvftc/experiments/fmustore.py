@@ -1,4 +1,4 @@
-"""FMUs shipped to workers as bytes and extracted once per process (issue 14).
+"""FMUs shipped to workers as bytes and extracted once per process (docs/scale.md).
 
 The client reads each FMU a scenario needs into an :class:`FMUBlob` (its bytes and
 their SHA-256, the cache key) and sends it to every worker once: as the worker

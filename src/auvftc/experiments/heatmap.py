@@ -1,5 +1,6 @@
-"""Sweep figures (issue 14): the final gamma error and the final-10 % tracking error over
-the swept values, averaged over the seeds (``fig_sweep_<variant>.png``).
+"""Sweep figures (docs/scale.md, "Sweeps"): the final gamma error and the final-10 %
+tracking error over the swept values, averaged over the seeds
+(``fig_sweep_<variant>.png``).
 
 The axes are what varies among the runs of one method: each swept key with two or more
 values, then the drift level, then the fault case. With two axes: heat maps (first

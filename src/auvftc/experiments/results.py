@@ -1,6 +1,6 @@
 """Result folders: claimed atomically, filled run by run, complete or resumable.
 
-``auvftc run`` (issue 14) writes a folder that only its client process writes (workers
+``auvftc run`` (docs/scale.md) writes a folder that only its client process writes (workers
 send every run's metrics and time series back)::
 
     run.json                  state: running | interrupted | failed | complete, the

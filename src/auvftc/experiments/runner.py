@@ -1,5 +1,5 @@
 """``auvftc run``: a scenario end to end — runs, runs.parquet, series, metrics.json,
-figures, report (issue 14: executors, one row per run, statistics, interrupt/resume).
+figures, report (docs/scale.md: executors, one row per run, statistics, interrupt/resume).
 
 The runs are spread over an executor (:mod:`auvftc.experiments.executors`: worker
 processes on this machine, or a Dask cluster); every run's metrics and time series come

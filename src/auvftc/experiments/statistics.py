@@ -1,4 +1,4 @@
-"""Spread of the per-run metrics over a variant's runs (metrics.json ``stats``, issue 14).
+"""Spread of the per-run metrics over a variant's runs (metrics.json ``stats``, docs/scenarios.md).
 
 For every metric (and every channel of a metric table) of the runs of one variant NAME:
 ``{mean, std, p5, p50, p95, ci95_low, ci95_high, n}``: ``n`` the runs with a value (a

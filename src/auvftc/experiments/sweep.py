@@ -1,4 +1,4 @@
-"""``[sweep]``: vary any scenario key, as a grid or as Latin-hypercube samples (issue 14).
+"""``[sweep]``: vary any scenario key, as a grid or as Latin-hypercube samples (docs/scale.md).
 
 A ``[sweep]`` table holds, besides the horizon grid ``N = [...], Nu = [...]`` of E3.2
 (every variant repeated as "N=.. Nu=.. NAME", pairs with Nu > N left out), any number

@@ -80,7 +80,7 @@ class _Consts:
 #: it is unhashable (no WeakKeyDictionary) and cannot carry the cache itself (FMU states
 #: pickle it). The weak reference's callback drops the entry when the params object
 #: dies, so the table holds only live objects: it neither keeps dead params alive nor
-#: grows with every FMU instance's VehicleParams (issue 11).
+#: grows with every FMU instance's VehicleParams (tests/test_fmu_leaks.py).
 _CONSTS: dict[int, tuple[weakref.ref, _Consts]] = {}
 
 

@@ -1,4 +1,4 @@
-"""DAQP backend of the QP layer: the dense dual active-set yardstick (issue 15).
+"""DAQP backend of the QP layer: the dense dual active-set yardstick (docs/qp.md).
 
 :class:`DAQPSolver` solves the QP of SPEC §5 (thesis eq. 3.11) with DAQP (Arnström,
 Bemporad and Axehill's dual active-set method for dense QPs, pip package ``daqp``). For

@@ -177,7 +177,7 @@ class QP:
     def trusted(cls, H: np.ndarray, f: np.ndarray, E: np.ndarray, lower: np.ndarray,
                 upper: np.ndarray) -> "QP":
         """The lean constructor for data a caller builds itself and has checked once
-        (the MPC's own QPs, issue 15): no copies, no validation, the Cholesky factor
+        (the MPC's own QPs): no copies, no validation, the Cholesky factor
         computed only when :attr:`cholesky` is first read.
 
         ``H`` (n, n) exactly symmetric float64, ``f`` (n,), ``E`` (m, n), ``lower``,

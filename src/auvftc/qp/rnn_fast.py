@@ -2,8 +2,8 @@
 
 ``rnn_fast.c`` runs the same projection network as :mod:`.rnn` -- scaled rows (unit
 diagonal of ``W``), explicit Euler steps of eq. 3.15 in neural time, output eq. 3.16 --
-in one ctypes call per solve, with what issue 15 asks of the network where constraints
-bind (docs/qp.md, "The compiled network"):
+in one ctypes call per solve, with what docs/qp.md ("The compiled network") asks of the
+network where constraints bind:
 
 * the feasible-unconstrained shortcut: if ``a = -H^-1 f`` satisfies every row, it is the
   solution (the network's equilibrium ``z = 0``; from ``z(0) = 0`` it is exactly the
