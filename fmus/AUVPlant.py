@@ -7,6 +7,7 @@ from auvftc.errors import ConfigError
 from auvftc.fmi.slave import (INPUT, INPUT_LABELS, NED_LABELS, OUTPUT, PARAM, STATE_LABELS,
                               AuvftcSlave, check_choice, quote_variables, rename_keys)
 from auvftc.clib import KERNELS
+from auvftc.model.aiding import AIDING_FIELDS
 from auvftc.model.plant import INTEGRATORS, Plant, PlantConfig
 from auvftc.model.vehicle import DEFAULT_MODEL, VehicleParams, load_vehicle
 
@@ -14,6 +15,19 @@ _M_ENTRIES = ((0, 0), (1, 1), (1, 2), (2, 2))
 _M_UNITS = ("kg", "kg", "kg.m", "kg.m2")
 _D_UNITS = ("kg/s", "kg/s", "kg.m/s", "kg/s", "kg/s", "kg.m/s", "kg.m/s", "kg.m/s", "kg.m2/s")
 _DOF = ("surge", "sway", "yaw")
+#: units and meanings of the aiding sensors' parameters (model.aiding.AIDING_FIELDS order;
+#: docs/spec.md §1, "Aiding sensors")
+_AIDING_UNITS = ("s", "m", "s", "1", "m", "1", "rad", "rad/s0.5", "rad")
+_AIDING_DESCRIPTIONS = (
+    "time between acoustic pings (> 0; aiding = true)",
+    "acoustic fix noise standard deviation per axis (aiding = true)",
+    "delay from an acoustic fix's time of validity to its delivery (aiding = true)",
+    "probability per acoustic fix of an outlier, in [0, 1] (aiding = true)",
+    "outlier size per axis of an acoustic fix, sign +-1 per axis (aiding = true)",
+    "probability per ping that the acoustic fix is lost, in [0, 1] (aiding = true)",
+    "white noise standard deviation of the gyro heading heading2 (aiding = true)",
+    "intensity of the random-walk bias of heading2 [rad/sqrt(s)] (aiding = true)",
+    "initial bias of heading2 (aiding = true)")
 #: PlantConfig field -> the FMU variables that hold it (for parameter messages)
 _CONFIG_VARIABLES = {"x0": [f"x0.{n}" for n in STATE_NAMES],
                      "meas_std": [f"meas_std.{n}" for n in STATE_NAMES],
@@ -56,6 +70,11 @@ class AUVPlant(AuvftcSlave):
         self.x = self.x0.copy()
         self.y = self.x0.copy()
         self.d_c = np.zeros(3)
+        self.aiding = cfg.aiding
+        self.aid_params = np.array([getattr(cfg, name) for name in AIDING_FIELDS])
+        self.fix = np.zeros(3)              # fix.x [m], fix.y [m], fix.t [s]
+        self.fix_valid = False
+        self.heading2 = np.zeros(2)         # heading2, heading2_bias [rad]
         self.plant = None
 
         self.string("model", lambda: self.model,
@@ -84,7 +103,8 @@ class AUVPlant(AuvftcSlave):
                    [f"measurement noise standard deviation of the {c}" for c in STATE_LABELS])
         # the seed is unsigned 32-bit; the fmi2Integer (signed 32-bit) carries its bits
         self.integer("seed", lambda: self.seed - 2 ** 32 if self.seed >= 2 ** 31 else self.seed,
-                     PARAM, "seed of every random stream (noise, drift, process force)",
+                     PARAM, "seed of every random stream (noise, drift, process force, aiding "
+                     "sensors)",
                      lambda v: setattr(self, "seed", int(v) & 0xFFFFFFFF))
         self.reals(["drift_sigma", "drift_bound", "max_step", "rtol", "atol"], self.noise,
                    PARAM, ("N/s0.5", "N", "s", "1", "1"),
@@ -121,6 +141,29 @@ class AUVPlant(AuvftcSlave):
                     "plant step (integrator = rk4): fast (the compiled C plant core, shipped "
                     "in the FMU) or reference (Python); the same state to the last bit",
                     lambda v: setattr(self, "kernel", v))
+        # the aiding sensors (docs/spec.md §1, "Aiding sensors"), registered after every
+        # other variable: the earlier value references are unchanged
+        self.boolean("aiding", lambda: self.aiding, PARAM,
+                     "switch on the aiding sensors: an acoustic position fix (fix.*) and a "
+                     "gyro heading with a drifting bias (heading2), from streams of their "
+                     "own (every other output is the same either way); off: fix.* and "
+                     "heading2* stay 0",
+                     lambda v: setattr(self, "aiding", bool(v)))
+        self.reals(list(AIDING_FIELDS), self.aid_params, PARAM, _AIDING_UNITS,
+                   list(_AIDING_DESCRIPTIONS))
+        self.reals(["fix.x", "fix.y"], self.fix, OUTPUT, "m",
+                   [f"{c} of the last delivered acoustic fix (held; 0 before the first)"
+                    for c in NED_LABELS])
+        self.reals(["fix.t"], self.fix[2:], OUTPUT, "s",
+                   "time of validity of the last delivered acoustic fix (held; 0 before "
+                   "the first)")
+        self.boolean("fix.valid", lambda: self.fix_valid, OUTPUT,
+                     "true only at the communication point where a new acoustic fix is "
+                     "delivered")
+        self.reals(["heading2", "heading2_bias"], self.heading2, OUTPUT, "rad",
+                   ["gyro heading at this communication point (true heading plus bias "
+                    "plus white noise)", "true bias of heading2 at this communication "
+                    "point (for metrics; not a measurement)"])
 
     def _vehicle(self) -> VehicleParams:
         try:
@@ -166,7 +209,9 @@ class AUVPlant(AuvftcSlave):
                               current=self.current.copy(), process_std=self.process_std.copy(),
                               seed=self.seed, integrator=self.integrator, max_step=max_step,
                               rtol=rtol, atol=atol, max_substeps=self.max_substeps,
-                              kernel=self.kernel)
+                              kernel=self.kernel, aiding=self.aiding,
+                              **{name: float(v) for name, v in zip(AIDING_FIELDS,
+                                                                   self.aid_params)})
         except ConfigError as exc:
             raise ConfigError(rename_keys(str(exc), self._config_variables)) from exc
         self.plant = Plant(self._vehicle(), cfg)
@@ -176,6 +221,13 @@ class AUVPlant(AuvftcSlave):
         self.x[:] = self.plant.x
         self.y[:] = self.plant.y
         self.d_c[:] = self.plant.d_c
+        aid = self.plant.aid
+        if aid is None:                     # aiding = false: the start values
+            self.fix[:], self.fix_valid, self.heading2[:] = 0.0, False, 0.0
+        else:
+            self.fix[:] = aid.fix_x, aid.fix_y, aid.fix_t
+            self.fix_valid = bool(aid.fix_valid)
+            self.heading2[:] = aid.heading2, self.plant.aid_bias
 
     def step(self, t, h):
         self.plant.step(self.tau, h)

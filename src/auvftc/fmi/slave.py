@@ -77,6 +77,7 @@ UNIT_DEFINITIONS: dict[str, dict[str, int] | None] = {
     "kg.m2/s": {"kg": 1, "m": 2, "s": -1},
     "kg/m": {"kg": 1, "m": -1},
     "N/s0.5": None,
+    "rad/s0.5": None,
     "m2": {"m": 2},
     "rad2": {"rad": 2},
     "m2/s2": {"m": 2, "s": -2},

@@ -16,6 +16,11 @@ back to it with a :class:`~auvftc.clib.KernelFallbackWarning` (``Plant.kernel`` 
 ``Plant.kernel_note`` say which path runs). ``integrator = "solve_ivp"`` always runs
 scipy's DOP853 in Python: it is the named reference integrator, and the core's C
 DOP853 agrees with it only to about 1e-11 (plant_core.h), not bit for bit.
+With ``aiding = true`` the plant also carries the aiding sensors (an acoustic position
+fix and a second, gyro heading: :mod:`auvftc.model.aiding`, docs/spec.md §1, "Aiding
+sensors"), drawn from two streams of their own after the state and y, so x, y, d_c and
+w are those of the same plant without them; the fast path runs them in the C plant core
+too (bit for bit the Python suite, :class:`~auvftc.model.aiding.AidingSuite`).
 The work of one step is bounded: more than ``max_substeps`` integrator steps (RK4 steps,
 or DOP853 steps) is refused, and a step whose solution does not reach t + h finite is
 refused too (the plant then keeps its state).
@@ -32,6 +37,7 @@ import numpy as np
 from . import disturbances as dist
 from ..clib import KERNELS, warn_fallback
 from ..config import as_array, as_choice, as_float, as_int, check_keys, frozen
+from .aiding import AIDING_FIELDS, AidingConfig, AidingSample, AidingSuite
 from .dynamics import NX, f_current, integrate
 from ..errors import ConfigError, InputError, NumericalError
 from .kernel.core import CoreRefusal, core_covers, plant_core
@@ -46,6 +52,9 @@ INTEGRATORS = ("rk4", "solve_ivp")
 #: s) is refused before any work, and a crawling DOP853 run is stopped after 10^6 steps
 #: (measured: about 10 us per RK4 step, 160 us per DOP853 step; lower it for a tighter bound)
 MAX_SUBSTEPS = 10**6
+#: the aiding sensors' default settings (the defaults of PlantConfig's fields of the
+#: same names)
+_AIDING = AidingConfig()
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,13 @@ class PlantConfig:
     no C compiler is available) or "reference" (the Python code, the oracle); both give
     the same state (docs/performance.md). solve_ivp has no compiled path, nor have a
     seed >= 2^32 or max_substeps >= 2^31 (the core's integer types).
+
+    aiding (default false) switches on the aiding sensors (docs/spec.md §1, "Aiding
+    sensors"; on both paths; the fast path takes a fix_latency_s of at most 60
+    fix_period_s, the core's queue of fixes in flight) with fix_period_s [s], fix_std [m],
+    fix_latency_s [s], fix_outlier_rate [1], fix_outlier_size [m], fix_dropout_rate [1],
+    heading2_std [rad], heading2_rw [rad/sqrt(s)], heading2_bias0 [rad]
+    (:class:`~auvftc.model.aiding.AidingConfig`; validated whether aiding is on or not).
     """
 
     x0: np.ndarray = field(default_factory=lambda: frozen(X0_THESIS))
@@ -80,6 +96,16 @@ class PlantConfig:
     atol: float = 1e-12
     max_substeps: int = MAX_SUBSTEPS
     kernel: str = "fast"
+    aiding: bool = False
+    fix_period_s: float = _AIDING.fix_period_s
+    fix_std: float = _AIDING.fix_std
+    fix_latency_s: float = _AIDING.fix_latency_s
+    fix_outlier_rate: float = _AIDING.fix_outlier_rate
+    fix_outlier_size: float = _AIDING.fix_outlier_size
+    fix_dropout_rate: float = _AIDING.fix_dropout_rate
+    heading2_std: float = _AIDING.heading2_std
+    heading2_rw: float = _AIDING.heading2_rw
+    heading2_bias0: float = _AIDING.heading2_bias0
 
     def __post_init__(self) -> None:
         for name, shape in (("x0", (6,)), ("meas_std", (6,)), ("drift0", (2,)),
@@ -101,6 +127,15 @@ class PlantConfig:
         as_choice(self.kernel, "kernel", KERNELS)
         if not isinstance(self.meas_noise, bool):
             raise ConfigError(f"'meas_noise' must be true or false, got {self.meas_noise!r}")
+        if not isinstance(self.aiding, bool):
+            raise ConfigError(f"'aiding' must be true or false, got {self.aiding!r}")
+        aiding = AidingConfig.from_plant_config(self)      # checks and floats the fields
+        for name in AIDING_FIELDS:
+            object.__setattr__(self, name, getattr(aiding, name))
+
+    def aiding_config(self) -> AidingConfig | None:
+        """The aiding sensors' settings, or None with ``aiding = false``."""
+        return AidingConfig.from_plant_config(self) if self.aiding else None
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "plant") -> "PlantConfig":
@@ -119,7 +154,10 @@ class Plant:
     of x at t, ``d_c`` (3,) NED drift force acting over the next step, ``w`` (3,) process
     force acting over the next step. On the fast path they are copies of the C core's
     state taken after each call (fresh arrays each step, as on the reference path;
-    writing into them does not change the plant).
+    writing into them does not change the plant). ``aid``: the aiding sensors' sample at
+    t (:class:`~auvftc.model.aiding.AidingSample`) and ``aid_bias`` [rad] the true bias
+    of its heading2 at t, both None with ``aiding = false`` (docs/spec.md §1, "Aiding
+    sensors").
     """
 
     def __init__(self, params: VehicleParams, config: PlantConfig | None = None) -> None:
@@ -128,6 +166,11 @@ class Plant:
         #: the path that runs ("fast": the C plant core, or "reference") and why
         self.kernel, self.kernel_note = "reference", f"kernel = {self.config.kernel!r}"
         self._core = None
+        aiding = self.config.aiding_config()
+        #: the aiding sensors (None: aiding = false), drawing from their own streams
+        self._aiding = None if aiding is None else AidingSuite(aiding, self.config.seed)
+        self.aid: AidingSample | None = None
+        self.aid_bias: float | None = None
         if self.config.kernel == "fast":
             uncovered = core_covers(self.config)
             if uncovered:                       # no compiled path for it: not a fallback
@@ -142,15 +185,24 @@ class Plant:
         self.reset()
 
     def _publish(self, out: np.ndarray) -> None:
-        """The attributes from the core's published state out (19,) (kernel.core OUT_*)."""
+        """The attributes from the core's published state out (25,) (kernel.core OUT_*;
+        ``aid`` and ``aid_bias`` from its aiding sample when aiding is on)."""
         self.t = float(out[0])
         self.x, self.y, self.d_c, self.w = out[1:7], out[7:13], out[13:16], out[16:19]
+        if self._aiding is not None:
+            a = out[19:25].tolist()             # Python floats, as the suite's
+            self.aid = AidingSample(a[0], a[1], a[2], a[3] != 0.0, a[4])
+            self.aid_bias = a[5]
 
     def _drop_core(self) -> None:
         """The core's library is gone (a state restored in a process without it):
-        continue on the reference path from the core's streams (warned once)."""
+        continue on the reference path from the core's streams and aiding suite state
+        (warned once)."""
         why = self._core.why_unavailable()
         self._rng = self._core.streams()
+        if self._aiding is not None:
+            for name, value in self._core.aiding_state().items():
+                setattr(self._aiding, name, value)
         self._core = None
         warn_fallback("plant core", why)
         self.kernel, self.kernel_note = "reference", f"fast kernel unavailable: {why}"
@@ -170,6 +222,9 @@ class Plant:
         self.d_c = np.array([cfg.drift0[0], cfg.drift0[1], 0.0])
         self.w = dist.process_force(cfg.process_std, self._rng["process"])
         self.y = self._measure(self.x)
+        if self._aiding is not None:
+            self.aid = self._aiding.reset(self.x, self.t)
+            self.aid_bias = self._aiding.bias
 
     def _measure(self, x: np.ndarray) -> np.ndarray:
         """y = x + n for the true state x (6,), n from the measurement stream."""
@@ -185,7 +240,7 @@ class Plant:
         plant then keeps its previous state), or if a drawn force or the measurement
         overflowed (absurd noise settings; the plant keeps its state; on the reference
         path its random streams have moved on, the C plant core of the fast path keeps
-        them where they were).
+        them where they were), or an aiding value (``aid``; its suite keeps its state).
         """
         tau = np.asarray(tau, dtype=float)
         if self._core is not None:
@@ -218,6 +273,11 @@ class Plant:
             raise NumericalError(
                 f"the drift force, process force or measurement became non-finite at "
                 f"t = {self.t + h} s (check 'meas_std', 'process_std' and 'drift_sigma')")
+        if self._aiding is not None:
+            # after everything else, from its own streams: x, y, d_c, w are unchanged by
+            # it; a refusal here leaves the suite as it was
+            self.aid = self._aiding.step(h, self.t + h, x_new)
+            self.aid_bias = self._aiding.bias
         self.x, self.t, self.d_c, self.w, self.y = x_new, self.t + h, d_c, w, y
         return self.y
 

@@ -9,11 +9,15 @@ kernel (``plant_rk4.c``), the random streams and the message helpers into one li
 state, the drift random walk, the process force and the measurement -- exactly what the
 standalone AUVPlant FMU computes, so the plant's numerics exist once, in C; the Python
 code of :class:`auvftc.model.plant.Plant` (``kernel = "reference"``) is the oracle it
-equals to the last bit (tests/test_plant_core.py, tests/test_standalone_cores.py).
+equals to the last bit (tests/test_plant_core.py, tests/test_standalone_cores.py). With
+``aiding = true`` the same call also runs the aiding sensors (docs/spec.md §1, "Aiding
+sensors"; the C mirror of :class:`auvftc.model.aiding.AidingSuite`, on its two streams)
+and publishes their sample (tests/test_aiding_plant.py).
 
 :func:`plant_core` returns None and the reason when the core cannot run a configuration
-(no C compiler, a seed of 2^32 or more, which the core's ``uint32_t`` seed cannot hold),
-and the plant then runs its reference path.
+(no C compiler, a seed of 2^32 or more, which the core's ``uint32_t`` seed cannot hold,
+more acoustic fixes in flight than its queue holds), and the plant then runs its
+reference path.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import numpy as np
 
 from ...clib import address, load_function
 from ...errors import NumericalError
+from ..aiding import AIDING_FIELDS, AIDING_STREAMS
 from ..disturbances import STREAMS
 from ..random import Stream
 from ..vehicle import VehicleParams
@@ -34,10 +39,20 @@ from . import pack_vehicle
 __all__ = ["SOURCE", "OUT_SIZE", "CoreRefusal", "PlantCore", "core_covers", "plant_core"]
 
 SOURCE = Path(__file__).resolve().parents[2] / "standalone" / "c" / "plant_core_lib.c"
-#: the published state (OUT_* in plant_core_lib.c): t, x (6), y (6), d_c (3), w (3)
-OUT_T, OUT_X, OUT_Y, OUT_DC, OUT_W, OUT_SIZE = 0, 1, 7, 13, 16, 19
+#: the published state (OUT_* in plant_core_lib.c): t, x (6), y (6), d_c (3), w (3),
+#: the aiding sample (6: fix_x, fix_y, fix_t, fix_valid 0/1, heading2, heading2's bias)
+OUT_T, OUT_X, OUT_Y, OUT_DC, OUT_W, OUT_AID, OUT_SIZE = 0, 1, 7, 13, 16, 19, 25
+#: the entries of auvftc_plant_lib_layout
+LAYOUT_SIZE = 17
 #: the largest seed and max_substeps the core's config holds (uint32_t, int32_t)
 SEED_MAX, SUBSTEPS_MAX = 2**32 - 1, 2**31 - 1
+#: the core's queue of acoustic fixes in flight (plant_core.h AUVFTC_AIDING_MAX_PENDING,
+#: also in the layout): it takes aiding with fix_latency_s <= AIDING_MAX_LATENCY_PERIODS
+#: fix_period_s, which never has more fixes in flight
+AIDING_MAX_PENDING = 64
+AIDING_MAX_LATENCY_PERIODS = AIDING_MAX_PENDING - 4
+#: auvftc_plant_lib_init's code for a NumericalError of the reset's aiding sample
+INIT_NUMERICAL = -2
 #: the integrator codes of plant_core.h (auvftc_integrator): only rk4 runs in the core
 INTEGRATOR_RK4 = 0
 
@@ -63,22 +78,26 @@ def _function(name: str):
 
 def _layout() -> tuple[tuple[int, ...] | None, str]:
     """(sizeof auvftc_plant, AUVFTC_ERR_LEN, OUT_SIZE, offsets of the three rng structs,
-    sizeof auvftc_rng, offsetof t, offsetof x), or None and why the library is not there."""
+    sizeof auvftc_rng, offsetof t, offsetof x, then the aiding suite's: offsets of its
+    two rng structs, of bias, next_ping, n_pending, pending, last, and the queue's
+    capacity), or None and why the library is not there."""
     fn, why = _function("auvftc_plant_lib_layout")
     if fn is None:
         return None, why
-    out = np.zeros(9, dtype=np.int64)
+    out = np.zeros(LAYOUT_SIZE, dtype=np.int64)
     fn(address(out))
     return tuple(int(v) for v in out), why
 
 
 def _flat_config(config) -> tuple[np.ndarray, np.ndarray]:
-    """PlantConfig -> the (24,) doubles and (4,) int64 of auvftc_plant_lib_init."""
+    """PlantConfig -> the (33,) doubles and (5,) int64 of auvftc_plant_lib_init (the
+    aiding fields in AIDING_FIELDS order after the others)."""
     c = np.concatenate([config.x0, config.meas_std, [config.drift_sigma, config.drift_bound],
                         config.drift0, config.current, config.process_std,
-                        [config.max_step, config.rtol, config.atol]]).astype(float)
+                        [config.max_step, config.rtol, config.atol],
+                        [getattr(config, name) for name in AIDING_FIELDS]]).astype(float)
     ints = np.array([int(config.meas_noise), INTEGRATOR_RK4, int(config.max_substeps),
-                     int(config.seed)], dtype=np.int64)
+                     int(config.seed), int(config.aiding)], dtype=np.int64)
     return np.ascontiguousarray(c), ints
 
 
@@ -92,11 +111,13 @@ def _flat_vehicle(p: VehicleParams) -> np.ndarray:
 class PlantCore:
     """One plant core (fixed vehicle and configuration, integrator rk4).
 
-    ``reset()`` and ``step(tau, h)`` return the published state, a fresh (19,) array
+    ``reset()`` and ``step(tau, h)`` return the published state, a fresh (25,) array
     (OUT_*: t [s], x (6) [m, m, rad, m/s, m/s, rad/s], y (6), d_c (3) NED drift force
-    [N, N, N·m], w (3) body-frame process force [N, N, N·m]), or None if the library
-    cannot be had (a state restored in a process without a compiler: the plant then
-    continues on the reference path from :meth:`streams`). ``step`` raises
+    [N, N, N·m], w (3) body-frame process force [N, N, N·m], the aiding sample (6):
+    fix_x [m], fix_y [m], fix_t [s], fix_valid (1.0 / 0.0), heading2 [rad], the true
+    heading2 bias [rad], all 0 with aiding off), or None if the library cannot be had
+    (a state restored in a process without a compiler: the plant then continues on the
+    reference path from :meth:`streams` and :meth:`aiding_state`). ``step`` raises
     :class:`CoreRefusal` with the core's message when the core refuses the step (the
     core is then unchanged).
 
@@ -173,11 +194,36 @@ class PlantCore:
             out[name] = stream
         return out
 
+    def aiding_state(self) -> dict:
+        """The aiding suite's state read from the struct's bytes without the library, as
+        :class:`~auvftc.model.aiding.AidingSuite`'s attributes: ``streams`` ("fix",
+        "heading2"), ``bias`` [rad], ``next_ping``, ``pending`` (the fixes in flight,
+        oldest first, each (t_due, fix_t, fix_x, fix_y) [s, s, m, m]) and ``last`` (the
+        held fix (fix_x, fix_y, fix_t) [m, m, s])."""
+        raw = self._buf.tobytes()
+        streams = {}
+        for name, offset in zip(AIDING_STREAMS, self._layout[9:11]):
+            s_hi, s_lo, i_hi, i_lo = struct.unpack_from("=4Q", raw, offset)
+            stream = Stream.__new__(Stream)
+            stream.__setstate__({"state": (s_hi << 64) | s_lo, "inc": (i_hi << 64) | i_lo})
+            streams[name] = stream
+        bias_at, next_at, count_at, pending_at, last_at = self._layout[11:16]
+        (count,) = struct.unpack_from("=q", raw, count_at)
+        return {"streams": streams,
+                "bias": struct.unpack_from("=d", raw, bias_at)[0],
+                "next_ping": struct.unpack_from("=q", raw, next_at)[0],
+                "pending": [struct.unpack_from("=4d", raw, pending_at + 32 * k)
+                            for k in range(count)],
+                "last": struct.unpack_from("=3d", raw, last_at)}
+
 
 def core_covers(config) -> str:
     """'' if the core runs a PlantConfig, else why not: integrator = "solve_ivp" (scipy's
     DOP853 is the named reference integrator; the core's C DOP853 agrees with it only to
-    about 1e-11), a seed or max_substeps beyond the core's uint32_t / int32_t."""
+    about 1e-11), a seed or max_substeps beyond the core's uint32_t / int32_t, or aiding
+    (docs/spec.md §1, "Aiding sensors") with a latency of more than
+    AIDING_MAX_LATENCY_PERIODS ping periods (more fixes in flight than the core's queue
+    holds)."""
     if config.integrator != "rk4":
         return (f"integrator = {config.integrator!r} runs scipy's DOP853 in Python "
                 "(the reference integrator; the plant core runs rk4 only)")
@@ -186,6 +232,13 @@ def core_covers(config) -> str:
     if config.max_substeps > SUBSTEPS_MAX:
         return (f"the plant core's max_substeps is 32-bit: max_substeps = "
                 f"{config.max_substeps} runs in Python")
+    if (config.aiding and config.fix_latency_s
+            > AIDING_MAX_LATENCY_PERIODS * config.fix_period_s):
+        # the same comparison as the core's check (plant_core.c, check_aiding)
+        return (f"the plant core holds at most {AIDING_MAX_PENDING} acoustic fixes in "
+                f"flight: fix_latency_s = {config.fix_latency_s} s, more than "
+                f"{AIDING_MAX_LATENCY_PERIODS} x fix_period_s = {config.fix_period_s} s, "
+                "runs in Python")
     return ""
 
 
@@ -193,7 +246,9 @@ def plant_core(params: VehicleParams, config) -> tuple[PlantCore | None, str]:
     """A :class:`PlantCore` for ``params`` and a PlantConfig the core covers
     (:func:`core_covers`), reset, and the library's reason ("compiled ...", "shipped
     ..."); or None and why not (the library is not available, or the core refused the
-    configuration).
+    configuration). Raises NumericalError where the reference plant's reset does (the
+    aiding sample at t = 0 not finite, docs/spec.md §1, "Aiding sensors"), with its
+    message.
 
     The core runs with the vehicle constants as the Python model packed them
     (:func:`~auvftc.model.kernel.pack_vehicle`: M^-1 as numpy computed it), so that its
@@ -203,13 +258,19 @@ def plant_core(params: VehicleParams, config) -> tuple[PlantCore | None, str]:
     if layout is None:
         return None, why
     init, _ = _function("auvftc_plant_lib_init")
+    if layout[16] != AIDING_MAX_PENDING:        # core_covers decided with the constant
+        return None, (f"the plant core library holds {layout[16]} acoustic fixes in flight, "
+                      f"this package expects {AIDING_MAX_PENDING}")
     buf = np.zeros(-(-layout[0] // 8), dtype=np.uint64)
     c, ints = _flat_config(config)
     vehicle = _flat_vehicle(params)
     veh = np.ascontiguousarray(pack_vehicle(params))
     out = np.zeros(OUT_SIZE)
     msg = ctypes.create_string_buffer(layout[1])
-    if init(address(buf), address(c), address(ints), address(vehicle), address(veh),
-            address(out), msg):
+    rc = init(address(buf), address(c), address(ints), address(vehicle), address(veh),
+              address(out), msg)
+    if rc == INIT_NUMERICAL:
+        raise NumericalError(msg.value.decode("utf-8", "replace"))
+    if rc:
         return None, f"the plant core refused the configuration: {msg.value.decode()}"
     return PlantCore(buf, layout), why

@@ -9,11 +9,16 @@
  * (M^-1 computed as numpy.linalg.inv computes it); the disturbances are the same
  * expressions on the same draws (auvftc_random.h), the drift's magnitude is CPython's
  * math.hypot. Compiled in ISO C: no floating-point contraction.
+ *
+ * The aiding sensors are auvftc.model.aiding.AidingSuite (reset, advance, measure,
+ * _ping, _after) and AidingConfig's checks, expression by expression, on the same draws
+ * in the same order.
  */
 #include "plant_core.h"
 #include "auvftc_pyfmt.h"
 
 #include <math.h>
+#include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -401,6 +406,63 @@ static int check_config(const auvftc_plant_config *c, auvftc_err *err)
     return 0;
 }
 
+/* aiding.AidingConfig's fields in its order, with the range its __post_init__ gives
+ * as_float: [0, inf], (0, inf], [0, 1] or any finite value (INFINITY is set at run time:
+ * not every C compiler takes it in a static initialiser) */
+enum { NON_NEGATIVE, POSITIVE, RATE, FINITE };
+static const struct {
+    const char *name;
+    size_t offset;
+    int range;
+} AIDING_FIELDS[] = {
+    {"fix_period_s", offsetof(auvftc_aiding_config, fix_period_s), POSITIVE},
+    {"fix_std", offsetof(auvftc_aiding_config, fix_std), NON_NEGATIVE},
+    {"fix_latency_s", offsetof(auvftc_aiding_config, fix_latency_s), NON_NEGATIVE},
+    {"fix_outlier_rate", offsetof(auvftc_aiding_config, fix_outlier_rate), RATE},
+    {"fix_outlier_size", offsetof(auvftc_aiding_config, fix_outlier_size), NON_NEGATIVE},
+    {"fix_dropout_rate", offsetof(auvftc_aiding_config, fix_dropout_rate), RATE},
+    {"heading2_std", offsetof(auvftc_aiding_config, heading2_std), NON_NEGATIVE},
+    {"heading2_rw", offsetof(auvftc_aiding_config, heading2_rw), NON_NEGATIVE},
+    {"heading2_bias0", offsetof(auvftc_aiding_config, heading2_bias0), FINITE},
+};
+
+void auvftc_aiding_default_config(auvftc_aiding_config *cfg)
+{
+    cfg->enabled = 0;
+    cfg->fix_period_s = 1.0;
+    cfg->fix_std = 0.3;
+    cfg->fix_latency_s = 0.5;
+    cfg->fix_outlier_rate = 0.0;
+    cfg->fix_outlier_size = 5.0;
+    cfg->fix_dropout_rate = 0.0;
+    cfg->heading2_std = 0.002;
+    cfg->heading2_rw = 1e-4;
+    cfg->heading2_bias0 = 0.0;
+}
+
+/* PlantConfig's aiding checks (AidingConfig.__post_init__, after every other field:
+ * whether aiding is on or not), then, aiding on, the capacity of the queue of fixes in
+ * flight (plant_core.h, AUVFTC_AIDING_MAX_PENDING) */
+static int check_aiding(const auvftc_aiding_config *c, auvftc_err *err)
+{
+    char a[40], b[40];
+    size_t k;
+    for (k = 0; k < sizeof AIDING_FIELDS / sizeof AIDING_FIELDS[0]; k++) {
+        const int range = AIDING_FIELDS[k].range;
+        const double v = *(const double *)((const char *)c + AIDING_FIELDS[k].offset);
+        if (auvftc_as_float(v, AIDING_FIELDS[k].name, range == FINITE ? -INFINITY : 0.0,
+                            range == RATE ? 1.0 : INFINITY, range == POSITIVE, 0, 0, err))
+            return -1;
+    }
+    if (c->enabled && c->fix_latency_s > AUVFTC_AIDING_MAX_LATENCY_PERIODS * c->fix_period_s)
+        return auvftc_fail(err, "'fix_latency_s' = %s s is more than %d times 'fix_period_s' "
+                           "= %s s: the C plant core holds at most %d acoustic fixes in "
+                           "flight (the Python FMU takes it)", auvftc_repr_real(c->fix_latency_s, a),
+                           AUVFTC_AIDING_MAX_LATENCY_PERIODS,
+                           auvftc_repr_real(c->fix_period_s, b), AUVFTC_AIDING_MAX_PENDING);
+    return 0;
+}
+
 /* ---- the disturbances (auvftc.model.disturbances) ---------------------------------- */
 
 /* disturbances.streams: SeedSequence(seed).spawn(3), children "measurement", "drift",
@@ -454,6 +516,143 @@ static void drift_step(const double *d_c, double sigma, double bound, double h,
         out[0] *= s;
         out[1] *= s;
     }
+}
+
+/* ---- the aiding sensors (auvftc.model.aiding.AidingSuite) -------------------------- */
+
+/* aiding.aiding_streams: SeedSequence(seed, spawn_key=(3,)) "fix" and (4,) "heading2",
+ * the children 3 and 4 the plant's SeedSequence(seed).spawn(3) never makes */
+static void aiding_seed(auvftc_aiding *a, uint32_t seed)
+{
+    uint32_t key = 3;
+    auvftc_rng_seed(&a->rng_fix, &seed, 1, &key, 1);
+    key = 4;
+    auvftc_rng_seed(&a->rng_heading2, &seed, 1, &key, 1);
+}
+
+/* AidingSuite._after: the index of the first ping not yet due at t (> next_ping); the
+ * pings a long step passed over are skipped. -1 (NumericalError) past 2^52 pings. */
+static int aiding_after(const auvftc_aiding *a, const auvftc_aiding_config *c, double t,
+                        int64_t *out, auvftc_err *err)
+{
+    const double period = c->fix_period_s;
+    const double q = (t + AUVFTC_FIX_TIME_TOLERANCE) / period;
+    char ps[40], ts[40];
+    int64_t n;
+    if (!(q < 4503599627370496.0))   /* 2^52 */
+        return auvftc_fail(err, "'fix_period_s' = %s s is too small for t = %s s (more than "
+                           "2^52 pings)", auvftc_repr_real(period, ps),
+                           auvftc_repr_real(t, ts));
+    n = (int64_t)floor(q) + 1;
+    /* q is rounded: the first ping not due is n or one either side of it */
+    if ((double)(n - 1) * period - AUVFTC_FIX_TIME_TOLERANCE > t)
+        n -= 1;
+    else if ((double)n * period - AUVFTC_FIX_TIME_TOLERANCE <= t)
+        n += 1;
+    *out = n > a->next_ping + 1 ? n : a->next_ping + 1;
+    return 0;
+}
+
+/* AidingSuite._ping: the fix of the ping taken at t for x, fix = (t_due, t, fix_x, fix_y);
+ * 0 if it is lost. Always the same six draws of "fix": two normals (noise x, y), a
+ * uniform (dropout), a uniform (outlier hit), two uniforms (signs). */
+static int aiding_ping(auvftc_aiding *a, const auvftc_aiding_config *c, double t,
+                       const double *x, double *fix)
+{
+    double n1, n2, o1 = 0.0, o2 = 0.0, s1, s2;
+    int lost, hit;
+    n1 = auvftc_rng_normal(&a->rng_fix);
+    n2 = auvftc_rng_normal(&a->rng_fix);
+    lost = auvftc_rng_next_double(&a->rng_fix) < c->fix_dropout_rate;
+    hit = auvftc_rng_next_double(&a->rng_fix) < c->fix_outlier_rate;
+    s1 = auvftc_rng_next_double(&a->rng_fix);
+    s2 = auvftc_rng_next_double(&a->rng_fix);
+    if (hit) {
+        o1 = s1 < 0.5 ? c->fix_outlier_size : -c->fix_outlier_size;
+        o2 = s2 < 0.5 ? c->fix_outlier_size : -c->fix_outlier_size;
+    }
+    if (lost) return 0;
+    fix[0] = t + c->fix_latency_s;
+    fix[1] = t;
+    fix[2] = x[0] + c->fix_std * n1 + o1;
+    fix[3] = x[1] + c->fix_std * n2 + o2;
+    return 1;
+}
+
+/* AidingSuite.measure: the sample at the communication point t for the true state x: the
+ * ping due at t (if any) taken, the fixes due at t delivered (the newest; older ones due
+ * with it are lost), heading2 drawn. -1 (NumericalError) for a non-finite value or an
+ * impossible ping schedule; the caller then drops `a` (it works on a copy). */
+static int aiding_measure(auvftc_aiding *a, const auvftc_aiding_config *c, double t,
+                          const double *x, auvftc_err *err)
+{
+    const double tol = AUVFTC_FIX_TIME_TOLERANCE;
+    double fix[4], heading2;
+    char ts[40];
+    int64_t i, kept, newest = -1;
+    int taken = 0;
+    if (t >= (double)a->next_ping * c->fix_period_s - tol) {
+        int64_t next_ping = 0;
+        if (aiding_after(a, c, t, &next_ping, err)) return -1;   /* before the draws */
+        taken = aiding_ping(a, c, t, x, fix);
+        a->next_ping = next_ping;
+    }
+    heading2 = x[2] + a->bias + c->heading2_std * auvftc_rng_normal(&a->rng_heading2);
+    if (!isfinite(heading2) || (taken && !(isfinite(fix[2]) && isfinite(fix[3]))))
+        return auvftc_fail(err, "an aiding measurement became non-finite at t = %s s (check "
+                           "'fix_std', 'fix_outlier_size', 'heading2_std')",
+                           auvftc_repr_real(t, ts));
+    if (taken) {
+        /* never full: check_aiding bounds the latency in periods (plant_core.h) */
+        if (a->n_pending >= AUVFTC_AIDING_MAX_PENDING)
+            return auvftc_fail(err, "more than %d acoustic fixes in flight at t = %s s",
+                               AUVFTC_AIDING_MAX_PENDING, auvftc_repr_real(t, ts));
+        memcpy(a->pending[a->n_pending++], fix, sizeof fix);
+    }
+    /* pending is oldest first: the newest due fix is delivered, the older due ones lost */
+    for (i = 0; i < a->n_pending; i++)
+        if (t >= a->pending[i][0] - tol) newest = i;
+    a->fix_valid = newest >= 0;
+    if (newest >= 0) {
+        a->last[0] = a->pending[newest][2];
+        a->last[1] = a->pending[newest][3];
+        a->last[2] = a->pending[newest][1];
+        for (i = 0, kept = 0; i < a->n_pending; i++)
+            if (t < a->pending[i][0] - tol) {
+                if (kept != i) memcpy(a->pending[kept], a->pending[i], sizeof a->pending[i]);
+                kept++;
+            }
+        a->n_pending = kept;
+    }
+    a->heading2 = heading2;
+    return 0;
+}
+
+/* AidingSuite.advance: the bias random walk over a step of h, b += rw sqrt(h) n' (one
+ * normal of "heading2", also when rw is 0). -1 (NumericalError) if b is not finite. */
+static int aiding_advance(auvftc_aiding *a, const auvftc_aiding_config *c, double h,
+                          auvftc_err *err)
+{
+    char hs[40];
+    const double bias = a->bias + auvftc_rng_normal(&a->rng_heading2)
+                                  * (c->heading2_rw * sqrt(h));
+    if (!isfinite(bias))
+        return auvftc_fail(err, "the heading2 bias became non-finite over a step of %s s "
+                           "(check 'heading2_rw')", auvftc_repr_real(h, hs));
+    a->bias = bias;
+    return 0;
+}
+
+/* AidingSuite.reset: restarted from the seed (ping 0 due at t = 0, nothing in flight,
+ * the bias heading2_bias0, no fix held), then the sample at t for x; off, all zero */
+static int aiding_reset(auvftc_plant *p, auvftc_err *err)
+{
+    auvftc_aiding *a = &p->aiding;
+    memset(a, 0, sizeof *a);
+    if (!p->aiding_cfg.enabled) return 0;
+    aiding_seed(a, p->cfg.seed);
+    a->bias = p->aiding_cfg.heading2_bias0;
+    return aiding_measure(a, &p->aiding_cfg, p->t, p->x, err);
 }
 
 /* ---- solve_ivp (scipy's DOP853) -----------------------------------------------------
@@ -730,22 +929,8 @@ static int integrate_dop853(const auvftc_plant *p, const double *tau, double h, 
 
 /* ---- the plant (auvftc.model.plant.Plant) ------------------------------------------ */
 
-int auvftc_plant_init(auvftc_plant *plant, const auvftc_plant_config *cfg,
-                      const auvftc_vehicle *vehicle, auvftc_err *err)
-{
-    auvftc_plant next;
-    if (check_config(cfg, err)) return -1;
-    if (check_vehicle(vehicle, err)) return -1;
-    memset(&next, 0, sizeof next);
-    next.cfg = *cfg;
-    next.vehicle = *vehicle;
-    pack_vehicle(vehicle, next.veh);
-    auvftc_plant_reset(&next);
-    *plant = next;
-    return 0;
-}
-
-void auvftc_plant_reset(auvftc_plant *p)
+/* Plant.reset on p (its aiding sample may fail: -1, p half reset; callers work on a copy) */
+static int plant_reset(auvftc_plant *p, auvftc_err *err)
 {
     int i;
     seed_streams(p);
@@ -756,6 +941,46 @@ void auvftc_plant_reset(auvftc_plant *p)
     p->d_c[2] = 0.0;
     process_force(p->cfg.process_std, &p->rng_process, p->w);
     measure(&p->cfg, p->x, &p->rng_measurement, p->y);
+    /* after everything else, from its own streams (Plant.reset) */
+    return aiding_reset(p, err);
+}
+
+int auvftc_plant_init_aided(auvftc_plant *plant, const auvftc_plant_config *cfg,
+                            const auvftc_aiding_config *aiding,
+                            const auvftc_vehicle *vehicle, auvftc_err *err)
+{
+    auvftc_plant next;
+    auvftc_aiding_config off;
+    if (aiding == NULL) {
+        auvftc_aiding_default_config(&off);
+        aiding = &off;
+    }
+    /* PlantConfig checks its aiding fields after the others, before the vehicle */
+    if (check_config(cfg, err)) return -1;
+    if (check_aiding(aiding, err)) return -1;
+    if (check_vehicle(vehicle, err)) return -1;
+    memset(&next, 0, sizeof next);
+    next.cfg = *cfg;
+    next.aiding_cfg = *aiding;
+    next.aiding_cfg.enabled = aiding->enabled != 0;
+    next.vehicle = *vehicle;
+    pack_vehicle(vehicle, next.veh);
+    if (plant_reset(&next, err)) return AUVFTC_PLANT_NUMERICAL;
+    *plant = next;
+    return 0;
+}
+
+int auvftc_plant_init(auvftc_plant *plant, const auvftc_plant_config *cfg,
+                      const auvftc_vehicle *vehicle, auvftc_err *err)
+{
+    return auvftc_plant_init_aided(plant, cfg, NULL, vehicle, err);
+}
+
+void auvftc_plant_reset(auvftc_plant *p)
+{
+    auvftc_err ignored;
+    /* the reset's draws are those of the init that succeeded: this cannot fail */
+    (void)plant_reset(p, &ignored);
 }
 
 /* Plant._integrate for rk4: the substep count exactly as plant.py computes it, then the
@@ -839,6 +1064,12 @@ int auvftc_plant_step(auvftc_plant *plant, const double tau[3], double h, auvftc
             return auvftc_fail(err, "the drift force, process force or measurement became "
                                "non-finite at t = %s s (check 'meas_std', 'process_std' and "
                                "'drift_sigma')", auvftc_repr_real(next.t, a));
+    /* the aiding sensors after everything else, from their own streams (Plant.step:
+     * x, y, d_c and w are those without them); a refusal leaves the plant unchanged */
+    if (next.aiding_cfg.enabled &&
+        (aiding_advance(&next.aiding, &next.aiding_cfg, h, err) ||
+         aiding_measure(&next.aiding, &next.aiding_cfg, next.t, next.x, err)))
+        return -1;
     *plant = next;
     return 0;
 }

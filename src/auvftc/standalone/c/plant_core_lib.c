@@ -2,7 +2,8 @@
  * auvftc.model.plant.Plant runs for kernel = "fast" and integrator = "rk4"
  * (auvftc.model.kernel.core, docs/performance.md "The compiled fast path"), so that the
  * plant's numerics (the drift, current, process and measurement noise draws, the RK4 of
- * docs/spec.md §1) exist once, in C; the Python reference path stays the test oracle.
+ * docs/spec.md §1, the aiding sensors) exist once, in C; the Python reference path stays
+ * the test oracle.
  *
  * A unity source: auvftc.clib compiles one file into a library (hashing the local
  * includes into its key), so this file includes the .c files the core needs -- the
@@ -51,8 +52,9 @@
 #include "auvftc_random.c"
 #include "plant_core.c"
 
-/* the published part of the state, in this order (19 doubles) */
-enum { OUT_T = 0, OUT_X = 1, OUT_Y = 7, OUT_DC = 13, OUT_W = 16, OUT_SIZE = 19 };
+/* the published part of the state, in this order (25 doubles) */
+enum { OUT_T = 0, OUT_X = 1, OUT_Y = 7, OUT_DC = 13, OUT_W = 16, OUT_AID = 19,
+       OUT_SIZE = 25 };
 
 /* the entry points (declared here: this file is their only definition) */
 int auvftc_plant_lib_layout(int64_t *out);
@@ -61,14 +63,23 @@ int auvftc_plant_lib_init(void *plant, const double *c, const int64_t *ints,
 int auvftc_plant_lib_reset(void *plant, double *out);
 int auvftc_plant_lib_step(void *plant, const double *tau, double h, double *out, char *msg);
 
-/* out (19): t [s], x (6), y (6), d_c (3, NED) [N, N, N.m], w (3, body) [N, N, N.m] */
+/* out (25): t [s], x (6), y (6), d_c (3, NED) [N, N, N.m], w (3, body) [N, N, N.m],
+ * then the aiding sample: fix_x [m], fix_y [m], fix_t [s], fix_valid (0/1), heading2
+ * [rad], the true heading2 bias [rad] (all 0 with aiding off) */
 static void publish(const auvftc_plant *p, double *out)
 {
+    const auvftc_aiding *a = &p->aiding;
     out[OUT_T] = p->t;
     memcpy(out + OUT_X, p->x, sizeof p->x);
     memcpy(out + OUT_Y, p->y, sizeof p->y);
     memcpy(out + OUT_DC, p->d_c, sizeof p->d_c);
     memcpy(out + OUT_W, p->w, sizeof p->w);
+    out[OUT_AID] = a->last[0];
+    out[OUT_AID + 1] = a->last[1];
+    out[OUT_AID + 2] = a->last[2];
+    out[OUT_AID + 3] = a->fix_valid ? 1.0 : 0.0;
+    out[OUT_AID + 4] = a->heading2;
+    out[OUT_AID + 5] = a->bias;
 }
 
 /* err's message into msg (AUVFTC_ERR_LEN bytes; only the text up to its terminator is
@@ -82,12 +93,16 @@ static int fail_out(const auvftc_err *e, char *msg)
 }
 
 /*
- * The layout the Python side needs, out (9):
+ * The layout the Python side needs, out (17):
  *   [0] sizeof(auvftc_plant) (the caller's buffer), [1] AUVFTC_ERR_LEN (its message
  *   buffer), [2] OUT_SIZE, [3..5] the offsets of rng_measurement, rng_drift and
  *   rng_process (each four uint64: state hi, lo, increment hi, lo -- a state restored
  *   without this library continues on the reference path from them), [6] sizeof
- *   auvftc_rng, [7] offsetof t, [8] offsetof x.
+ *   auvftc_rng, [7] offsetof t, [8] offsetof x;
+ *   the aiding suite's state (restored without the library likewise): [9], [10] the
+ *   offsets of its streams "fix" and "heading2", [11] of bias (double), [12] of
+ *   next_ping (int64), [13] of n_pending (int64), [14] of pending (double [.][4]), [15]
+ *   of last (double [3]), [16] AUVFTC_AIDING_MAX_PENDING.
  */
 int auvftc_plant_lib_layout(int64_t *out)
 {
@@ -100,30 +115,45 @@ int auvftc_plant_lib_layout(int64_t *out)
     out[6] = (int64_t)sizeof(auvftc_rng);
     out[7] = (int64_t)offsetof(auvftc_plant, t);
     out[8] = (int64_t)offsetof(auvftc_plant, x);
+    out[9] = (int64_t)offsetof(auvftc_plant, aiding.rng_fix);
+    out[10] = (int64_t)offsetof(auvftc_plant, aiding.rng_heading2);
+    out[11] = (int64_t)offsetof(auvftc_plant, aiding.bias);
+    out[12] = (int64_t)offsetof(auvftc_plant, aiding.next_ping);
+    out[13] = (int64_t)offsetof(auvftc_plant, aiding.n_pending);
+    out[14] = (int64_t)offsetof(auvftc_plant, aiding.pending);
+    out[15] = (int64_t)offsetof(auvftc_plant, aiding.last);
+    out[16] = AUVFTC_AIDING_MAX_PENDING;
     return 0;
 }
 
 /*
- * auvftc_plant_init from flat arrays (PlantConfig's fields, SI units):
- *   c (24)     x0 (6), meas_std (6), drift_sigma, drift_bound, drift0 (2), current (2),
- *              process_std (3), max_step, rtol, atol;
- *   ints (4)   meas_noise (0/1), integrator (auvftc_integrator), max_substeps (1 ..
- *              INT32_MAX), seed (0 .. UINT32_MAX);
+ * auvftc_plant_init_aided from flat arrays (PlantConfig's fields, SI units):
+ *   c (33)     x0 (6), meas_std (6), drift_sigma, drift_bound, drift0 (2), current (2),
+ *              process_std (3), max_step, rtol, atol, then the aiding fields in
+ *              AidingConfig's order: fix_period_s, fix_std, fix_latency_s,
+ *              fix_outlier_rate, fix_outlier_size, fix_dropout_rate, heading2_std,
+ *              heading2_rw, heading2_bias0;
+ *   ints (5)   meas_noise (0/1), integrator (auvftc_integrator), max_substeps (1 ..
+ *              INT32_MAX), seed (0 .. UINT32_MAX), aiding (0/1);
  *   vehicle (29) M (9, row-major), D_lin (9), D_quad (3), tau_min (3), tau_max (3),
  *              r_max, psi_max;
  *   veh (24)   the packed vehicle constants to run with (auvftc.model.kernel.
  *              pack_vehicle: M^-1 as the Python model computed it), or NULL for the
  *              core's own (plant_core.c's inverse3, equal to numpy's on OpenBLAS);
- *   out (19)   the published state after the reset (publish).
- * Returns 0, or -1 with the core's message in msg (AUVFTC_ERR_LEN bytes; plant unchanged).
+ *   out (25)   the published state after the reset (publish).
+ * Returns 0, or -1 (a refused setting) or AUVFTC_PLANT_NUMERICAL (-2: the reset's
+ * aiding sample is not finite, Plant's NumericalError) with the core's message in msg
+ * (AUVFTC_ERR_LEN bytes; plant unchanged).
  */
 int auvftc_plant_lib_init(void *plant, const double *c, const int64_t *ints,
                           const double *vehicle, const double *veh, double *out, char *msg)
 {
     auvftc_plant_config cfg;
+    auvftc_aiding_config aid;
     auvftc_vehicle v;
     auvftc_plant next;
     auvftc_err e;
+    int rc;
     if (ints[2] < 1 || ints[2] > INT32_MAX || ints[3] < 0 || ints[3] > (int64_t)UINT32_MAX)
         return fail_out((auvftc_fail(&e, "the plant core takes 'max_substeps' in 1..%ld "
                                      "and 'seed' in 0..%lu", (long)INT32_MAX,
@@ -143,6 +173,16 @@ int auvftc_plant_lib_init(void *plant, const double *c, const int64_t *ints,
     cfg.integrator = (int)ints[1];
     cfg.max_substeps = (int32_t)ints[2];
     cfg.seed = (uint32_t)ints[3];
+    aid.enabled = ints[4] != 0;
+    aid.fix_period_s = c[24];
+    aid.fix_std = c[25];
+    aid.fix_latency_s = c[26];
+    aid.fix_outlier_rate = c[27];
+    aid.fix_outlier_size = c[28];
+    aid.fix_dropout_rate = c[29];
+    aid.heading2_std = c[30];
+    aid.heading2_rw = c[31];
+    aid.heading2_bias0 = c[32];
     memcpy(v.M, vehicle, 9 * sizeof(double));
     memcpy(v.D_lin, vehicle + 9, 9 * sizeof(double));
     memcpy(v.D_quad, vehicle + 18, 3 * sizeof(double));
@@ -150,7 +190,11 @@ int auvftc_plant_lib_init(void *plant, const double *c, const int64_t *ints,
     memcpy(v.tau_max, vehicle + 24, 3 * sizeof(double));
     v.r_max = vehicle[27];
     v.psi_max = vehicle[28];
-    if (auvftc_plant_init(&next, &cfg, &v, &e)) return fail_out(&e, msg);
+    rc = auvftc_plant_init_aided(&next, &cfg, &aid, &v, &e);
+    if (rc) {
+        fail_out(&e, msg);
+        return rc;
+    }
     if (veh != NULL) {
         /* the constants only feed the RK4 (reset draws no vehicle-dependent value) */
         memcpy(next.veh, veh, sizeof next.veh);
@@ -160,7 +204,7 @@ int auvftc_plant_lib_init(void *plant, const double *c, const int64_t *ints,
     return 0;
 }
 
-/* Plant.reset (auvftc_plant_reset); out (19) the published state. Returns 0. */
+/* Plant.reset (auvftc_plant_reset); out (25) the published state. Returns 0. */
 int auvftc_plant_lib_reset(void *plant, double *out)
 {
     auvftc_plant *p = (auvftc_plant *)plant;
@@ -171,7 +215,7 @@ int auvftc_plant_lib_reset(void *plant, double *out)
 
 /*
  * Plant.step (auvftc_plant_step): advance by h [s] with tau (3) [N, N, N.m] held; out
- * (19) the published state after the step. Returns 0, or -1 with the core's message in
+ * (25) the published state after the step. Returns 0, or -1 with the core's message in
  * msg (AUVFTC_ERR_LEN bytes) and the plant and out unchanged.
  */
 int auvftc_plant_lib_step(void *plant, const double *tau, double h, double *out, char *msg)

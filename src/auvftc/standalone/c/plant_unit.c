@@ -1,6 +1,13 @@
 /* The standalone AUVPlant FMU: its variables (fmus/AUVPlant.py, the same model
- * description) mapped onto the plant core (plant_core.h). */
+ * description) mapped onto the plant core (plant_core.h).
+ *
+ * With the aiding sensors (docs/spec.md §1, "Aiding sensors"): the parameters aiding and
+ * fix_* / heading2_* go to the core, which checks them as the Python FMU does and runs
+ * the suite on its streams; the outputs fix.x, fix.y, fix.t, fix.valid, heading2 and
+ * heading2_bias are published each step (with aiding = false they stay 0 / false, the
+ * Python FMU's outputs then). */
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <string.h>
@@ -14,20 +21,45 @@ static const char *const INPUT[] = {"X", "Y", "N"};
 static const char *const NED[] = {"x", "y"};
 /* vehicle.M[i,j] entries of the inline model (fmus/AUVPlant.py _M_ENTRIES) */
 static const int M_ENTRIES[4][2] = {{0, 0}, {1, 1}, {1, 2}, {2, 2}};
+/* the aiding sensors' parameters (auvftc.model.aiding.AidingConfig, in its order) and
+ * their fields of the core's config */
+static const struct {
+    const char *name;
+    size_t offset;
+} AIDING[] = {
+    {"fix_period_s", offsetof(auvftc_aiding_config, fix_period_s)},
+    {"fix_std", offsetof(auvftc_aiding_config, fix_std)},
+    {"fix_latency_s", offsetof(auvftc_aiding_config, fix_latency_s)},
+    {"fix_outlier_rate", offsetof(auvftc_aiding_config, fix_outlier_rate)},
+    {"fix_outlier_size", offsetof(auvftc_aiding_config, fix_outlier_size)},
+    {"fix_dropout_rate", offsetof(auvftc_aiding_config, fix_dropout_rate)},
+    {"heading2_std", offsetof(auvftc_aiding_config, heading2_std)},
+    {"heading2_rw", offsetof(auvftc_aiding_config, heading2_rw)},
+    {"heading2_bias0", offsetof(auvftc_aiding_config, heading2_bias0)}};
+/* the aiding outputs (Reals; fix.valid is the Boolean) */
+static const char *const FIX[] = {"x", "y", "t"};
+static const char *const HEADING2[] = {"heading2", "heading2_bias"};
 
 typedef struct {
     auvftc_plant plant;
     int i_tau[3], i_eta[3], i_nu[3], i_y[6], i_dc[2];
+    int i_fix[3], i_fix_valid, i_heading2[2];
 } PlantUnit;
 
 static void publish(PlantUnit *u, auvftc_store *s)
 {
+    const auvftc_aiding *a = &u->plant.aiding;
     for (int k = 0; k < 3; k++) {
         s->num[u->i_eta[k]] = u->plant.x[k];
         s->num[u->i_nu[k]] = u->plant.x[3 + k];
     }
     for (int k = 0; k < 6; k++) s->num[u->i_y[k]] = u->plant.y[k];
     for (int k = 0; k < 2; k++) s->num[u->i_dc[k]] = u->plant.d_c[k];
+    /* the aiding state is all zero with aiding off: the start values (0, false) */
+    for (int k = 0; k < 3; k++) s->num[u->i_fix[k]] = a->last[k];
+    s->num[u->i_fix_valid] = a->fix_valid ? 1.0 : 0.0;
+    s->num[u->i_heading2[0]] = a->heading2;
+    s->num[u->i_heading2[1]] = a->bias;
 }
 
 static int reals(const auvftc_store *s, const char *prefix, const char *const *names,
@@ -72,6 +104,19 @@ static int inline_vehicle(const auvftc_store *s, auvftc_vehicle *v, auvftc_err *
         snprintf(name, sizeof name, "vehicle.D_quad[%d]", i + 1);
         if (real(s, name, &v->D_quad[i], err) != 0) return -1;
     }
+    return 0;
+}
+
+/* the aiding parameters into the core's config (the core checks them) */
+static int read_aiding(const auvftc_store *s, auvftc_aiding_config *c, auvftc_err *err)
+{
+    auvftc_aiding_default_config(c);
+    for (size_t k = 0; k < sizeof AIDING / sizeof AIDING[0]; k++)
+        if (real(s, AIDING[k].name, (double *)((char *)c + AIDING[k].offset), err) != 0)
+            return -1;
+    int i = auvftc_index(s, "aiding", AUVFTC_BOOLEAN, err);
+    if (i < 0) return -1;
+    c->enabled = s->num[i] != 0;
     return 0;
 }
 
@@ -130,9 +175,14 @@ static int configure(void *core, auvftc_store *s, const char *resources, auvftc_
         auvftc_indices(s, "eta.", STATE, 3, AUVFTC_REAL, u->i_eta, err) != 0 ||
         auvftc_indices(s, "nu.", STATE + 3, 3, AUVFTC_REAL, u->i_nu, err) != 0 ||
         auvftc_indices(s, "y.", STATE, 6, AUVFTC_REAL, u->i_y, err) != 0 ||
-        auvftc_indices(s, "d_c.", NED, 2, AUVFTC_REAL, u->i_dc, err) != 0)
+        auvftc_indices(s, "d_c.", NED, 2, AUVFTC_REAL, u->i_dc, err) != 0 ||
+        auvftc_indices(s, "fix.", FIX, 3, AUVFTC_REAL, u->i_fix, err) != 0 ||
+        auvftc_indices(s, "", HEADING2, 2, AUVFTC_REAL, u->i_heading2, err) != 0)
         return -1;
-    if (auvftc_plant_init(&u->plant, &cfg, &vehicle, err) != 0) return -1;
+    if ((u->i_fix_valid = auvftc_index(s, "fix.valid", AUVFTC_BOOLEAN, err)) < 0) return -1;
+    auvftc_aiding_config aiding;
+    if (read_aiding(s, &aiding, err) != 0) return -1;
+    if (auvftc_plant_init_aided(&u->plant, &cfg, &aiding, &vehicle, err) != 0) return -1;
     publish(u, s);
     return 0;
 }
