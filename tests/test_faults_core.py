@@ -184,7 +184,14 @@ def test_sensor_faults_each_kind_moves_the_streams_alike():
     assert same_sensor_state(fast.state(), ref.state())
 
 
-@pytest.mark.parametrize("case", sorted(load_scenario("e5_sensor").sensor_cases))
+#: the e5_sensor cases with a fault on a state channel, what the C core steps (a case
+#: with faults on the aiding channels only runs the Python reference on both kernels:
+#: tests/test_aiding_faults.py compares those with the standalone FMU's C)
+E5_STATE_CASES = sorted(c for c, faults in load_scenario("e5_sensor").sensor_cases.items()
+                        if any(f.type != "none" for f in faults[:6]))
+
+
+@pytest.mark.parametrize("case", E5_STATE_CASES)
 @pytest.mark.parametrize("seed", [1, 2, 20])
 def test_sensor_faults_e5_sensor_cases(case, seed):
     scn = load_scenario("e5_sensor")

@@ -114,6 +114,7 @@ def test_bad_fault_tables_name_the_key(table, needle):
 
 def test_table_of_channels():
     faults = sensor_faults_from_table({"psi": {"type": "bias", "magnitude": 0.1}})
-    assert [f.type for f in faults] == ["none", "none", "bias", "none", "none", "none"]
+    # the six state channels, then the aiding channels fix_x, fix_y, heading2
+    assert [f.type for f in faults] == ["none", "none", "bias"] + ["none"] * 6
     with pytest.raises(ConfigError, match="unknown key 'heading'; allowed keys: psi, r, u"):
         sensor_faults_from_table({"heading": {"type": "bias"}})
