@@ -65,6 +65,13 @@ OBSERVER_DESCRIPTIONS = {
                   "(change_triggered only)",
     "change_threshold": "threshold of the score test statistic T = Z' V^+ Z (16.27: 0.999 "
                         "quantile of chi2(3); change_triggered only)",
+    "change_direction": "changes of gamma the score test looks for: two_sided (any, "
+                        "T = Z' V^+ Z) or loss (a loss of effectiveness only, the one-sided "
+                        "T_loss = max over delta <= 0 of 2 delta' Z - delta' V delta; "
+                        "change_triggered only)",
+    "change_loss_threshold": "threshold of the one-sided statistic T_loss (19.60: "
+                             "chi-bar-square(3) quantile of tail 5e-5; change_direction "
+                             "loss only)",
     "change_hold_s": "length of a fast phase after a detected change, and of the initial "
                      "one (change_triggered only)",
     "change_reset_sd": "standard deviation added to gamma_hat at a detected change "

@@ -127,7 +127,7 @@ from .fdi import FaultDetector
 from .kernel import dual_ekf_core, unpack_outputs
 from .kernel.core import STATE_ARRAYS, STATE_SCALARS
 from .sensor_bank import bank_for
-from .sensor_fdi import SensorFDI, scaled_noise, score_statistic
+from .sensor_fdi import SensorFDI, loss_statistic, scaled_noise, score_statistic
 from .settings import DualEKFSettings
 
 __all__ = ["DualEKF", "DriftAwareDualEKF"]
@@ -511,7 +511,10 @@ class DualEKF(Observer):
         sensor filter bank isolates one sensor (SPEC §12, SensorFDI.bank_candidate), which
         explains the innovations: no detection is taken this sample. ``restart``: a
         sensor was excluded this sample, so the window sums (which hold the innovations
-        of the filter that still used it) restart from zero."""
+        of the filter that still used it) restart from zero. With ``change_direction =
+        "loss"`` the statistic is the one-sided T_loss of a loss of effectiveness
+        (sensor_fdi.loss_statistic) against ``change_loss_threshold``; ``change_stat`` is
+        the statistic in use."""
         st, k, fast_end = self.settings, self.k, self.fast_end
         if k < fast_end:
             return P_gamma_pred, {"change_Z": np.zeros(3), "change_V": np.zeros((3, 3)),
@@ -522,8 +525,11 @@ class DualEKF(Observer):
         Z_prev, V_prev = (0.0, 0.0) if restart else (self.change_Z, self.change_V)
         Z = rho * Z_prev + CtS_inv @ eps                             # score s_k
         V = symmetrize(rho * rho * V_prev + CtS_inv @ C_gamma)       # information J_k
-        T = self._score_statistic(Z, V)
-        detected = k > fast_end and T > st.change_threshold and not explained
+        if st.change_direction == "loss":
+            T, threshold = loss_statistic(Z, V), st.change_loss_threshold
+        else:
+            T, threshold = self._score_statistic(Z, V), st.change_threshold
+        detected = k > fast_end and T > threshold and not explained
         if detected or self.forced_change:       # forced: the drift hypothesis (_compute)
             P_gamma_pred = _clip_eig(P_gamma_pred + st.change_reset_sd ** 2 * np.eye(3),
                                      st.pw_min, st.pw_max)

@@ -54,11 +54,13 @@ from typing import ClassVar
 import numpy as np
 
 from ..config import as_bool, as_choice, as_float
+from ..errors import InputError
 from ..settings import SettingsMixin
 
 __all__ = ["SensorFDISettings", "SensorFDI", "SensorDecision", "RESPONSES", "ISOLATIONS",
            "N_CHANNELS",
-           "chi2_isf", "scaled_noise", "score_statistic"]
+           "chi2_isf", "scaled_noise", "score_statistic", "loss_statistic", "LOSS_FACES",
+           "chi_bar_square_threshold"]
 
 N_CHANNELS = 6
 RESPONSES = ("exclude", "detect")
@@ -163,6 +165,76 @@ def score_statistic(Z: np.ndarray, V: np.ndarray) -> float:
     keep = ev > 1e-10 * ev[-1]
     z = U[:, keep].T @ Z
     return float(np.sum(z * z / ev[keep]))
+
+
+#: the faces of the orthant delta <= 0 of R^3 by their free components (the others 0), in
+#: the order :func:`loss_statistic` and the compiled kernel (dual_ekf_step.c) visit them
+LOSS_FACES = ((0,), (1,), (2,), (0, 1), (0, 2), (1, 2), (0, 1, 2))
+
+
+def _face_optimum(Z: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, float]:
+    """(V^+ Z, Z' V^+ Z) for Z (m,), V (m, m) symmetric PSD, with score_statistic's
+    pseudo-inverse (eigenvalues below 1e-10 of the largest dropped; (0, 0.0) when V has
+    no positive eigenvalue): the maximiser and the maximum of 2 delta' Z - delta' V delta
+    over delta in R^m."""
+    ev, U = np.linalg.eigh(V)
+    if not ev[-1] > 0.0:
+        return np.zeros(Z.shape[0]), 0.0
+    keep = ev > 1e-10 * ev[-1]
+    z = U[:, keep].T @ Z
+    return U[:, keep] @ (z / ev[keep]), float(np.sum(z * z / ev[keep]))
+
+
+def loss_statistic(Z: np.ndarray, V: np.ndarray) -> float:
+    """The one-sided ("loss") score statistic of the change test (docs/observers.md,
+    "Change-triggered forgetting"; docs/sensor_faults.md §3): for Z (3,), V (3, 3)
+    symmetric PSD (the window sums of the scores and their information),
+
+        T_loss = max_{delta <= 0} (2 delta' Z - delta' V delta)     (componentwise),
+
+    the likelihood ratio of a change delta of gamma restricted to losses of
+    effectiveness (gamma smaller; :func:`score_statistic` is the same maximum over all
+    of R^3). The maximum of this concave quadratic over the orthant lies in the relative
+    interior of one face (the components of the maximiser that are < 0), where it is
+    that face's unconstrained maximum: T_loss is the largest Z_S' V_SS^+ Z_S over the
+    faces S of :data:`LOSS_FACES` whose maximiser delta_S = V_SS^+ Z_S is <= 0, and 0
+    (delta = 0) when none is. V_SS^+ is score_statistic's pseudo-inverse (a direction
+    without information adds nothing). 0 <= T_loss <= score_statistic(Z, V)."""
+    Z = np.asarray(Z, dtype=float)
+    V = np.asarray(V, dtype=float)
+    V = 0.5 * (V + V.T)
+    T = 0.0
+    for face in LOSS_FACES:
+        idx = list(face)
+        delta, value = _face_optimum(Z[idx], V[np.ix_(idx, idx)])
+        if value > T and np.all(delta <= 0.0):
+            T = value
+    return T
+
+
+def chi_bar_square_threshold(alpha: float, dof: int = 3) -> float:
+    """The threshold t with P(T_loss > t) = alpha when Z ~ N(0, V) and V = I_dof (for V
+    = I: T_loss is chi-bar-square, the mixture sum_k w_k chi2_k with the orthant's weights
+    w_k = binomial(dof, k) / 2^dof, chi2_0 the point mass at 0; docs/observers.md). For
+    another V the weights depend on its correlations: this is the test's level for
+    uncorrelated components. ``alpha`` in (0, 1 - 2^-dof) (the upper end is
+    P(T_loss > 0)), dof >= 1. The change test's default change_loss_threshold 19.60 is
+    chi_bar_square_threshold(5e-5) = 19.602 (DualEKFSettings)."""
+    from scipy.optimize import brentq
+    from scipy.stats import chi2
+    if isinstance(dof, bool) or not isinstance(dof, int) or dof < 1:
+        raise InputError(f"chi_bar_square_threshold: dof must be an integer >= 1, got {dof!r}")
+    alpha = float(alpha)
+    if not 0.0 < alpha < 1.0 - 0.5 ** dof:
+        raise InputError(f"chi_bar_square_threshold: alpha must be in (0, {1.0 - 0.5 ** dof})"
+                         f" for dof = {dof}, got {alpha!r}")
+    weights = [math.comb(dof, k) / 2.0 ** dof for k in range(1, dof + 1)]
+
+    def excess(t: float) -> float:
+        return sum(w * chi2.sf(t, k) for k, w in enumerate(weights, start=1)) - alpha
+
+    hi = chi2.isf(alpha, dof)              # the mixture's tail is below chi2_dof's
+    return float(brentq(excess, 0.0, hi, xtol=1e-12, rtol=1e-14))
 
 
 def _normalised(eps: np.ndarray, S_diag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

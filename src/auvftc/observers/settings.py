@@ -62,6 +62,9 @@ DERIVATIVES = ("recurrent", "static")
 SENSITIVITIES = ("zoh", "exact")
 FORGETTING = ("uniform", "directional", "change_triggered")
 WEIGHT_NOISE = ("Re", "full")
+#: the changes of gamma the change test looks for: any ("two_sided", T = Z' V^+ Z) or a
+#: loss of effectiveness only ("loss", sensor_fdi.loss_statistic)
+CHANGE_DIRECTIONS = ("two_sided", "loss")
 Q_MODES = ("continuous", "discrete")
 METHODS = ("rk4", "euler")
 
@@ -191,7 +194,14 @@ class DualEKFSettings(_SettingsMixin):
     lambda_slow, lambda_fast the forgetting factors outside / inside a fast phase,
     change_rho the exponential window of the score test (effective length
     1/(1 - change_rho) samples), change_threshold the test's threshold on
-    T = Z' V^+ Z (16.27: the 0.999 quantile of chi2(3)), change_hold_s [s] the length
+    T = Z' V^+ Z (16.27: the 0.999 quantile of chi2(3)), change_direction "two_sided"
+    (that T: any change of gamma) or "loss" (the one-sided statistic
+    T_loss = max_{delta <= 0} (2 delta' Z - delta' V delta) of a loss of effectiveness,
+    sensor_fdi.loss_statistic, detected when above change_loss_threshold; the published
+    change_stat is then T_loss; docs/observers.md), change_loss_threshold its threshold
+    (19.60: the chi-bar-square(3) quantile of tail probability 5e-5 with the orthant
+    weights of V = I, sensor_fdi.chi_bar_square_threshold(5e-5) = 19.602; unused with
+    "two_sided"), change_hold_s [s] the length
     of a fast phase (also the initial one, from t_0; the test is suspended in it),
     change_reset_sd: at a detection change_reset_sd^2 I is added to P_gamma; pw_max,
     pw_min: eigenvalue cap and floor of P_gamma (the no-excitation remedy); gamma_min,
@@ -240,6 +250,10 @@ class DualEKFSettings(_SettingsMixin):
     lambda_fast: float = 0.97
     change_rho: float = 0.96
     change_threshold: float = 16.27
+    change_direction: str = "two_sided"
+    # sensor_fdi.chi_bar_square_threshold(5e-5) = 19.602 (V = I weights binomial(3, k)/8;
+    # the tail 5e-5 is half of chi2(3)'s at 21.11; docs/sensor_faults.md §3 measured it)
+    change_loss_threshold: float = 19.60
     change_hold_s: float = 20.0
     change_reset_sd: float = 0.1
     pw_max: float = 1.0
@@ -290,6 +304,11 @@ class DualEKFSettings(_SettingsMixin):
                                        lo_open=True, hi_open=True))
         s(self, "change_threshold", as_float(self.change_threshold, f"{w}.change_threshold",
                                              lo=0.0, lo_open=True))
+        s(self, "change_direction", as_choice(self.change_direction, f"{w}.change_direction",
+                                              CHANGE_DIRECTIONS))
+        s(self, "change_loss_threshold", as_float(self.change_loss_threshold,
+                                                  f"{w}.change_loss_threshold", lo=0.0,
+                                                  lo_open=True))
         s(self, "change_hold_s", as_float(self.change_hold_s, f"{w}.change_hold_s", lo=0.0))
         s(self, "change_reset_sd", as_float(self.change_reset_sd, f"{w}.change_reset_sd",
                                             lo=0.0))

@@ -52,14 +52,16 @@
 /* sym, eigh3, wrap_angle, chol_inv (shared with the standalone sensor FDI) */
 #include "dekf_common.h"
 
-/* the constant real configuration (auvftc.observers.kernel, C_*) */
+/* the constant real configuration (auvftc.observers.kernel, C_*); C_THRESHOLD is the
+ * change test's threshold in use (change_threshold, or change_loss_threshold with
+ * change_direction "loss": dual_ekf_core.c pack_filter) */
 enum { C_VEH = 0, C_QC = C_VEH + V_SIZE, C_R = C_QC + NMAX * NMAX, C_RE = C_R + NY * NY,
        C_TS = C_RE + NY * NY, C_LAMBDA_X, C_LAMBDA_W, C_EXC_REF, C_LAMBDA_SLOW,
        C_LAMBDA_FAST, C_RHO, C_THRESHOLD, C_RESET_VAR, C_PW_MIN, C_PW_MAX, C_GAMMA_MIN,
        C_GAMMA_MAX, C_SIZE };
 /* the constant integer configuration (I_*) */
 enum { I_N = 0, I_RECURRENT, I_FORGETTING, I_WEIGHT_FULL, I_EULER, I_SUBSTEPS, I_WRAP,
-       I_HOLD, I_EXACT, I_SIZE };
+       I_HOLD, I_EXACT, I_LOSS, I_SIZE };
 enum { FORGET_UNIFORM = 0, FORGET_DIRECTIONAL = 1, FORGET_CHANGE = 2 };
 
 /* return codes (auvftc.observers.kernel, STATUS_*) */
@@ -408,6 +410,42 @@ static void propagate_covariance(const double *phi, const double *Qd, const doub
     for (i = 0; i < n * n; i++) Pp[i] *= inv_lx;
 }
 
+/* sensor_fdi.loss_statistic: T_loss = max_{delta <= 0} (2 delta' Z - delta' V delta) for
+ * Z (3), V (3 x 3, symmetric): the largest Z_S' V_SS^+ Z_S over the faces S of the orthant
+ * (LOSS_FACES, in its order: {0}, {1}, {2}, {0,1}, {0,2}, {1,2}, {0,1,2}) whose maximiser
+ * delta_S = V_SS^+ Z_S is <= 0, 0 if none. V_SS is taken as the 3 x 3 matrix with the rows
+ * and columns outside S zero: eigh3 leaves those exactly zero (a Jacobi rotation of a
+ * zero off-diagonal entry is skipped), so their eigenvalues 0 are dropped and the others
+ * and their eigenvectors are V_SS's; the pseudo-inverse drops eigenvalues below
+ * PINV_RTOL of the largest, as the score statistic does. */
+static double loss_statistic(const double *Z, const double *V)
+{
+    static const int FACES[7] = {1, 2, 4, 3, 5, 6, 7};     /* bit i: component i free */
+    double best = 0.0;
+    int f, i, j, l;
+    for (f = 0; f < 7; f++) {
+        const int m = FACES[f];
+        double M[9], ev[3], U[9], delta[3] = {0.0, 0.0, 0.0}, value = 0.0;
+        int feasible = 1;
+        for (i = 0; i < NG; i++)
+            for (j = 0; j < NG; j++)
+                M[i * NG + j] = ((m >> i) & 1) && ((m >> j) & 1) ? V[i * NG + j] : 0.0;
+        eigh3(M, ev, U);
+        if (!(ev[2] > 0.0)) continue;            /* no information: delta = 0, value 0 */
+        for (j = 0; j < NG; j++) {
+            double z = 0.0;
+            if (!(ev[j] > PINV_RTOL * ev[2])) continue;
+            for (l = 0; l < NG; l++) z += U[l * NG + j] * ((m >> l) & 1 ? Z[l] : 0.0);
+            value += z * z / ev[j];
+            for (l = 0; l < NG; l++) delta[l] += U[l * NG + j] * (z / ev[j]);
+        }
+        for (i = 0; i < NG; i++)
+            if ((m >> i) & 1 && !(delta[i] <= 0.0)) feasible = 0;
+        if (value > best && feasible) best = value;
+    }
+    return best;
+}
+
 /* the zero window sums of a restarted change test */
 static const double ZERO9[9] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
 
@@ -642,17 +680,22 @@ static int update(const double *cfg, const int *icfg, const double *in, const do
             }
             for (i = 0; i < NG * NG; i++) Vn[i] = rho * rho * Vw[i] + J[i];  /* J_k */
             sym(Vn, NG);
-            /* T = Z' V^+ Z (_score_statistic) */
-            eigh3(Vn, ev, U);
-            if (ev[2] > 0.0) {
-                double acc = 0.0;
-                for (j = 0; j < NG; j++) {
-                    double z = 0.0;
-                    if (!(ev[j] > PINV_RTOL * ev[2])) continue;
-                    for (l = 0; l < NG; l++) z += U[l * NG + j] * Zn[l];
-                    acc += z * z / ev[j];
+            /* T = Z' V^+ Z (_score_statistic), or the one-sided T_loss (change_direction
+             * "loss", sensor_fdi.loss_statistic; C_THRESHOLD is then its threshold) */
+            if (icfg[I_LOSS]) {
+                change_stat = loss_statistic(Zn, Vn);
+            } else {
+                eigh3(Vn, ev, U);
+                if (ev[2] > 0.0) {
+                    double acc = 0.0;
+                    for (j = 0; j < NG; j++) {
+                        double z = 0.0;
+                        if (!(ev[j] > PINV_RTOL * ev[2])) continue;
+                        for (l = 0; l < NG; l++) z += U[l * NG + j] * Zn[l];
+                        acc += z * z / ev[j];
+                    }
+                    change_stat = acc;
                 }
-                change_stat = acc;
             }
             /* a sample the sensor tests explain (explained) takes no detection */
             if (k > fast_end_in && change_stat > cfg[C_THRESHOLD] && !explained) {
@@ -736,7 +779,8 @@ static int update(const double *cfg, const int *icfg, const double *in, const do
  *
  * cfg  (C_SIZE)      vehicle (V_*), Q_c (n x n), R, Re (6 x 6), the scalar settings (C_*)
  * icfg (I_SIZE)      n, derivative, forgetting, weight_noise, method, substeps,
- *                    wrap_heading, change_hold samples, sensitivity exact (I_*)
+ *                    wrap_heading, change_hold samples, sensitivity exact,
+ *                    change_direction loss (I_*)
  * in   (size + 12)   the state (layout(n)) of sample k - 1, then y (6), u(k-1) (3), k,
  *                    fast_end, first (1 for sample 0)
  * out  (size + 5)    the new state (layout(n)), then change_stat, fast_end, adapting (0/1),

@@ -39,7 +39,7 @@ enum { K_VEH = 0, K_QC = 24, K_R = K_QC + 64, K_RE = K_R + 36, K_TS = K_RE + 36,
        K_LAMBDA_X, K_LAMBDA_W, K_EXC_REF, K_LAMBDA_SLOW, K_LAMBDA_FAST, K_RHO,
        K_THRESHOLD, K_RESET_VAR, K_PW_MIN, K_PW_MAX, K_GAMMA_MIN, K_GAMMA_MAX, K_SIZE };
 enum { KI_N = 0, KI_RECURRENT, KI_FORGETTING, KI_WEIGHT_FULL, KI_EULER, KI_SUBSTEPS,
-       KI_WRAP, KI_HOLD, KI_EXACT, KI_SIZE };
+       KI_WRAP, KI_HOLD, KI_EXACT, KI_LOSS, KI_SIZE };
 /* dual_ekf_step's return codes (STATUS_* of auvftc.observers.kernel) */
 enum { KS_OK = 0, KS_EXPM_NONFINITE = 1, KS_EXPM_LARGE_NORM = 2, KS_S_NOT_PD = 3,
        KS_R_GAMMA_NOT_PD = 4, KS_S_GAMMA_NOT_PD = 5 };
@@ -65,6 +65,7 @@ _Static_assert(K_SIZE == DEKF_KCFG_SIZE && KI_SIZE == DEKF_KICFG_SIZE,
 static const char *const CH_METHOD[] = {"rk4", "euler", NULL};
 static const char *const CH_WEIGHT[] = {"Re", "full", NULL};
 static const char *const CH_FORGET[] = {"uniform", "directional", "change_triggered", NULL};
+static const char *const CH_DIRECTION[] = {"two_sided", "loss", NULL};
 static const char *const CH_DERIV[] = {"recurrent", "static", NULL};
 static const char *const CH_SENS[] = {"zoh", "exact", NULL};
 static const char *const CH_KERNEL[] = {"fast", "reference", NULL};
@@ -92,7 +93,9 @@ const dual_ekf_field dual_ekf_fields[] = {
     R1("lambda_w", lambda_w), CH("forgetting", forgetting, CH_FORGET),
     R1("excitation_ref", excitation_ref), R1("lambda_slow", lambda_slow),
     R1("lambda_fast", lambda_fast), R1("change_rho", change_rho),
-    R1("change_threshold", change_threshold), R1("change_hold_s", change_hold_s),
+    R1("change_threshold", change_threshold),
+    CH("change_direction", change_direction, CH_DIRECTION),
+    R1("change_loss_threshold", change_loss_threshold), R1("change_hold_s", change_hold_s),
     R1("change_reset_sd", change_reset_sd), R1("pw_max", pw_max), R1("pw_min", pw_min),
     R1("gamma_min", gamma_min), R1("gamma_max", gamma_max),
     CH("derivative", derivative, CH_DERIV), CH("sensitivity", sensitivity, CH_SENS),
@@ -170,6 +173,8 @@ void dual_ekf_config_defaults(dual_ekf_config *c)
     c->lambda_fast = 0.97;
     c->change_rho = 0.96;
     c->change_threshold = 16.27;
+    c->change_direction = DEKF_DIRECTION_TWO_SIDED;
+    c->change_loss_threshold = 19.60;
     c->change_hold_s = 20.0;
     c->change_reset_sd = 0.1;
     c->pw_max = 1.0;
@@ -554,6 +559,10 @@ static int validate(dual_ekf_config *c, auvftc_err *err)
     if (check_float(c->change_rho, "change_rho", 0.0, 1.0, 1, 1, err)) return -1;
     if (check_float(c->change_threshold, "change_threshold", 0.0, INFINITY, 1, 0, err))
         return -1;
+    if (check_choice(c->change_direction, "change_direction", err)) return -1;
+    if (check_float(c->change_loss_threshold, "change_loss_threshold", 0.0, INFINITY, 1, 0,
+                    err))
+        return -1;
     if (check_float(c->change_hold_s, "change_hold_s", 0.0, INFINITY, 0, 0, err)) return -1;
     if (check_float(c->change_reset_sd, "change_reset_sd", 0.0, INFINITY, 0, 0, err))
         return -1;
@@ -693,7 +702,10 @@ static void pack_filter(dual_ekf_filter *f, const dual_ekf_config *c, const doub
     k[K_LAMBDA_SLOW] = c->lambda_slow;
     k[K_LAMBDA_FAST] = c->lambda_fast;
     k[K_RHO] = c->change_rho;
-    k[K_THRESHOLD] = c->change_threshold;
+    /* the change test's threshold in use: dual_ekf_step compares its statistic (T, or
+     * T_loss with KI_LOSS) with it (DualEKF._change_test) */
+    k[K_THRESHOLD] = c->change_direction == DEKF_DIRECTION_LOSS ? c->change_loss_threshold
+                                                                : c->change_threshold;
     k[K_RESET_VAR] = c->change_reset_sd * c->change_reset_sd;
     k[K_PW_MIN] = c->pw_min;
     k[K_PW_MAX] = c->pw_max;
@@ -710,6 +722,7 @@ static void pack_filter(dual_ekf_filter *f, const dual_ekf_config *c, const doub
      * capping it at INT_MAX changes nothing for runs shorter than 2^31 samples */
     f->kicfg[KI_HOLD] = hold > INT_HOLD_MAX ? INT_HOLD_MAX : (int)hold;
     f->kicfg[KI_EXACT] = c->sensitivity == DEKF_SENS_EXACT;
+    f->kicfg[KI_LOSS] = c->change_direction == DEKF_DIRECTION_LOSS;
 }
 
 /* DualEKF._reset_state of one filter */

@@ -61,6 +61,7 @@
 enum { DEKF_METHOD_RK4 = 0, DEKF_METHOD_EULER = 1 };
 enum { DEKF_WEIGHT_RE = 0, DEKF_WEIGHT_FULL = 1 };
 enum { DEKF_FORGET_UNIFORM = 0, DEKF_FORGET_DIRECTIONAL = 1, DEKF_FORGET_CHANGE = 2 };
+enum { DEKF_DIRECTION_TWO_SIDED = 0, DEKF_DIRECTION_LOSS = 1 };
 enum { DEKF_DERIV_RECURRENT = 0, DEKF_DERIV_STATIC = 1 };
 enum { DEKF_SENS_ZOH = 0, DEKF_SENS_EXACT = 1 };
 enum { DEKF_KERNEL_FAST = 0, DEKF_KERNEL_REFERENCE = 1 };
@@ -105,8 +106,10 @@ typedef struct {
     double lambda_w;              /* weight forgetting factor, (0, 1] */
     int forgetting;               /* choice: uniform, directional, change_triggered */
     double excitation_ref;
-    double lambda_slow, lambda_fast, change_rho, change_threshold, change_hold_s;
-    double change_reset_sd;
+    double lambda_slow, lambda_fast, change_rho, change_threshold;
+    int change_direction;         /* choice: two_sided, loss (the change test's statistic) */
+    double change_loss_threshold; /* the threshold of the one-sided statistic ("loss") */
+    double change_hold_s, change_reset_sd;
     double pw_max, pw_min, gamma_min, gamma_max;
     int derivative;               /* choice: recurrent, static */
     int sensitivity;              /* choice: zoh, exact */
@@ -170,10 +173,10 @@ int dual_ekf_config_set_choice(dual_ekf_config *cfg, const char *key, const char
 #define DEKF_NMAX 8
 /* dual_ekf_step's layout of the filter state for n = 8 (observers/kernel Layout) plus its
  * input / output tails; and its configuration sizes (C_SIZE, I_SIZE of dual_ekf_step.c:
- * the vehicle (24), Q_c (8 x 8), R, Re (6 x 6), 13 scalars; 9 integers) */
+ * the vehicle (24), Q_c (8 x 8), R, Re (6 x 6), 13 scalars; 10 integers) */
 #define DEKF_STATE_MAX (8 + 64 + 3 + 9 + 24 + 192 + 3 + 9)
 #define DEKF_KCFG_SIZE (24 + 64 + 36 + 36 + 13)
-#define DEKF_KICFG_SIZE 9
+#define DEKF_KICFG_SIZE 10
 
 /* the outputs of one sample (ObserverOutput as the DualEKF FMU publishes it) */
 typedef struct {
