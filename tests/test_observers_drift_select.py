@@ -171,7 +171,7 @@ def test_no_decision_within_min_s_of_a_fast_phase():
         k_of = {"k": 0}
 
         def sample(norm):
-            def compute(y, u, first):
+            def compute(y, u, first, aid=None):
                 return {"innovation_norm": norm, "innovation_logdet": 0.0,
                         "adapting": k_of["k"] < 5}
             return compute
@@ -212,8 +212,8 @@ def test_a_non_finite_drift_free_sample_holds_both_filters():
         obs.step(data.y[k], data.u[k - 1] if k else data.u[0])
     before = (obs.gamma.copy(), obs.alt.gamma.copy(), obs.alt.P.copy(), obs.drift_llr)
     real = obs.alt._compute_filter
-    obs.alt._compute_filter = lambda y, u, first: {**real(y, u, first),
-                                                   "gamma": np.full(3, np.nan)}
+    obs.alt._compute_filter = lambda y, u, first, aid=None: {**real(y, u, first, aid),
+                                                             "gamma": np.full(3, np.nan)}
     out = obs.step(data.y[30], data.u[29])
     assert not out.ok and "'gamma' became non-finite" in out.status
     np.testing.assert_array_equal(obs.gamma, before[0])

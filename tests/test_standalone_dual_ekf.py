@@ -27,6 +27,7 @@ from auvftc.model.dynamics import INPUT_NAMES, STATE_NAMES
 from auvftc.model.vehicle import load_vehicle
 from auvftc.observers import DualEKF, DualEKFSettings
 from auvftc.observers import kernel as obs_kernel
+from auvftc.observers.aiding import AidingSettings
 from auvftc.observers.fdi import FDISettings
 from auvftc.observers.sensor_fdi import SensorFDISettings
 
@@ -42,7 +43,7 @@ RTOL, ATOL = 1e-9, 1e-12
 STEPS = 450
 ONSET = 30.0
 DRIFT = 1.0
-STATE_MAX = 8 + 64 + 3 + 9 + 24 + 192 + 3 + 9
+STATE_MAX = 9 + 81 + 3 + 9 + 27 + 243 + 3 + 9    # n <= 9: drift and gyro-bias states
 NOUT = 47
 ERR_LEN = 1024
 TYPES = {0: "real", 1: "int", 2: "bool", 3: "choice"}
@@ -373,9 +374,9 @@ def test_shared_detections_are_forced_on_the_drift_free_filter(lib, streams):
     probe = DualEKF(params, DualEKFSettings.from_dict({**table, "kernel": "reference"}))
     real = probe.alt._compute_filter
 
-    def spy(y, u, first):
+    def spy(y, u, first, aid=None):
         forced.append(probe.alt.forced_change)
-        return real(y, u, first)
+        return real(y, u, first, aid)
     probe.alt._compute_filter = spy
     for k in range(len(ys)):
         probe.step(ys[k], us[k])
@@ -477,7 +478,7 @@ def test_the_fast_path_maps_the_settings_as_this_test_does(lib):
     prod, why = core_mod.core_library()
     assert prod is not None, why
     assert (prod.core_size, prod.config_size) == (lib.core_size, lib.config_size)
-    assert obs_kernel.Layout(8).size == obs_kernel.STATE_MAX == STATE_MAX
+    assert obs_kernel.Layout(9).size == obs_kernel.STATE_MAX == STATE_MAX
     assert (obs_kernel.NOUT, core_mod.ERR_LEN) == (NOUT, ERR_LEN)
     tables = [{}, *OPTIONS.values(), {"sensor_fdi": {"enabled": True, "isolation": "own",
                                                      "response": "detect"}}]
@@ -490,12 +491,16 @@ def test_the_fast_path_maps_the_settings_as_this_test_does(lib):
 def test_field_table_covers_the_settings(lib):
     keys = [f["key"] for f in lib.fields]
     assert len(keys) == len(set(keys))
-    top = [n for n in DualEKFSettings.field_names() if n not in ("fdi", "sensor_fdi")]
+    top = [n for n in DualEKFSettings.field_names()
+           if n not in ("fdi", "sensor_fdi", "aiding")]
     assert [k for k in keys if "." not in k] == top
     assert [k for k in keys if k.startswith("fdi.")] == \
         [f"fdi.{n}" for n in FDISettings.field_names()]
     assert [k for k in keys if k.startswith("sensor_fdi.")] == \
         [f"sensor_fdi.{n}" for n in SensorFDISettings.field_names()]
+    # the aiding table after the existing keys, in AidingSettings' field order
+    assert keys[-len(AidingSettings.field_names()):] == \
+        [f"aiding.{n}" for n in AidingSettings.field_names()]
     st = DualEKFSettings()
     offsets = set()
     for f in lib.fields:

@@ -201,6 +201,36 @@ class ObserverSlave(SampledSlave):
         self._extra_outputs()
         self.register_clock()
         self._sensor_outputs()       # after the clock: earlier value references unchanged
+        self._aiding_variables()     # last: earlier value references unchanged
+
+    def _aiding_variables(self) -> None:
+        """The aiding sensors' inputs and the fusion's outputs (docs/spec.md §1 "Aiding
+        sensors", observers.aiding; read only with ``aiding.enabled`` in the settings)."""
+        self.fix = np.zeros(3)                      # fix.x, fix.y, fix.t
+        self.fix_valid = False
+        self.heading2 = np.zeros(1)
+        self.reals(["fix.x", "fix.y", "fix.t"], self.fix, INPUT, ("m", "m", "s"),
+                   ["north position of the latest acoustic fix", "east position of the "
+                    "latest acoustic fix", "time of validity of the latest acoustic fix "
+                    "(on the host's time axis)"])
+        self.boolean("fix.valid", lambda: self.fix_valid, INPUT,
+                     "a new acoustic fix is delivered at this sample (fused once)",
+                     lambda v: setattr(self, "fix_valid", bool(v)))
+        self.reals(["heading2"], self.heading2, INPUT, "rad",
+                   ["gyro (second) heading measurement at t_k"])
+        self.aiding_fault = [False, False]
+        self.aiding_detection_time = np.full(2, -1.0)
+        self.heading2_bias_hat = 0.0
+        for i, what in enumerate(("the acoustic fix (an outlier, or lost)",
+                                  "the gyro heading")):
+            self.boolean(f"aiding_fault[{i + 1}]", lambda j=i: self.aiding_fault[j], OUTPUT,
+                         f"a fault of {what} is flagged (aiding fusion)")
+        self.reals(["aiding_detection_time[1]", "aiding_detection_time[2]"],
+                   self.aiding_detection_time, OUTPUT, "s",
+                   ["time of the first flag of the acoustic fix (-1: none)",
+                    "time of the first flag of the gyro heading (-1: none)"])
+        self.real_scalar("heading2_bias_hat", lambda: self.heading2_bias_hat, OUTPUT, "rad",
+                         "estimated bias of the gyro heading (0 without aiding fusion)")
 
     def _sensor_outputs(self) -> None:
         """The sensor FDI's outputs (SPEC §12; false, 0 and -1 while it is off)."""
@@ -233,7 +263,11 @@ class ObserverSlave(SampledSlave):
         return self.settings.Ts
 
     def sample(self, t_k):
-        out = self.obs.step(self.y, self.u)
+        aid = None
+        if self.settings.aiding.enabled:           # fix.t: host time -> the library's
+            aid = (self.fix[0], self.fix[1], self.fix[2] - self.start_time, self.fix_valid,
+                   self.heading2[0])
+        out = self.obs.step(self.y, self.u, aid)
         self.x_hat[:] = out.x_hat
         self.gamma_hat[:] = out.gamma_hat
         self.P_diag[:] = out.P_diag
@@ -247,6 +281,10 @@ class ObserverSlave(SampledSlave):
         self.sensor_bias_hat[:] = out.sensor_bias_hat
         td = float(out.sensor_detection_time)     # library time -> the host's time axis
         self.sensor_detection_time = td + self.start_time if td >= 0 else td
+        self.aiding_fault[:] = [bool(b) for b in out.aiding_fault]
+        ta = np.asarray(out.aiding_detection_time, dtype=float)
+        self.aiding_detection_time[:] = np.where(ta >= 0, ta + self.start_time, ta)
+        self.heading2_bias_hat = float(out.heading2_bias_hat)
 
     def _publish_extra(self, out) -> None:
         pass

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..model.dynamics import expm_small, wrap_angle  # noqa: F401 (re-exported)
 from ..errors import ConfigError, InputError, NumericalError
+from ..model.aiding import AidingSample
 from ..model.vehicle import VehicleParams
 from .fdi import NOT_DETECTED
 
@@ -67,7 +68,9 @@ class ObserverOutput:
     and sensor_detection_time [s] (-1.0: none) of the sensor FDI (SPEC §12; False, zeros
     and -1.0 when it is off); drift_selected: the drift-aware model's estimate is output
     (the dual EKF with drift_aware; with drift_select, False while the drift-free
-    filter's is); step_time [s] wall time of the step
+    filter's is); aiding_fault (2,) bools (fix, gyro heading), aiding_detection_time (2,)
+    [s] (-1.0: none) and heading2_bias_hat [rad] of the aiding fusion (observers.aiding;
+    False, -1.0 and 0.0 when it is off); step_time [s] wall time of the step
     (perf_counter); t [s] sample time t_k; k the sample index.
     """
 
@@ -86,6 +89,9 @@ class ObserverOutput:
     sensor_fault: tuple = (False,) * 6
     sensor_bias_hat: np.ndarray = field(default_factory=lambda: _ro((0.0,) * 6))
     sensor_detection_time: float = NOT_DETECTED
+    aiding_fault: tuple = (False, False)
+    aiding_detection_time: tuple = (NOT_DETECTED, NOT_DETECTED)
+    heading2_bias_hat: float = 0.0
     step_time: float = 0.0
     t: float = 0.0
     k: int = 0
@@ -162,7 +168,8 @@ class Observer:
     def _reset_state(self) -> None:
         raise NotImplementedError
 
-    def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
+    def _compute(self, y: np.ndarray, u: np.ndarray, first: bool,
+                 aid: AidingSample | None = None) -> dict:
         raise NotImplementedError
 
     def _commit(self, values: dict) -> None:
@@ -186,11 +193,14 @@ class Observer:
         """Time of the latest processed sample [s] (t_k = k Ts)."""
         return (self.k - 1) * self.Ts
 
-    def step(self, y: Any, u: Any) -> ObserverOutput:
-        """One sample: measurement y (6,) at t_k, input u (3,) applied over [t_{k-1}, t_k)."""
+    def step(self, y: Any, u: Any, aid: AidingSample | None = None) -> ObserverOutput:
+        """One sample: measurement y (6,) at t_k, input u (3,) applied over [t_{k-1}, t_k),
+        and the aiding sensors' sample ``aid`` (docs/spec.md §1 "Aiding sensors"; used
+        when the settings' ``aiding.enabled``, else ignored; None: no aiding data)."""
         t_start = time.perf_counter()
         y = self._vector(y, 6, "y")
         u = self._vector(u, 3, "u")
+        aid = self._aiding_sample(aid)
         k = self.k
         first = k == 0
         status = STATUS_OK
@@ -207,7 +217,7 @@ class Observer:
         else:
             try:
                 with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                    values = self._compute(y, u, first)
+                    values = self._compute(y, u, first, aid)
                 self._check_finite(values)
             except (NumericalError, np.linalg.LinAlgError, FloatingPointError,
                     ValueError, OverflowError) as exc:
@@ -223,6 +233,20 @@ class Observer:
         return out
 
     # -- helpers ----------------------------------------------------------------------
+    def _aiding_sample(self, aid: Any) -> AidingSample | None:
+        """aid as an AidingSample (None when absent or the fusion is off); InputError
+        for anything that is not five values (fix_x, fix_y, fix_t, fix_valid, heading2).
+        Non-finite values are not an error: such a fix or heading is not fused."""
+        if aid is None or not self.settings.aiding.enabled:
+            return None
+        try:
+            fix_x, fix_y, fix_t, fix_valid, heading2 = aid
+            return AidingSample(float(fix_x), float(fix_y), float(fix_t), bool(fix_valid),
+                                float(heading2))
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{self.kind}: 'aid' must be an AidingSample (fix_x, fix_y, "
+                             f"fix_t, fix_valid, heading2): {exc}") from exc
+
     def _vector(self, v: Any, n: int, name: str) -> np.ndarray:
         try:
             a = np.asarray(v, dtype=float).reshape(-1)
@@ -235,6 +259,8 @@ class Observer:
     @staticmethod
     def _check_finite(values: dict) -> None:
         for key, v in values.items():
+            if hasattr(v, "finite_values"):     # a record (observers.aiding.AidingState)
+                v = v.finite_values()
             # a sum is NaN/inf if any element is (or if it overflows: equally fatal)
             if not math.isfinite(float(np.sum(v))):
                 raise NumericalError(f"'{key}' became non-finite")

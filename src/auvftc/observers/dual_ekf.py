@@ -104,8 +104,8 @@ streams (tests/test_standalone_dual_ekf.py, tests/test_fast_observer_plant.py).
 (dual_ekf_core.h): a sample whose block matrix exponential has 1-norm above 64 (the numpy
 code takes scipy's expm; never at Ts = 0.2 s with the bundled models) is a numerical
 failure on the fast path (estimate held, the status says so); settings the core refuses
-(a sensor FDI window beyond 256 samples, a duration of 2^53 samples) run the numpy code,
-``kernel_note`` saying why; without a C compiler the fast path falls back to the numpy
+(a sensor FDI window beyond 256 samples, an aiding rate-test window beyond 512, a
+duration of 2^53 samples) run the numpy code, ``kernel_note`` saying why; without a C compiler the fast path falls back to the numpy
 code with a :class:`~auvftc.clib.KernelFallbackWarning`. ``kernel`` / ``kernel_note`` say
 which path runs and why.
 """
@@ -121,6 +121,7 @@ import numpy as np
 from ..clib import warn_fallback
 from ..model.dynamics import F, f, hessian_x, jacobians
 from ..errors import NumericalError
+from .aiding import AidingFilter
 from .base import (STATUS_OK, Observer, ObserverOutput, expm_small, gain, joseph_update,
                    symmetrize)
 from .fdi import FaultDetector
@@ -158,7 +159,9 @@ class DualEKF(Observer):
     def _setup(self) -> None:
         st, p = self.settings, self.params
         self.aug = bool(st.drift_aware)
-        n = 8 if self.aug else 6
+        # the aiding sensors (observers.aiding): the gyro heading's bias is the last state
+        self.bias = bool(st.aiding.enabled)
+        n = (8 if self.aug else 6) + (1 if self.bias else 0)
         self.n = n
         # C: the measurement (output) matrix of y = C x + n, C = [I6, 0] (SPEC §1,
         # Algorithm 2) -- not the Coriolis matrix C(nu) (dynamics.coriolis).
@@ -168,7 +171,9 @@ class DualEKF(Observer):
         Qc = np.zeros((n, n))
         Qc[:6, :6] = st.Q
         if self.aug:
-            Qc[6:, 6:] = st.drift_q * np.eye(2)
+            Qc[6:8, 6:8] = st.drift_q * np.eye(2)
+        if self.bias:
+            Qc[n - 1, n - 1] = st.aiding.heading2_rw ** 2
         self.Qc = Qc
         self.R = np.array(st.R)
         self.Re = np.array(st.Re)
@@ -179,6 +184,10 @@ class DualEKF(Observer):
         # sensor FDI (SPEC §12): None when off (the filter is then unchanged)
         self.sensor = SensorFDI(st.sensor_fdi, self.Ts) if st.sensor_fdi.enabled else None
         self.bank = bank_for(self.sensor, self.C, self.R, st.wrap_heading, st.change_rho)
+        # the aiding sensors (observers.aiding): None when off (the filter is unchanged)
+        self.aiding = (AidingFilter(st.aiding, self.Qc, float(self.R[2, 2]),
+                                    float(self.R[5, 5]), self.Ts, st.wrap_heading,
+                                    bias_index=n - 1) if self.bias else None)
         self.change = st.forgetting == "change_triggered"
         # samples of a fast phase (change-triggered forgetting); the phase after a
         # detection lasts at least one sample, so that it always shows in ``adapting``
@@ -221,8 +230,10 @@ class DualEKF(Observer):
         P = np.zeros((n, n))
         P[:6, :6] = st.P0
         if self.aug:
-            x[6:] = st.drift0
-            P[6:, 6:] = st.drift_P0 * np.eye(2)
+            x[6:8] = st.drift0
+            P[6:8, 6:8] = st.drift_P0 * np.eye(2)
+        if self.bias:                       # the gyro heading's bias: prior N(0, sd0^2)
+            P[n - 1, n - 1] = st.aiding.heading2_bias_sd0 ** 2
         self.x, self.P = x, P
         self.gamma = np.array(st.gamma0, dtype=float)
         self.P_gamma = np.array(st.Pw0, dtype=float)
@@ -231,6 +242,7 @@ class DualEKF(Observer):
         self.detector.reset()
         self.sensor_state = self.sensor.initial() if self.sensor is not None else None
         self.bank_state = self.bank.initial(x, P) if self.bank is not None else None
+        self.aiding_state = self.aiding.initial() if self.aiding is not None else None
         self.fault_detected = (False, False, False)
         self.detection_time = (-1.0, -1.0, -1.0)
         # change-triggered forgetting: the score test's window sums, the first sample
@@ -275,15 +287,17 @@ class DualEKF(Observer):
         self.status = STATUS_OK
         self.last = _core_output(self._core.outputs()[0], STATUS_OK, 0.0)
 
-    def step(self, y, u) -> ObserverOutput:
-        """One sample (Observer.step): y (6,) at t_k, u (3,) = u(k-1). On the fast path
-        one call of the C core computes it all, reject-and-hold included."""
+    def step(self, y, u, aid=None) -> ObserverOutput:
+        """One sample (Observer.step): y (6,) at t_k, u (3,) = u(k-1), aid the aiding
+        sensors' sample (None: no aiding data this sample). On the fast path one call of
+        the C core computes it all, reject-and-hold and the aiding fusion included."""
         if self._core is None:
-            return super().step(y, u)
+            return super().step(y, u, aid)
         t_start = time.perf_counter()
         y = self._vector(y, 6, "y")
         u = self._vector(u, 3, "u")
-        o, message = self._core.step(y, u)
+        aid = self._aiding_sample(aid)          # None too with the fusion off
+        o, message = self._core.step(y, u, aid)
         self.k = int(o[46]) + 1
         self.status = message if o[17] else STATUS_OK
         out = _core_output(o, self.status, time.perf_counter() - t_start)
@@ -299,12 +313,13 @@ class DualEKF(Observer):
         """Continuous A = df/dx (n, n) and Bg = df/dgamma (n, 3) of the (augmented) model."""
         n = self.n
         A6, _B, Bg6 = jacobians(self.params, x[:6], u, gamma, self._d_c(x))
-        if not self.aug:
+        if n == 6:
             return A6, Bg6
-        A = np.zeros((n, n))
+        A = np.zeros((n, n))                   # drift and bias states: random walks
         A[:6, :6] = A6
-        c, s = math.cos(x[2]), math.sin(x[2])
-        A[3:6, 6:8] = self.Minv @ np.array([[c, s], [-s, c], [0.0, 0.0]])
+        if self.aug:
+            c, s = math.cos(x[2]), math.sin(x[2])
+            A[3:6, 6:8] = self.Minv @ np.array([[c, s], [-s, c], [0.0, 0.0]])
         Bg = np.zeros((n, 3))
         Bg[:6] = Bg6
         return A, Bg
@@ -349,11 +364,13 @@ class DualEKF(Observer):
     def _hessian(self, x: np.ndarray) -> np.ndarray:
         """T[i, j, l] = d2 f_i / dx_j dx_l (n, n, n) of the (augmented) model (eq. 4.11)."""
         T6 = hessian_x(self.params, x[:6], self._d_c(x))
-        if not self.aug:
+        if self.n == 6:
             return T6
         n = self.n
         T = np.zeros((n, n, n))
         T[:6, :6, :6] = T6
+        if not self.aug:
+            return T
         c, s = math.cos(x[2]), math.sin(x[2])
         mixed = self.Minv @ np.array([[-s, c], [-c, -s], [0.0, 0.0]])  # d2f/dpsi dd
         T[3:6, 2, 6:8] = mixed
@@ -411,8 +428,7 @@ class DualEKF(Observer):
         x_pred = np.empty(self.n)
         x_pred[:6] = F(self.params, x[:6], u, self.Ts, gamma=gamma_pred, d_c=self._d_c(x),
                        substeps=st.substeps, method=st.method)
-        if self.aug:
-            x_pred[6:] = x[6:]
+        x_pred[6:] = x[6:]                     # drift and bias states: random walks
         return x_pred
 
     def _predict_sensitivity(self, u: np.ndarray, gamma_pred: np.ndarray, phi: np.ndarray,
@@ -540,13 +556,14 @@ class DualEKF(Observer):
 
     def _sensor_step(self, y: np.ndarray, u: np.ndarray, gamma_pred: np.ndarray,
                      phi: np.ndarray | None, x_pred: np.ndarray, P_pred: np.ndarray,
-                     eps: np.ndarray, C_dx: np.ndarray) -> tuple:
+                     eps: np.ndarray, C_dx: np.ndarray, fuse=None) -> tuple:
         """The sensor tests and, with ``isolation = "bank"``, the one-channel-out filters
         (SPEC §12; sensor_fdi, sensor_bank): returns (x-, P-, eps, R, Re, new values,
         explained, restart). A newly excluded channel hands its filter's prediction to
         this sample's update (SensorBank.hand_over); ``explained`` (the bank isolates a
         sensor, or a sensor test fires this sample) and ``restart`` (a channel was
-        excluded this sample) are for the change test (_change_test)."""
+        excluded this sample) are for the change test (_change_test). ``fuse(x, P) ->
+        (x, P)``: the aiding sensors' fusion, applied in every filter of the bank too."""
         sensor, st = self.sensor, self.settings
         # the innovation variances with the actuator estimate's uncertainty (large after
         # a change detection, when the innovations are the actuator fault's)
@@ -568,7 +585,7 @@ class DualEKF(Observer):
                             symmetrize(phi @ P @ phi.T + Qd) * inv_lx)
             res = self.bank.step(bank_state, y, predict, excluded,
                                  sensor.gated(eps, S_diag, adapting),
-                                 C_dx if self.change else None)
+                                 C_dx if self.change else None, post_update=fuse)
             values["bank_state"] = res.state
             G = res.G
             if self.change:
@@ -628,7 +645,7 @@ class DualEKF(Observer):
         return dx_dgamma, dP_dgamma
 
     # -- one sample -------------------------------------------------------------------
-    def _compute(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
+    def _compute(self, y: np.ndarray, u: np.ndarray, first: bool, aid=None) -> dict:
         """One sample (no side effects): Algorithm 2 (:meth:`_compute_filter`) and, with
         ``drift_select``, the drift-free filter's sample and the drift hypothesis:
 
@@ -642,7 +659,7 @@ class DualEKF(Observer):
 
         (rho = drift_select_rho, h = drift_select_threshold; docs/observers.md "Drift
         hypothesis")."""
-        values = self._compute_filter(y, u, first)
+        values = self._compute_filter(y, u, first, aid)
         if self.alt is None:
             return values
         st, alt = self.settings, self.alt
@@ -656,7 +673,7 @@ class DualEKF(Observer):
         alt.forced_change = (values.get("fast_end", self.fast_end) > self.fast_end
                              and self.k >= alt.fast_end)
         try:
-            alt_values = alt._compute_filter(y, u, first)
+            alt_values = alt._compute_filter(y, u, first, aid)
         finally:
             alt.forced_change = False
         # held during the drift-aware filter's fast phases: after an actuator fault its
@@ -684,9 +701,13 @@ class DualEKF(Observer):
         super()._check_finite({k: v for k, v in values.items() if k != "alt_values"})
         self.alt._check_finite(values["alt_values"])
 
-    def _compute_filter(self, y: np.ndarray, u: np.ndarray, first: bool) -> dict:
+    def _compute_filter(self, y: np.ndarray, u: np.ndarray, first: bool, aid=None) -> dict:
         """One sample of Algorithm 2 (SPEC §3), no side effects: time updates, the shared
-        innovation eps = y - C x-, measurement updates of both filters, sensitivities."""
+        innovation eps = y - C x-, measurement updates of both filters, sensitivities;
+        with ``aid``, the aiding sensors fused into the state filter after its update
+        (observers.aiding; the parameter filter and the sensitivities use the six
+        channels' innovations only: the fix carries ~180x less information per second
+        than the position channels, docs/sensor_faults.md §4)."""
         gamma_pred = self.gamma                        # parameter time update: gamma- = gamma
         if first:                                      # sample 0: update of the prior only
             x_pred, P_pred = self.x, self.P
@@ -701,11 +722,26 @@ class DualEKF(Observer):
         eps = self._innovation(y, self.C @ x_pred)
         R = Re = None
         sensor, explained, restart = {}, False, False
+        t = self.k * self.Ts
+        fuse = None
+        if self.aiding is not None and aid is not None:
+            def fuse(x, P):
+                return self.aiding.fuse(x, P, aid, t, self.aiding_state)[:2]
         if self.sensor is not None:        # flagged sensors out of both updates (SPEC §12)
             x_pred, P_pred, eps, R, Re, sensor, explained, restart = self._sensor_step(
                 y, u, gamma_pred, None if first else phi, x_pred, P_pred, eps,
-                self.C @ dx_pred_dgamma)
+                self.C @ dx_pred_dgamma, fuse)
         x_new, P_new, Kx, Sx, Sx_inv = self._update_state(x_pred, P_pred, eps, R)
+        if fuse is not None:
+            x_new, P_new, d2 = self.aiding.fuse(x_new, P_new, aid, t, self.aiding_state)
+            # a channel out of this update (flagged, gated or excluded) is out of the
+            # bias filter (the compass) and of the gyro's rate test (the yaw rate)
+            out_of_update = (np.zeros(6, dtype=bool) if R is None
+                             else np.diag(R) > np.diag(self.R))
+            sensor["aiding_state"] = self.aiding.advance(
+                self.aiding_state, aid, t, float(y[2]), float(y[5]), not out_of_update[2],
+                not out_of_update[5], d2, x_new, P_new)
+            P_new = self.aiding.on_new_flags(self.aiding_state, sensor["aiding_state"], P_new)
         C_gamma = self.C @ dx_pred_dgamma              # Algorithm 2: C^w_k = C dx-_k/dgamma
         R_gamma, R_gamma_inv = self._parameter_noise(Sx, R, Re)
         P_gamma_pred = (self.P_gamma if first
@@ -713,6 +749,12 @@ class DualEKF(Observer):
                                           self._forgetting_factor()))
         change = {}
         if self.change:
+            if fuse is not None and self.aiding.newly_flagged(self.aiding_state, t - self.Ts):
+                restart = True        # the windows hold the innovations of the gyro's drift
+            if fuse is not None and not explained and (R is None or R[2, 2] <= self.R[2, 2]):
+                # the compass, in this update, disagrees with the gyro heading: a heading
+                # sensor explains the innovations (observers.aiding.AidingFilter.disagreeing)
+                explained = self.aiding.disagreeing(self.aiding_state, aid, float(y[2]))
             P_gamma_pred, change = self._change_test(P_gamma_pred, C_gamma, R_gamma, eps,
                                                      explained, restart)
         gamma_new, P_gamma_new = self._update_parameters(gamma_pred, P_gamma_pred, C_gamma,
@@ -743,6 +785,8 @@ class DualEKF(Observer):
             return self.alt._output_fields()           # its drift_selected is False
         # output names are a contract (ObserverOutput, fmi/units.py): Pw_diag = diag(P_gamma)
         sensor = self.sensor.outputs(self.sensor_state) if self.sensor is not None else {}
+        if self.aiding is not None:
+            sensor.update(self.aiding.outputs(self.aiding_state))
         return {**sensor, "x_hat": ro(self.x[:6]), "gamma_hat": ro(self.gamma),
                 "P_diag": ro(np.diag(self.P)[:6]), "Pw_diag": ro(np.diag(self.P_gamma)),
                 "fault_detected": tuple(self.fault_detected),
@@ -763,8 +807,9 @@ def _ro(a) -> np.ndarray:
 
 
 def _core_output(o: np.ndarray, status: str, step_time: float) -> ObserverOutput:
-    """The ObserverOutput of the core's outputs o (47,) (kernel.core.unpack_outputs), with
-    this status text and step_time [s]; d_hat (3,) with the moment 0, as _output_fields."""
+    """The ObserverOutput of the core's outputs o (NOUT + NAID,) (kernel.core.unpack_outputs),
+    with this status text and step_time [s]; d_hat (3,) with the moment 0, as
+    _output_fields."""
     v = unpack_outputs(o)
     return ObserverOutput(
         x_hat=_ro(v["x_hat"]), gamma_hat=_ro(v["gamma_hat"]), P_diag=_ro(v["P_diag"]),
@@ -773,7 +818,9 @@ def _core_output(o: np.ndarray, status: str, step_time: float) -> ObserverOutput
         d_hat=_ro((o[18], o[19], 0.0)), adapting=v["adapting"],
         change_stat=v["change_stat"], drift_selected=v["drift_selected"],
         sensor_fault=v["sensor_fault"], sensor_bias_hat=_ro(v["sensor_bias_hat"]),
-        sensor_detection_time=v["sensor_detection_time"], step_time=float(step_time),
+        sensor_detection_time=v["sensor_detection_time"], aiding_fault=v["aiding_fault"],
+        aiding_detection_time=v["aiding_detection_time"],
+        heading2_bias_hat=v["heading2_bias_hat"], step_time=float(step_time),
         t=v["t"], k=v["k"])
 
 
@@ -788,7 +835,7 @@ class _CoreTwin:
         self._owner = owner
         self.settings = settings
         self.kernel, self.kernel_note = owner.kernel, owner.kernel_note
-        self.n = 6
+        self.n = 6 + (1 if settings.aiding.enabled else 0)     # + the gyro heading's bias
 
     @property
     def k(self) -> int:

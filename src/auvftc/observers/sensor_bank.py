@@ -102,13 +102,18 @@ class SensorBank:
     def step(self, state: np.ndarray, y: np.ndarray,
              predict: Callable[[np.ndarray, np.ndarray], tuple] | None,
              flagged: np.ndarray, gated: np.ndarray,
-             C_gamma: np.ndarray | None = None) -> BankResult:
+             C_gamma: np.ndarray | None = None,
+             post_update: Callable[[np.ndarray, np.ndarray], tuple] | None = None
+             ) -> BankResult:
         """One sample: y (6,) the measurement; ``predict(x, P) -> (x-, P-)`` the main
         filter's time update with this sample's input and linearisation (None at sample
         0: the prior is updated only); flagged (6,) bools the channels excluded from
         every filter (those the main filter excludes); gated (6,) this sample's outliers
         (out of every filter for this sample); C_gamma (6, 3) the dual EKF's actuator
-        directions (None: no actuator score). Pure: returns a new packed state."""
+        directions (None: no actuator score); ``post_update(x, P) -> (x, P)`` applied to
+        each filter after its update (the aiding sensors' fusion, observers.aiding: every
+        filter uses them, so that a filter without a position channel still has the
+        fix). Pure: returns a new packed state."""
         C, L = self.C, self.L
         new = np.array(state, dtype=float)
         old, v = self.views(np.asarray(state, dtype=float)), self.views(new)
@@ -130,8 +135,10 @@ class SensorBank:
             R_i = scaled_noise(self.R, np.where(excl, self.scale, 1.0))
             eps = np.where(excl, 0.0, self._innovation(y, x_pred))
             K, S, S_inv = gain(P_pred, C, R_i)
-            v["x"][i] = x_pred + K @ eps
-            v["P"][i] = joseph_update(P_pred, K, C, R_i)
+            x_upd, P_upd = x_pred + K @ eps, joseph_update(P_pred, K, C, R_i)
+            if post_update is not None:
+                x_upd, P_upd = post_update(x_upd, P_upd)
+            v["x"][i], v["P"][i] = x_upd, P_upd
             sd = np.sqrt(np.diag(S))
             zwin[i, pos] = np.where(excl, 0.0, eps / sd)
             recent = zwin[i][(pos - np.arange(n_win)) % L]           # newest first

@@ -39,12 +39,14 @@ from ..model.disturbances import MEAS_STD_THESIS
 from ..errors import ConfigError
 from ..settings import SettingsMixin
 from ..paths import MODELS_DIR
+from .aiding import AidingSettings
 from .fdi import FDISettings
 from .sensor_fdi import SensorFDISettings
 
 __all__ = ["KFSettings", "EKFSettings", "DualEKFSettings", "FDISettings",
            "X0_THESIS", "U0_THESIS", "RN_THESIS", "Q_CH3", "Q_CH4", "OBSERVER_SETTINGS_DIR",
-           "DERIVATIVES", "SENSITIVITIES", "FORGETTING", "WEIGHT_NOISE"]
+           "DERIVATIVES", "SENSITIVITIES", "FORGETTING", "WEIGHT_NOISE",
+           "CHANGE_DIRECTIONS"]
 
 #: SPEC §7 initial state and input.
 X0_THESIS = (0.0, 0.0, math.pi / 15, 0.0, 0.0, 0.0)
@@ -89,14 +91,20 @@ class _SettingsMixin(SettingsMixin):
         s(self, "substeps", as_int(self.substeps, f"{w}.substeps", lo=1, hi=1000))
         s(self, "method", as_choice(self.method, f"{w}.method", METHODS))
         s(self, "wrap_heading", _bool(self.wrap_heading, f"{w}.wrap_heading"))
-        sfdi = self.sensor_fdi                       # SPEC §12 (off by default)
-        if isinstance(sfdi, Mapping):
-            sfdi = SensorFDISettings.from_dict(sfdi, where=f"{w}.sensor_fdi")
-        elif not isinstance(sfdi, SensorFDISettings):
-            raise ConfigError(f"'{w}.sensor_fdi' must be a table of sensor-FDI settings "
-                              f"(keys: {', '.join(SensorFDISettings.field_names())}), "
-                              f"got {sfdi!r}")
-        s(self, "sensor_fdi", sfdi)
+        # nested tables, off by default: SPEC §12 and docs/spec.md §12 "Fusion of the suite"
+        self._nested("sensor_fdi", SensorFDISettings, "sensor-FDI settings")
+        self._nested("aiding", AidingSettings, "aiding-sensor settings")
+
+    def _nested(self, name: str, cls, what: str) -> None:
+        """Field ``name`` as a ``cls`` (a table is read with cls.from_dict); a
+        ConfigError naming the field and cls's keys for anything else."""
+        value, w = getattr(self, name), self.section
+        if isinstance(value, Mapping):
+            value = cls.from_dict(value, where=f"{w}.{name}")
+        elif not isinstance(value, cls):
+            raise ConfigError(f"'{w}.{name}' must be a table of {what} "
+                              f"(keys: {', '.join(cls.field_names())}), got {value!r}")
+        object.__setattr__(self, name, value)
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str | None = None):
@@ -121,7 +129,9 @@ class EKFSettings(_SettingsMixin):
     R measurement-noise covariance (R_c); Q continuous process-noise intensity (Q_c);
     substeps, method: the discrete model F (dynamics.F: RK4 steps per sample, or
     "euler"); wrap_heading: wrap the heading innovation to (-pi, pi]; sensor_fdi: the
-    sensor fault tests (SensorFDISettings or a table; SPEC §12; off by default).
+    sensor fault tests (SensorFDISettings or a table; SPEC §12; off by default);
+    aiding: the fusion of the aiding sensors (AidingSettings or a table;
+    observers.aiding; off by default).
     """
 
     Ts: float = 0.2
@@ -133,6 +143,7 @@ class EKFSettings(_SettingsMixin):
     method: str = "rk4"
     wrap_heading: bool = True
     sensor_fdi: Any = field(default_factory=SensorFDISettings)
+    aiding: Any = field(default_factory=AidingSettings)
 
     section: ClassVar[str] = "ekf"
 
@@ -163,6 +174,9 @@ class KFSettings(EKFSettings):
         if self.sensor_fdi.enabled:
             raise ConfigError(f"'{w}.sensor_fdi.enabled': the KF has no sensor FDI (use "
                               "the EKF or the dual EKF)")
+        if self.aiding.enabled:
+            raise ConfigError(f"'{w}.aiding.enabled': the KF does not fuse the aiding "
+                              "sensors (use the EKF or the dual EKF)")
 
 
 _DUAL_THESIS: dict[str, Any] = {
@@ -221,13 +235,16 @@ class DualEKFSettings(_SettingsMixin):
     selection may change; docs/observers.md "Drift hypothesis").
 
     fdi: fault detection settings (FDISettings or a table); sensor_fdi: the sensor
-    fault tests (SensorFDISettings or a table; SPEC §12; off by default).
+    fault tests (SensorFDISettings or a table; SPEC §12; off by default); aiding: the
+    fusion of the aiding sensors (AidingSettings or a table; observers.aiding; off by
+    default).
 
     kernel: "fast" (default: each sample in the compiled C core, falling back to
     "reference" with a warning when no C compiler is available) or "reference" (the
     numpy code, kept as the oracle); both give the same estimates to 1e-9
     (docs/observers.md). Settings the core refuses run the reference path whatever
-    ``kernel`` says: a sensor_fdi window of more than 256 samples.
+    ``kernel`` says: a sensor_fdi window of more than 256 samples, an aiding rate-test
+    window (``aiding.heading2_window_s``) of more than 512.
     """
 
     Ts: float = 0.2
@@ -273,6 +290,7 @@ class DualEKFSettings(_SettingsMixin):
     fdi: Any = field(default_factory=FDISettings)
     sensor_fdi: Any = field(default_factory=SensorFDISettings)
     kernel: str = "fast"
+    aiding: Any = field(default_factory=AidingSettings)
 
     section: ClassVar[str] = "dual_ekf"
     _presets: ClassVar[dict[str, dict[str, Any]]] = {

@@ -2,12 +2,14 @@
 ctypes: the compiled fast path of :class:`auvftc.observers.dual_ekf.DualEKF`
 (``kernel = "fast"``; docs/observers.md "The compiled fast path", docs/spec.md §3, §12).
 
-One call of ``dekf_lib_step`` (``standalone/c/dual_ekf_core_lib.c``, the unity build of
-the core, the sensor FDI core and the compiled sample ``dual_ekf_step.c``) runs a whole
-sample of ``DualEKF.step``: the input checks and reject-and-hold, the filter sample, the
-change test, the sensor FDI tests and filter bank, the drift hypothesis with its
-drift-free twin, the fault detector and the outputs. The configuration is filled from
-DualEKFSettings through the core's own field table (``dual_ekf_fields``), so the mapping
+One call of ``dekf_lib_step_aided`` (``standalone/c/dual_ekf_core_lib.c``, the unity
+build of the core, the sensor FDI core and the compiled sample ``dual_ekf_step.c``) runs a
+whole sample of ``DualEKF.step(y, u, aid)``: the input checks and reject-and-hold, the
+filter sample, the change test, the sensor FDI tests and filter bank, the aiding sensors'
+fusion (observers.aiding: the gyro heading's bias as the filters' last state, the fix and
+the gyro heading fused in the main filter and in every bank filter, the aiding tests and
+their part in the change test), the drift hypothesis with its drift-free twin, the fault
+detector and the outputs. The configuration is filled from DualEKFSettings through the core's own field table (``dual_ekf_fields``), so the mapping
 cannot drift from the C. The core's state is one plain struct: :class:`DualEKFCore`
 pickles it as bytes (the DualEKF FMU's get/set FMU state, auvftc.fmi.state).
 """
@@ -24,8 +26,9 @@ from ...errors import ConfigError
 from ...model.vehicle import VehicleParams
 
 __all__ = ["CORE_SOURCE", "Layout", "DualEKFCore", "dual_ekf_core", "core_library",
-           "NOUT", "NEXTRA", "STATE_MAX", "ERR_LEN", "FIELD_TYPES", "settings_value",
+           "NOUT", "NAID", "NEXTRA", "STATE_MAX", "ERR_LEN", "FIELD_TYPES", "settings_value",
            "vehicle29", "unpack_outputs", "config", "STATE_ARRAYS", "STATE_SCALARS"]
+
 
 class Layout:
     """Offsets of one filter's state in the core (dual_ekf_step's ``layout``, the
@@ -53,8 +56,13 @@ CORE_SOURCE = (Path(__file__).resolve().parents[2] / "standalone" / "c"
 
 #: doubles of dekf_lib_outputs (dual_ekf_outputs), of dekf_lib_filter's extra
 NOUT, NEXTRA = 47, 14
-#: doubles of a filter's state (DEKF_STATE_MAX: Layout(8))
-STATE_MAX = Layout(8).size
+#: doubles after those NOUT in dekf_lib_outputs_aided: aiding_fault (2),
+#: aiding_detection_time (2), heading2_bias_hat
+NAID = 5
+#: doubles of a filter's state (DEKF_STATE_MAX: Layout(9), the largest state: the six, the
+#: drift states and the aiding fusion's gyro-heading bias; dekf_lib_filter writes
+#: Layout(n).size of them)
+STATE_MAX = Layout(9).size
 #: bytes of a message (AUVFTC_ERR_LEN)
 ERR_LEN = 1024
 #: dual_ekf_type
@@ -72,6 +80,10 @@ _SIGNATURES = {
     "dekf_lib_outputs": (None, [_vp] * 3),
     "dekf_lib_filter": (_ip, [_vp, _ip, _vp, _vp]),
     "dekf_lib_set_filter": (None, [_vp, _ip, _vp]),
+    "dekf_lib_step_aided": (_ip, [_vp] * 6),
+    "dekf_lib_outputs_aided": (None, [_vp] * 3),
+    "dekf_lib_aiding_size": (ctypes.c_size_t, []),
+    "dekf_lib_aiding": (_ip, [_vp, _ip, _vp]),
     "dual_ekf_core_reset": (None, [_vp]),
     "dual_ekf_config_defaults": (None, [_vp]),
     "dual_ekf_config_set_real": (_ip, [_vp, ctypes.c_char_p, _vp, _ip, _vp]),
@@ -88,6 +100,7 @@ class _Library:
         self.__dict__.update(functions)
         self.core_size = int(self.dekf_lib_core_size())
         self.config_size = int(self.dekf_lib_config_size())
+        self.aiding_size = int(self.dekf_lib_aiding_size())
         fields = []
         for i in range(self.dekf_lib_n_fields()):
             t, c, r, f = (ctypes.c_int(), ctypes.c_int(), ctypes.c_int(), ctypes.c_int())
@@ -168,44 +181,54 @@ def config(lib: _Library, st) -> np.ndarray:
 
 
 def unpack_outputs(o: np.ndarray) -> dict:
-    """dekf_lib_outputs' 47 doubles as ObserverOutput's fields (views into ``o``, except
-    the tuples and scalars): x_hat, gamma_hat, P_diag, innovation_norm, status (0 / 1),
-    d_hat (2,), Pw_diag, detection_time, fault_detected, adapting, change_stat,
-    drift_selected, sensor_fault, sensor_bias_hat, sensor_detection_time, t, k."""
+    """dekf_lib_outputs' 47 doubles (and the NAID of dekf_lib_outputs_aided after them, if
+    ``o`` has them) as ObserverOutput's fields (views into ``o``, except the tuples and
+    scalars): x_hat, gamma_hat, P_diag, innovation_norm, status (0 / 1), d_hat (2,),
+    Pw_diag, detection_time, fault_detected, adapting, change_stat, drift_selected,
+    sensor_fault, sensor_bias_hat, sensor_detection_time, t, k; aiding_fault (2 bools),
+    aiding_detection_time (2,) [s], heading2_bias_hat [rad] (False, -1 and 0 without
+    them, as with the fusion off)."""
+    aid = o[NOUT:NOUT + NAID] if o.size >= NOUT + NAID else (0.0, 0.0, -1.0, -1.0, 0.0)
     return {"x_hat": o[0:6], "gamma_hat": o[6:9], "P_diag": o[9:15],
             "innovation_norm": float(o[15]), "status": int(o[17]), "d_hat": o[18:20],
             "Pw_diag": o[20:23], "detection_time": tuple(float(v) for v in o[23:26]),
             "fault_detected": tuple(bool(b) for b in o[26:29]), "adapting": bool(o[29]),
             "change_stat": float(o[30]), "drift_selected": bool(o[31]),
             "sensor_fault": tuple(bool(b) for b in o[32:38]), "sensor_bias_hat": o[38:44],
-            "sensor_detection_time": float(o[44]), "t": float(o[45]), "k": int(o[46])}
+            "sensor_detection_time": float(o[44]), "t": float(o[45]), "k": int(o[46]),
+            "aiding_fault": (bool(aid[0]), bool(aid[1])),
+            "aiding_detection_time": (float(aid[2]), float(aid[3])),
+            "heading2_bias_hat": float(aid[4])}
 
 
 #: the filter state kept in the core (DualEKF's attributes; Layout order), writable
 STATE_ARRAYS = ("x", "P", "gamma", "P_gamma", "dx_dgamma", "dP_dgamma", "change_Z",
                 "change_V")
-#: the read-only rest: each filter's scalars and fault detector, the drift hypothesis
+#: the read-only rest: each filter's scalars and fault detector, the drift hypothesis,
+#: the aiding fusion's state (an observers.aiding.AidingState; None with the fusion off)
 STATE_SCALARS = ("change_stat", "fast_end", "adapting", "innovation_norm",
                  "fault_detected", "detection_time", "drift_llr", "drift_evidence",
-                 "drift_selected")
+                 "drift_selected", "aiding_state")
 
 
 class DualEKFCore(KernelObject):
-    """One initialised DualEKF core (dual_ekf_core): ``reset()``, ``step(y, u)`` -> the
-    47 outputs (dekf_lib_outputs; a view, valid until the next call) and the status
-    message, ``state(which)`` -> filter ``which``'s state (0 the main filter, 1 the
-    drift-free twin of drift_select) as DualEKF names it (STATE_ARRAYS, STATE_SCALARS:
-    read-only arrays; x (n,), P (n, n), gamma (3,), P_gamma (3, 3), dx_dgamma (n, 3),
-    dP_dgamma (3, n, n), change_Z (3,), change_V (3, 3)), ``set_state(which, name,
-    value)`` for the arrays. Part of the DualEKF FMU's state: pickled as the struct's
-    bytes (no addresses; KernelObject)."""
+    """One initialised DualEKF core (dual_ekf_core): ``reset()``, ``step(y, u, aid)`` ->
+    the NOUT + NAID outputs (dekf_lib_outputs_aided; a view, valid until the next call)
+    and the status message, ``state(which)`` -> filter ``which``'s state (0 the main
+    filter, 1 the drift-free twin of drift_select) as DualEKF names it (STATE_ARRAYS,
+    STATE_SCALARS: read-only arrays; x (n,), P (n, n), gamma (3,), P_gamma (3, 3),
+    dx_dgamma (n, 3), dP_dgamma (3, n, n), change_Z (3,), change_V (3, 3); aiding_state
+    an AidingState or None), ``set_state(which, name, value)`` for the arrays. Part of
+    the DualEKF FMU's state: pickled as the struct's bytes (no addresses; KernelObject),
+    the aiding fusion's state included."""
 
-    __slots__ = ("_core", "_y", "_u", "_o", "_msg", "_ptrs", "_cache")
+    __slots__ = ("_core", "_y", "_u", "_aid", "_o", "_msg", "_ptrs", "_cache")
 
     def __init__(self, core: np.ndarray) -> None:
         self._core = core
         self._y, self._u = np.zeros(6), np.zeros(3)
-        self._o = np.zeros(NOUT)
+        self._aid = np.zeros(5)
+        self._o = np.zeros(NOUT + NAID)
         self._msg = np.zeros(ERR_LEN, dtype=np.uint8)
         self._ptrs: tuple | None = None
         self._cache: dict = {}
@@ -221,7 +244,7 @@ class DualEKFCore(KernelObject):
 
     def _lib(self) -> _Library:
         """The library, with the buffers' addresses in ``_ptrs`` (lib, core, y, u, o,
-        msg): taken once per process (not pickled, KernelObject)."""
+        msg, aid): taken once per process (not pickled, KernelObject)."""
         if self._ptrs is not None:
             return self._ptrs[0]
         lib, why = core_library()
@@ -230,7 +253,7 @@ class DualEKFCore(KernelObject):
                               "a C compiler, or restore the state in the process that "
                               "saved it")
         self._ptrs = (lib, *(address(a) for a in (self._core, self._y, self._u, self._o,
-                                                  self._msg)))
+                                                  self._msg, self._aid)))
         return lib
 
     def reset(self) -> None:
@@ -240,23 +263,53 @@ class DualEKFCore(KernelObject):
         self._cache.clear()
 
     def outputs(self) -> tuple[np.ndarray, str]:
-        """The latest sample's outputs (47,) and its status message ("" when ok)."""
+        """The latest sample's outputs (NOUT + NAID,) and its status message ("" when
+        ok)."""
         lib = self._lib()
         p = self._ptrs
-        lib.dekf_lib_outputs(p[1], p[4], p[5])
+        lib.dekf_lib_outputs_aided(p[1], p[4], p[5])
         return self._o, (_message(self._msg) if self._o[17] else "")
 
-    def step(self, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, str]:
-        """One sample: y (6,) at t_k, u (3,) = u(k-1) [N, N, N·m]; the outputs (47,) and
-        the status message ("" when ok). A non-finite input or a numerical failure is
-        status 1 with the estimate held, as in Observer.step."""
+    def step(self, y: np.ndarray, u: np.ndarray, aid=None) -> tuple[np.ndarray, str]:
+        """One sample: y (6,) at t_k, u (3,) = u(k-1) [N, N, N·m], aid the aiding sensors'
+        sample (an AidingSample, fix_t on the library's time axis; None: no aiding data
+        this sample, nothing of the fusion runs; ignored with the fusion off); the
+        outputs (NOUT + NAID,) and the status message ("" when ok). A non-finite input or
+        a numerical failure is status 1 with the estimate held, as in Observer.step."""
         lib = self._lib()
         p = self._ptrs
         self._y[:] = y
         self._u[:] = u
         self._cache.clear()
-        lib.dekf_lib_step(p[1], p[2], p[3], p[4], p[5])   # nonzero only uninitialised
+        if aid is None:
+            pa = None
+        else:
+            self._aid[:] = (aid.fix_x, aid.fix_y, aid.fix_t, 1.0 if aid.fix_valid else 0.0,
+                            aid.heading2)
+            pa = p[6]
+        lib.dekf_lib_step_aided(p[1], p[2], p[3], pa, p[4], p[5])   # nonzero: uninitialised
         return self._o, (_message(self._msg) if self._o[17] else "")
+
+    def _aiding_state(self, which: int):
+        """Filter ``which``'s AidingState (observers.aiding), or None with the fusion
+        off."""
+        from ..aiding import AidingState
+        lib = self._lib()
+        a = np.zeros(lib.aiding_size)
+        L = lib.dekf_lib_aiding(self._ptrs[1], which, address(a))
+        if L == 0:
+            return None
+        w = a[14:]
+        h2, r, d = (w[:L + 1].copy(), w[L + 1:2 * L + 2].copy(),
+                    w[2 * L + 2:3 * L + 2].copy())
+        for arr in (h2, r, d):
+            arr.setflags(write=False)
+        return AidingState(
+            b_hat=float(a[0]), P_b=float(a[1]), last_fix_t=float(a[2]),
+            outlier_until=float(a[3]), h2_window=h2, r_window=r, pos=int(a[4]),
+            seen=int(a[5]), rate_alarm_t=float(a[6]), d_window=d, d_pos=int(a[7]),
+            d_seen=int(a[8]), flags=(bool(a[9]), bool(a[10])), fix_rejected=int(a[11]),
+            flag_time=(float(a[12]), float(a[13])))
 
     def state(self, which: int = 0) -> dict:
         """Filter ``which``'s state (see the class docstring), read-only."""
@@ -278,7 +331,8 @@ class DualEKFCore(KernelObject):
                    drift_llr=float(extra[4]), drift_evidence=int(extra[5]),
                    drift_selected=bool(extra[6]),
                    fault_detected=tuple(bool(b) for b in extra[8:11]),
-                   detection_time=tuple(float(v) for v in extra[11:14]))
+                   detection_time=tuple(float(v) for v in extra[11:14]),
+                   aiding_state=self._aiding_state(which))
         self._cache[which] = out
         return out
 
@@ -307,7 +361,8 @@ def dual_ekf_core(params: VehicleParams, settings) -> tuple[DualEKFCore | None, 
     """(core, why, available): an initialised :class:`DualEKFCore` for these validated
     DualEKFSettings and the library's reason; or None, why, and whether the library was
     available (True: the core refuses these settings, ``why`` its message -- a sensor FDI
-    window beyond its fixed arrays, a sample count beyond 2^53; dual_ekf_core.h)."""
+    window or an aiding rate-test window beyond its fixed arrays, a sample count beyond
+    2^53; dual_ekf_core.h)."""
     lib, why = core_library()
     if lib is None:
         return None, why, False

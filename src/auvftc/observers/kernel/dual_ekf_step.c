@@ -5,8 +5,9 @@
  * (the reference path, kept as the oracle), for every configuration without sensor FDI:
  *   1. the parameter time update gamma- = gamma and the state time update: A = df/dx,
  *      Bg = df/dgamma at (x_{k-1}, u(k-1), gamma-) (the drift-aware model's extra columns
- *      with n = 8), and one block exponential giving phi = expm(Ts A), G_gamma (the ZOH of
- *      Bg) and, for the recurrent derivative, dphi_i = L_expm(Ts A, Ts dA_i) with
+ *      with n = 8, 9; the aiding fusion's gyro-heading bias, the last state with n = 7, 9,
+ *      a random walk), and one block exponential giving phi = expm(Ts A), G_gamma (the
+ *      ZOH of Bg) and, for the recurrent derivative, dphi_i = L_expm(Ts A, Ts dA_i) with
  *      dA_i = T . dx_{k-1}/dgamma_i (eq. 4.11) -- expm_small's algorithm (degree-10 Taylor
  *      polynomial in Horner form, scaling and squaring, the same s rule), on the block
  *      structure of the matrix instead of the dense (4n + 3) x (4n + 3) one;
@@ -32,7 +33,12 @@
 #include <math.h>
 #include <string.h>
 
-#define NMAX 8      /* state dimension: 6, or 8 with the drift augmentation */
+#define NMAX 9      /* state dimension: 6, or 8 with the drift augmentation; one more with
+                       the gyro heading's bias of the aiding fusion (observers.aiding) */
+/* the drift states (d_cx, d_cy at 6, 7) are there for n = 8, 9; the aiding bias state
+ * (the last, n = 7, 9) is a random walk outside the model: its rows and columns of A, T
+ * and Bg are zero, its x- is x (as the drift states') */
+#define HAS_DRIFT(n) ((n) >= 8)
 #define NY 6        /* measurements (y = C x + n, C = [I6, 0]) */
 #define NG 3        /* effectiveness parameters gamma */
 #define NDPHI 3     /* dphi_i blocks of the recurrent derivative */
@@ -219,7 +225,8 @@ static int block_expm(Block *Z, int n, int nd)
 /* ---- the model (auvftc.model.dynamics; the drift-aware augmentation of dual_ekf) ------ */
 
 /* DualEKF._jacobian: A = df/dx (n x n) and Bg = df/dgamma (n x 3) (dynamics.jacobians,
- * plus the drift columns M^-1 J(psi)^T[:, :2] when n = 8) */
+ * plus the drift columns M^-1 J(psi)^T[:, :2] with the drift states; an aiding bias state
+ * has zero rows and columns) */
 static void jacobian(const double *k, const double *x, const double *tau, const double *dc,
                      int n, double *A, double *Bg)
 {
@@ -227,7 +234,7 @@ static void jacobian(const double *k, const double *x, const double *tau, const 
     const double *mi = k + V_MI;
     int i, j;
     auv_jacobian_x(k, x, dc, n, A);
-    if (n > 6)
+    if (HAS_DRIFT(n))
         for (i = 0; i < 3; i++) {
             /* M^-1 [[c, s], [-s, c], [0, 0]] */
             A[(3 + i) * n + 6] = mi[3 * i] * c + mi[3 * i + 1] * -s + mi[3 * i + 2] * 0.0;
@@ -239,7 +246,7 @@ static void jacobian(const double *k, const double *x, const double *tau, const 
 }
 
 /* DualEKF._hessian: T[(i n + j) n + l] = d2 f_i / dx_j dx_l (dynamics.hessian_x, plus the
- * mixed psi / drift terms when n = 8) */
+ * mixed psi / drift terms with the drift states) */
 static void hessian(const double *k, const double *x, const double *dc, int n, double *T)
 {
     const double psi = x[2], u = x[3], v = x[4];
@@ -281,7 +288,7 @@ static void hessian(const double *k, const double *x, const double *dc, int n, d
         double acc = 0.0;
         for (b = 0; b < 3; b++) acc += mi[3 * a + b] * d2f[b];
         TT(3 + a, 2, 2) = acc;
-        if (n > 6) {
+        if (HAS_DRIFT(n)) {
             /* M^-1 [[-s, c], [-c, -s], [0, 0]]: d2f / dpsi dd */
             const double m6 = mi[3 * a] * -s + mi[3 * a + 1] * -c + mi[3 * a + 2] * 0.0;
             const double m7 = mi[3 * a] * c + mi[3 * a + 1] * -s + mi[3 * a + 2] * 0.0;
@@ -298,7 +305,7 @@ static void hessian(const double *k, const double *x, const double *dc, int n, d
  * each stage's derivative is A(X_i) S_i (+ Bg for gamma), with A, Bg = jacobian() at the
  * stage's state, and S_i the stage state's derivative, combined with the RK4 weights.
  * The stage states are formed as the Python code forms them (X + (c h) k_i, the drift
- * states of n = 8 constant: their rows of f are zero), so the expressions and their order
+ * and bias states constant: their rows of f are zero), so the expressions and their order
  * are those of _flow_jacobians; only the matrix products' sums round differently from
  * numpy's (about 1e-16 relative). sensitivity = "exact" (docs/spec.md §3.4). */
 static void flow_jacobians(const double *k, const double *x, const double *tau,
@@ -322,8 +329,8 @@ static void flow_jacobians(const double *k, const double *x, const double *tau,
         memcpy(Sgi, Jg, (size_t)n * NG * sizeof(double));
         for (stage = 0; stage < stages; stage++) {
             /* DualEKF._d_c and _f at the stage's state */
-            dc[0] = n > 6 ? Xi[6] : 0.0;
-            dc[1] = n > 6 ? Xi[7] : 0.0;
+            dc[0] = HAS_DRIFT(n) ? Xi[6] : 0.0;
+            dc[1] = HAS_DRIFT(n) ? Xi[7] : 0.0;
             dc[2] = 0.0;
             jacobian(k, Xi, tau, dc, n, A, Bg);
             auv_f_model(k, Xi, tau, gam, dc, f6);
@@ -475,7 +482,7 @@ static int predict(const double *cfg, const int *icfg, const double *in, double 
     double T1[NMAX * NMAX], T2[NMAX * NMAX];
     int i, j, l, g;
 
-    if (n > 6) {
+    if (HAS_DRIFT(n)) {
         dc[0] = x0[6];
         dc[1] = x0[7];
     }
@@ -805,7 +812,7 @@ int dual_ekf_step(const double *cfg, const int *icfg, const double *in, double *
  * they leave (a bank filter's on a hand-over) and R, Re scaled for the excluded channels.
  * dual_ekf_step is the two with the settings' R, Re and neither flag.
  *
- * dual_ekf_predict: in as dual_ekf_step's; pred (PR_SIZE = 422) receives x- (PR_XP),
+ * dual_ekf_predict: in as dual_ekf_step's; pred (PR_SIZE = 528) receives x- (PR_XP),
  * P- (PR_PP), dx-/dgamma (PR_DXP), dP-/dgamma_i (PR_DPP, slots of NMAX^2), phi (PR_PHI),
  * Q_d (PR_QD), eps (PR_EPS); phi and Q_d are not written at sample 0. Returns OK or a
  * STATUS code.
@@ -829,7 +836,7 @@ void dual_ekf_predict_state(const double *cfg, const int *icfg, const double *pr
     const int n = icfg[I_N];
     double dc[3] = {0.0, 0.0, 0.0}, xF[6];
     int i;
-    if (n > 6) {
+    if (HAS_DRIFT(n)) {
         dc[0] = x[6];
         dc[1] = x[7];
     }

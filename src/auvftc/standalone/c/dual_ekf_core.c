@@ -8,7 +8,12 @@
  * _output_fields, fdi.FaultDetector, the settings' validation). With sensor FDI the
  * sample runs as dual_ekf_predict, the sensor step of sensor_fdi_core.c, dual_ekf_update
  * (DualEKF._compute_filter's order: the tests sit between the time update and the
- * measurement updates).
+ * measurement updates). With the aiding fusion (aiding.enabled, observers/aiding.py) the
+ * filters carry the gyro heading's bias as their last state, and a sample with an aiding
+ * sample runs in the two parts too: the aiding's change-test rules before
+ * dual_ekf_update, the fusion (AidingFilter.fuse) on its posterior and the bank filters'
+ * (sensor_fdi_core.c's post_update), then AidingFilter.advance and on_new_flags; without
+ * it every sample is bit for bit the one before the fusion existed.
  *
  * Strict C11, libc and libm only; no globals but constant tables; no I/O.
  */
@@ -35,7 +40,8 @@ int dual_ekf_update(const double *cfg, const int *icfg, const double *in, const 
 /* dual_ekf_step's configuration offsets (C_*, I_* of dual_ekf_step.c and
  * auvftc.observers.kernel; tests/test_standalone_dual_ekf.py checks them against the
  * Python module's) */
-enum { K_VEH = 0, K_QC = 24, K_R = K_QC + 64, K_RE = K_R + 36, K_TS = K_RE + 36,
+enum { K_VEH = 0, K_QC = 24, K_R = K_QC + DEKF_NMAX * DEKF_NMAX, K_RE = K_R + 36,
+       K_TS = K_RE + 36,
        K_LAMBDA_X, K_LAMBDA_W, K_EXC_REF, K_LAMBDA_SLOW, K_LAMBDA_FAST, K_RHO,
        K_THRESHOLD, K_RESET_VAR, K_PW_MIN, K_PW_MAX, K_GAMMA_MIN, K_GAMMA_MAX, K_SIZE };
 enum { KI_N = 0, KI_RECURRENT, KI_FORGETTING, KI_WEIGHT_FULL, KI_EULER, KI_SUBSTEPS,
@@ -49,8 +55,11 @@ enum { KS_OK = 0, KS_EXPM_NONFINITE = 1, KS_EXPM_LARGE_NORM = 2, KS_S_NOT_PD = 3
 #define OUT_EXTRA 5
 /* dual_ekf_predict's prediction (PR_* of dual_ekf_step.c: NMAX slots of x-, P-, dx-/dgamma,
  * the three dP-/dgamma_i, phi, Q_d, then eps) */
-enum { PR_XP = 0, PR_PP = PR_XP + 8, PR_DXP = PR_PP + 64, PR_DPP = PR_DXP + 24,
-       PR_PHI = PR_DPP + 192, PR_QD = PR_PHI + 64, PR_EPS = PR_QD + 64, PR_SIZE = PR_EPS + 6 };
+#define NM DEKF_NMAX
+enum { PR_XP = 0, PR_PP = PR_XP + NM, PR_DXP = PR_PP + NM * NM, PR_DPP = PR_DXP + NM * 3,
+       PR_PHI = PR_DPP + 3 * NM * NM, PR_QD = PR_PHI + NM * NM, PR_EPS = PR_QD + NM * NM,
+       PR_SIZE = PR_EPS + 6 };
+#undef NM
 
 /* a sample count of a duration must stay exact as a double (dual_ekf_step keeps k and
  * fast_end as doubles) */
@@ -120,6 +129,19 @@ const dual_ekf_field dual_ekf_fields[] = {
     NR("sensor_fdi.confirm_s", sensor_fdi.confirm_s),
     NR("sensor_fdi.confirm_ambiguous_s", sensor_fdi.confirm_ambiguous_s),
     CH("kernel", kernel, CH_KERNEL),
+    /* aiding.* (AidingSettings, in its field order) */
+    NB("aiding.enabled", aiding.enabled), NR("aiding.fix_std", aiding.fix_std),
+    NR("aiding.fix_gate_alpha", aiding.fix_gate_alpha),
+    NR("aiding.fix_max_age_s", aiding.fix_max_age_s),
+    NR("aiding.fix_timeout_s", aiding.fix_timeout_s),
+    NR("aiding.outlier_hold_s", aiding.outlier_hold_s),
+    NR("aiding.heading2_std", aiding.heading2_std),
+    NR("aiding.heading2_rw", aiding.heading2_rw),
+    NR("aiding.heading2_bias_sd0", aiding.heading2_bias_sd0),
+    NR("aiding.heading2_alpha", aiding.heading2_alpha),
+    NR("aiding.heading2_window_s", aiding.heading2_window_s),
+    NR("aiding.heading2_confirm_s", aiding.heading2_confirm_s),
+    NR("aiding.disagreement_alpha", aiding.disagreement_alpha),
 };
 const size_t dual_ekf_n_fields = sizeof(dual_ekf_fields) / sizeof(dual_ekf_fields[0]);
 
@@ -210,6 +232,19 @@ void dual_ekf_config_defaults(dual_ekf_config *c)
     c->sensor_fdi.confirm_s = 2.0;
     c->sensor_fdi.confirm_ambiguous_s = 3.0;
     c->kernel = DEKF_KERNEL_FAST;
+    c->aiding.enabled = 0;                         /* AidingSettings */
+    c->aiding.fix_std = 0.3;
+    c->aiding.fix_gate_alpha = 1e-4;
+    c->aiding.fix_max_age_s = 5.0;
+    c->aiding.fix_timeout_s = 3.0;
+    c->aiding.outlier_hold_s = 5.0;
+    c->aiding.heading2_std = 0.002;
+    c->aiding.heading2_rw = 1e-4;
+    c->aiding.heading2_bias_sd0 = 0.01;
+    c->aiding.heading2_alpha = 1e-6;
+    c->aiding.heading2_window_s = 10.0;
+    c->aiding.heading2_confirm_s = 1.0;
+    c->aiding.disagreement_alpha = 1e-3;
 }
 
 int dual_ekf_config_preset(dual_ekf_config *cfg, const char *name, auvftc_err *err)
@@ -546,6 +581,35 @@ static int validate(dual_ekf_config *c, auvftc_err *err)
                     err))
         return -1;
     if (check_choice(sf->isolation, "sensor_fdi.isolation", err)) return -1;
+    /* AidingSettings.__post_init__ (after sensor_fdi, as _check_common takes them) */
+    {
+        const dual_ekf_aiding_config *a = &c->aiding;
+        const struct { const char *key; double v; int kind; } checks[] = {
+            /* kind 0: >= 0; 1: > 0; 2: in (0, 1) */
+            {"aiding.fix_std", a->fix_std, 0}, {"aiding.heading2_std", a->heading2_std, 0},
+            {"aiding.heading2_rw", a->heading2_rw, 0},
+            {"aiding.heading2_bias_sd0", a->heading2_bias_sd0, 0},
+            {"aiding.heading2_confirm_s", a->heading2_confirm_s, 0},
+            {"aiding.fix_max_age_s", a->fix_max_age_s, 1},
+            {"aiding.fix_timeout_s", a->fix_timeout_s, 1},
+            {"aiding.outlier_hold_s", a->outlier_hold_s, 1},
+            {"aiding.heading2_window_s", a->heading2_window_s, 1},
+            {"aiding.fix_gate_alpha", a->fix_gate_alpha, 2},
+            {"aiding.heading2_alpha", a->heading2_alpha, 2},
+            {"aiding.disagreement_alpha", a->disagreement_alpha, 2}};
+        size_t j;
+        if (check_bool(a->enabled, "aiding.enabled", err)) return -1;
+        for (j = 0; j < sizeof(checks) / sizeof(checks[0]); j++) {
+            const int kind = checks[j].kind;
+            if (check_float(checks[j].v, checks[j].key, 0.0, kind == 2 ? 1.0 : INFINITY,
+                            kind != 0, kind == 2, err))
+                return -1;
+        }
+        if (a->enabled && !(a->fix_std > 0.0))
+            return auvftc_fail(err, "%s must be > 0 when the aiding sensors are fused (got "
+                               "%g)", fmu_name("aiding.fix_std", -1, nm, sizeof(nm)),
+                               a->fix_std);
+    }
     /* DualEKFSettings.__post_init__ */
     if (check_float(c->lambda_x, "lambda_x", 0.0, 1.0, 1, 0, err)) return -1;
     if (check_cov(c->Pw0, 3, "Pw0", 1, err)) return -1;
@@ -677,22 +741,444 @@ static int inverse3(const double *M, double *Mi)
     return 0;
 }
 
+/* ---- the aiding fusion (observers/aiding.py AidingFilter; docs/sensor_faults.md §4) ----
+ *
+ * The acoustic fix (an out-of-sequence update by retrodiction through the kinematics,
+ * gated by chi2(2)) and the gyro heading (the measurement psi + b of the filter's bias
+ * state, its last) fused into a filter's estimate after its update; the fix's outlier /
+ * timeout flag, the gyro heading's rate test and the disagreement window once per
+ * sample; the compass-gyro disagreement that explains innovations for the change test. Each
+ * function is the Python method of its comment, in the same order of operations, so
+ * that the flags and times are the same and the values agree to the rounding of numpy's
+ * matrix products (BLAS) against the plain loops here. */
+
+/* AidingFilter.__init__: the thresholds, the window and the rate test's variances.
+ * Nonzero (err names the key) for a window beyond DEKF_AID_WINDOW_MAX samples. */
+static int aiding_init(dual_ekf_aiding_consts *ac, const dual_ekf_config *c, auvftc_err *err)
+{
+    const dual_ekf_aiding_config *st = &c->aiding;
+    const double Ts = c->Ts, R_r = c->R[5 * 6 + 5];
+    const int64_t n = py_round_count(st->heading2_window_s / Ts);
+    char nm[160];
+    int m;
+    memset(ac, 0, sizeof(*ac));
+    if (n < 0 || n > DEKF_AID_WINDOW_MAX)
+        return auvftc_fail(err, "%s = %g s is %g samples of 'Ts'; the standalone unit keeps "
+                           "at most %d", fmu_name("aiding.heading2_window_s", -1, nm,
+                                                  sizeof(nm)),
+                           st->heading2_window_s, st->heading2_window_s / Ts,
+                           DEKF_AID_WINDOW_MAX);
+    ac->L = n < 1 ? 1 : (int)n;                    /* max(1, int(round(window / Ts))) */
+    ac->gate = sfdi_chi2_isf(st->fix_gate_alpha, 2);
+    ac->rate_threshold = sfdi_chi2_isf(st->heading2_alpha, 1);
+    ac->explain_threshold = sfdi_chi2_isf(st->disagreement_alpha, 1);
+    /* Var D_m = 2 heading2_std^2 + Ts^2 R_r (m - 1/2) + heading2_rw^2 m Ts */
+    for (m = 1; m <= ac->L; m++)
+        ac->rate_var[m - 1] = (2.0 * (st->heading2_std * st->heading2_std)
+                               + (Ts * Ts) * R_r * ((double)m - 0.5))
+                              + (st->heading2_rw * st->heading2_rw) * (double)m * Ts;
+    ac->q_b = (st->heading2_rw * st->heading2_rw) * Ts;
+    ac->R_psi = c->R[2 * 6 + 2];
+    return 0;
+}
+
+/* AidingFilter.initial: bias 0 with its prior, no fix, no flag */
+static void aiding_initial(dual_ekf_aiding_state *a, const dual_ekf_config *c)
+{
+    memset(a, 0, sizeof(*a));
+    a->b_hat = 0.0;
+    a->P_b = c->aiding.heading2_bias_sd0 * c->aiding.heading2_bias_sd0;
+    a->last_fix_t = -INFINITY;
+    a->outlier_until = -INFINITY;
+    a->rate_alarm_t = NAN;
+    a->flag_time[0] = a->flag_time[1] = -1.0;
+}
+
+/* X (m x r) = M^-1 B for the m x m M (m <= 2) as numpy.linalg.solve / inv take it (LAPACK
+ * gesv: LU with partial pivoting, the first largest pivot, then per column of B the
+ * forward substitution with the unit L and the back substitution with U). An exact zero
+ * pivot (a singular M, never for an innovation covariance with R positive definite)
+ * gives NaN, which the finiteness check reports; a NaN goes through as LAPACK lets it. */
+static void lu_solve(const double *M, int m, const double *B, int r, double *X)
+{
+    double A[4];
+    int perm[2] = {0, 1}, i, j, l, col;
+    memcpy(A, M, (size_t)m * (size_t)m * sizeof(double));
+    for (j = 0; j < m; j++) {
+        int p = j;
+        for (i = j + 1; i < m; i++)
+            if (fabs(A[i * m + j]) > fabs(A[p * m + j])) p = i;
+        if (A[p * m + j] == 0.0) {
+            for (i = 0; i < m * r; i++) X[i] = NAN;
+            return;
+        }
+        if (p != j) {
+            const int tp = perm[j];
+            perm[j] = perm[p];
+            perm[p] = tp;
+            for (l = 0; l < m; l++) {
+                const double t = A[j * m + l];
+                A[j * m + l] = A[p * m + l];
+                A[p * m + l] = t;
+            }
+        }
+        for (i = j + 1; i < m; i++) A[i * m + j] = A[i * m + j] / A[j * m + j];
+        for (i = j + 1; i < m; i++)
+            for (l = j + 1; l < m; l++) A[i * m + l] -= A[i * m + j] * A[j * m + l];
+    }
+    for (col = 0; col < r; col++) {
+        double y[2];
+        for (i = 0; i < m; i++) y[i] = B[perm[i] * r + col];
+        for (i = 0; i < m; i++)
+            for (l = 0; l < i; l++) y[i] -= A[i * m + l] * y[l];
+        for (i = m - 1; i >= 0; i--) {
+            for (l = i + 1; l < m; l++) y[i] -= A[i * m + l] * y[l];
+            y[i] = y[i] / A[i * m + i];
+        }
+        for (i = 0; i < m; i++) X[i * r + col] = y[i];
+    }
+}
+
+/* S = H P H' + R (m x m) of the m x n H, n x n P, m x m R (aiding._update's, fuse's) */
+static void innovation_cov(const double *P, int n, int m, const double *H, const double *R,
+                           double *S)
+{
+    double HP[2 * DEKF_NMAX];
+    int i, j, l;
+    for (i = 0; i < m; i++)
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (l = 0; l < n; l++) acc += H[i * n + l] * P[l * n + j];
+            HP[i * n + j] = acc;
+        }
+    for (i = 0; i < m; i++)
+        for (j = 0; j < m; j++) {
+            double acc = 0.0;
+            for (l = 0; l < n; l++) acc += HP[i * n + l] * H[j * n + l];
+            S[i * m + j] = acc + R[i * m + j];
+        }
+}
+
+/* aiding._update: the Kalman update of (x (n), P (n x n)) in place with innovation eps
+ * (m), Jacobian H (m x n), noise R (m x m): K = P H' S^-1, x + K eps, P in Joseph form
+ * (base.joseph_update, symmetrised) */
+static void aiding_update(double *x, double *P, int n, int m, const double *eps,
+                          const double *H, const double *R)
+{
+    static const double I1[1] = {1.0}, I2[4] = {1.0, 0.0, 0.0, 1.0};
+    double S[4], Sinv[4], PHt[DEKF_NMAX * 2], K[DEKF_NMAX * 2], KR[DEKF_NMAX * 2];
+    double IKC[DEKF_NMAX * DEKF_NMAX], T1[DEKF_NMAX * DEKF_NMAX];
+    double Pn[DEKF_NMAX * DEKF_NMAX];
+    int i, j, l;
+    innovation_cov(P, n, m, H, R, S);
+    lu_solve(S, m, m == 1 ? I1 : I2, m, Sinv);     /* numpy.linalg.inv(S) */
+    for (i = 0; i < n; i++)                         /* P H' */
+        for (j = 0; j < m; j++) {
+            double acc = 0.0;
+            for (l = 0; l < n; l++) acc += P[i * n + l] * H[j * n + l];
+            PHt[i * m + j] = acc;
+        }
+    for (i = 0; i < n; i++)                         /* K = (P H') S^-1 */
+        for (j = 0; j < m; j++) {
+            double acc = 0.0;
+            for (l = 0; l < m; l++) acc += PHt[i * m + l] * Sinv[l * m + j];
+            K[i * m + j] = acc;
+        }
+    for (i = 0; i < n; i++) {                       /* x + K eps */
+        double acc = 0.0;
+        for (l = 0; l < m; l++) acc += K[i * m + l] * eps[l];
+        x[i] = x[i] + acc;
+    }
+    for (i = 0; i < n; i++)                         /* I - K H */
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (l = 0; l < m; l++) acc += K[i * m + l] * H[l * n + j];
+            IKC[i * n + j] = (i == j ? 1.0 : 0.0) - acc;
+        }
+    for (i = 0; i < n; i++)                         /* (I - K H) P */
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (l = 0; l < n; l++) acc += IKC[i * n + l] * P[l * n + j];
+            T1[i * n + j] = acc;
+        }
+    for (i = 0; i < n; i++)                         /* ... (I - K H)' */
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (l = 0; l < n; l++) acc += T1[i * n + l] * IKC[j * n + l];
+            Pn[i * n + j] = acc;
+        }
+    for (i = 0; i < n; i++)                         /* K R */
+        for (j = 0; j < m; j++) {
+            double acc = 0.0;
+            for (l = 0; l < m; l++) acc += K[i * m + l] * R[l * m + j];
+            KR[i * m + j] = acc;
+        }
+    for (i = 0; i < n; i++)                         /* + (K R) K' */
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (l = 0; l < m; l++) acc += KR[i * m + l] * K[j * m + l];
+            Pn[i * n + j] += acc;
+        }
+    for (i = 0; i < n; i++)                         /* symmetrize */
+        for (j = 0; j < n; j++)
+            P[i * n + j] = i == j ? 0.5 * (Pn[i * n + i] + Pn[i * n + i])
+                                  : 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
+}
+
+/* aiding.fix_model: the fix predicted from x (n >= 6) by retrodiction over age a [s]
+ * (h (2) [m], H (2 x n) its Jacobian); the mid-point rule of eta_dot = R nu */
+static void fix_model(const double *x, double age, int n, double *h, double *H)
+{
+    const double psi_m = x[2] - 0.5 * age * x[5];
+    const double c = cos(psi_m), s = sin(psi_m), u = x[3], v = x[4];
+    /* d h / d psi_m (then psi and r through psi_m = psi - a r / 2) */
+    const double dpsi0 = age * (s * u + c * v), dpsi1 = -age * (c * u - s * v);
+    memset(H, 0, 2 * (size_t)n * sizeof(double));
+    h[0] = x[0] - age * (c * u - s * v);
+    h[1] = x[1] - age * (s * u + c * v);
+    H[0] = 1.0;
+    H[n + 1] = 1.0;
+    H[2] = dpsi0;
+    H[n + 2] = dpsi1;
+    H[3] = -age * c;
+    H[n + 3] = -age * s;
+    H[4] = age * s;
+    H[n + 4] = -age * c;
+    H[5] = -0.5 * age * dpsi0;
+    H[n + 5] = -0.5 * age * dpsi1;
+}
+
+/* AidingFilter._fix_noise: fix_std^2 I2 + a Q_pos + (a^3 / 3) R(psi) Q_vel R(psi)' (2 x 2;
+ * Q_pos, Q_vel the position and velocity blocks of the state noise intensity Q) */
+static void fix_noise(const dual_ekf_config *cfg, const double *x, double age, double *R)
+{
+    const double *Q = cfg->Q;
+    const double c = cos(x[2]), s = sin(x[2]);
+    const double a3 = pow(age, 3.0) / 3.0;
+    const double fs2 = cfg->aiding.fix_std * cfg->aiding.fix_std;
+    const double rot[4] = {c, -s, s, c};
+    const double Qv[4] = {Q[3 * 6 + 3], Q[3 * 6 + 4], Q[4 * 6 + 3], Q[4 * 6 + 4]};
+    double A[4], B[4];
+    int i, j, l;
+    for (i = 0; i < 4; i++) A[i] = a3 * rot[i];          /* (a^3 / 3 R) Q_vel R' */
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            double acc = 0.0;
+            for (l = 0; l < 2; l++) acc += A[i * 2 + l] * Qv[l * 2 + j];
+            B[i * 2 + j] = acc;
+        }
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            double acc = 0.0;
+            for (l = 0; l < 2; l++) acc += B[i * 2 + l] * rot[j * 2 + l];
+            R[i * 2 + j] = (fs2 * (i == j ? 1.0 : 0.0) + age * Q[i * 6 + j]) + acc;
+        }
+}
+
+/* AidingFilter.fuse: (x (n), P (n x n), the gyro heading's bias the last state) in place
+ * after the gyro heading and, when a fix is delivered at t [s], the fix; returns d2, the
+ * fix's normalised innovation squared (NaN: no fix this sample). A fix beyond the gate,
+ * or the gyro heading or the fix while flagged, is not fused. */
+static double aiding_fuse(const dual_ekf_config *cfg, const dual_ekf_aiding_consts *ac,
+                          const dual_ekf_aiding_state *a, const dual_ekf_aid *aid, double t,
+                          int n, double *x, double *P)
+{
+    const dual_ekf_aiding_config *st = &cfg->aiding;
+    double d2 = NAN, age;
+    int i, j;
+    if (!a->flags[1] && isfinite(aid->heading2)) {
+        const int b = n - 1;
+        double eps = aid->heading2 - x[b] - x[2], H[DEKF_NMAX], R;
+        if (cfg->wrap_heading) eps = sfdi_wrap_angle(eps);
+        for (i = 0; i < n; i++) H[i] = i == 2 || i == b ? 1.0 : 0.0;
+        R = st->heading2_std * st->heading2_std;
+        aiding_update(x, P, n, 1, &eps, H, &R);
+    }
+    age = t - aid->fix_t;
+    if (aid->fix_valid && isfinite(aid->fix_x) && isfinite(aid->fix_y) && -1e-9 <= age &&
+        age <= st->fix_max_age_s) {
+        const double a0 = 0.0 > age ? 0.0 : age;        /* max(age, 0.0) */
+        double h[2], H[2 * DEKF_NMAX], eps[2], R[4], S[4], w[2];
+        fix_model(x, a0, n, h, H);
+        eps[0] = aid->fix_x - h[0];
+        eps[1] = aid->fix_y - h[1];
+        fix_noise(cfg, x, a0, R);
+        innovation_cov(P, n, 2, H, R, S);
+        lu_solve(S, 2, eps, 1, w);
+        d2 = eps[0] * w[0] + eps[1] * w[1];
+        if (d2 <= ac->gate)                        /* beyond it: an outlier, not fused */
+            aiding_update(x, P, n, 2, eps, H, R);
+    }
+    for (i = 0; i < n; i++)                        /* symmetrize(P) */
+        for (j = i + 1; j < n; j++)
+            P[i * n + j] = P[j * n + i] = 0.5 * (P[i * n + j] + P[j * n + i]);
+    return d2;
+}
+
+/* AidingFilter._disagreement: heading2 - y_psi - b_hat [rad] (wrapped) */
+static double aiding_disagreement(const dual_ekf_config *cfg, const dual_ekf_aid *aid,
+                                  double y_psi, double b_hat)
+{
+    const double d = aid->heading2 - y_psi - b_hat;
+    return cfg->wrap_heading ? sfdi_wrap_angle(d) : d;
+}
+
+/* AidingFilter.disagreeing: the windowed GLR of the normalised compass-gyro
+ * disagreements, this sample's included, above the chi2(1) quantile of
+ * disagreement_alpha (aid non-NULL) */
+static int aiding_disagreeing(const dual_ekf_config *cfg, const dual_ekf_aiding_consts *ac,
+                              const dual_ekf_aiding_state *a, const dual_ekf_aid *aid,
+                              double y_psi)
+{
+    const double h2s = cfg->aiding.heading2_std;
+    const int64_t L = ac->L;
+    double s_d, sum, best = -INFINITY;
+    int64_t n, j;
+    int any_nan = 0;
+    if (a->flags[1] || !isfinite(aid->heading2)) return 0;
+    s_d = a->P_b + ac->q_b + h2s * h2s + ac->R_psi;
+    sum = aiding_disagreement(cfg, aid, y_psi, a->b_hat) / sqrt(s_d);
+    n = a->d_seen < L - 1 ? a->d_seen : L - 1;
+    for (j = 0; j <= n; j++) {
+        double g;
+        if (j > 0) sum += a->d_window[((a->d_pos - j) % L + L) % L];
+        g = sum * sum / (double)(j + 1);
+        if (isnan(g)) any_nan = 1;
+        else if (g > best) best = g;
+    }
+    return !any_nan && best > ac->explain_threshold;     /* numpy.max: NaN if any is */
+}
+
+/* AidingFilter._rate_alarm on the rings (newest at pos - 1): the change of heading2 over
+ * the last m samples against the trapezoidal integral of the measured yaw rate */
+static int aiding_rate_alarm(const dual_ekf_config *cfg, const dual_ekf_aiding_consts *ac,
+                             const dual_ekf_aiding_state *a)
+{
+    const int64_t M = ac->L + 1;
+    const int64_t n = a->seen < M ? a->seen : M;
+    const double Ts = cfg->Ts;
+    double h0, r_prev, cum = 0.0, best = -INFINITY;
+    int64_t m;
+    int any_nan = 0;
+    if (n < 2) return 0;
+    h0 = a->h2_window[((a->pos - 1) % M + M) % M];
+    r_prev = a->r_window[((a->pos - 1) % M + M) % M];
+    for (m = 1; m < n; m++) {
+        const int64_t idx = ((a->pos - 1 - m) % M + M) % M;
+        const double rr = a->r_window[idx];
+        double dh = h0 - a->h2_window[idx], D, g;
+        if (cfg->wrap_heading) dh = sfdi_wrap_angle(dh);
+        cum += 0.5 * (r_prev + rr);                     /* numpy.cumsum: in order */
+        r_prev = rr;
+        D = dh - Ts * cum;
+        g = D * D / ac->rate_var[m - 1];
+        if (isnan(g)) any_nan = 1;
+        else if (g > best) best = g;
+    }
+    return !any_nan && best > ac->rate_threshold;
+}
+
+/* AidingFilter.advance: the state after sample t [s] into nx (a copy of a changed): the
+ * disagreement window (with the compass y_psi [rad] when compass_ok), the rate test
+ * against the measured yaw rate y_r [rad/s] (while rate_ok; else its rings restart), the
+ * fix's outlier and timeout tests (d2 from aiding_fuse); (x (n), P (n x n)) the filter's
+ * posterior, whose bias state (the last) is kept for the outputs and the next sample's
+ * disagreement */
+static void aiding_advance(const dual_ekf_config *cfg, const dual_ekf_aiding_consts *ac,
+                           const dual_ekf_aiding_state *a, const dual_ekf_aid *aid, double t,
+                           double y_psi, double y_r, int compass_ok, int rate_ok, double d2,
+                           int n, const double *x, const double *P,
+                           dual_ekf_aiding_state *nx)
+{
+    const dual_ekf_aiding_config *st = &cfg->aiding;
+    const int64_t L = ac->L;
+    int fix_flag, h2_flag = a->flags[1], lost, i;
+    *nx = *a;
+    if (isfinite(aid->heading2) && !h2_flag) {
+        if (compass_ok) {
+            const double P_b = a->P_b + ac->q_b;
+            const double innov = aiding_disagreement(cfg, aid, y_psi, a->b_hat);
+            nx->d_window[nx->d_pos] =
+                innov / sqrt(P_b + st->heading2_std * st->heading2_std + ac->R_psi);
+            nx->d_pos = (nx->d_pos + 1) % L;
+            nx->d_seen += 1;
+        } else {
+            nx->d_pos = 0;
+            nx->d_seen = 0;
+        }
+        if (rate_ok && isfinite(y_r)) {
+            nx->h2_window[nx->pos] = aid->heading2;
+            nx->r_window[nx->pos] = y_r;
+            nx->pos = (nx->pos + 1) % (L + 1);
+            nx->seen += 1;
+            if (aiding_rate_alarm(cfg, ac, nx)) {
+                if (isnan(nx->rate_alarm_t)) nx->rate_alarm_t = t;
+                h2_flag = t - nx->rate_alarm_t >= st->heading2_confirm_s - 1e-9;
+            } else {
+                nx->rate_alarm_t = NAN;
+            }
+        } else {
+            nx->pos = 0;
+            nx->seen = 0;
+            nx->rate_alarm_t = NAN;
+        }
+    }
+    if (!isnan(d2)) {
+        if (d2 > ac->gate) {
+            nx->fix_rejected += 1;
+            nx->outlier_until = t + st->outlier_hold_s;
+        } else {
+            nx->last_fix_t = t;
+        }
+    }
+    lost = isfinite(nx->last_fix_t) && t - nx->last_fix_t > st->fix_timeout_s + 1e-9;
+    fix_flag = lost || t < nx->outlier_until;
+    nx->flags[0] = fix_flag;
+    nx->flags[1] = h2_flag;
+    for (i = 0; i < 2; i++)
+        if (nx->flags[i] && nx->flag_time[i] < 0.0) nx->flag_time[i] = t;
+    nx->b_hat = x[n - 1];
+    nx->P_b = P[(n - 1) * n + (n - 1)];
+}
+
+/* AidingFilter.newly_flagged: the gyro heading was flagged at the sample at t [s] */
+static int aiding_newly_flagged(const dual_ekf_aiding_state *a, double t)
+{
+    return a->flags[1] && fabs(a->flag_time[1] - t) < 1e-9;
+}
+
+/* the values Observer._check_finite takes of an AidingState (finite_values): the first
+ * non-finite sum is the record's */
+static int aiding_finite(const dual_ekf_aiding_consts *ac, const dual_ekf_aiding_state *a)
+{
+    double sum = a->b_hat + a->P_b;
+    int i;
+    for (i = 0; i <= ac->L; i++) sum += a->h2_window[i] + a->r_window[i];
+    for (i = 0; i < ac->L; i++) sum += a->d_window[i];
+    return isfinite(sum);
+}
+
 /* DualEKFKernel.__init__: dual_ekf_step's cfg and icfg for state dimension n */
 static void pack_filter(dual_ekf_filter *f, const dual_ekf_config *c, const double *veh24,
-                        int n, int64_t hold)
+                        int drift, int bias, int64_t hold)
 {
+    const int n = 6 + (drift ? 2 : 0) + (bias ? 1 : 0);
     double *k = f->kcfg;
     int i, j;
     memset(f, 0, sizeof(*f));
     f->n = n;
+    f->drift = drift;
+    f->bias = bias;
     memcpy(k + K_VEH, veh24, 24 * sizeof(double));
-    /* Q_c (n x n, row stride n inside the 8 x 8 slot): Q, and drift_q I2 for the drift */
+    /* Q_c (n x n, row stride n inside the 9 x 9 slot): Q, drift_q I2 for the drift, and
+     * heading2_rw^2 for the gyro heading's bias (DualEKF._setup) */
     for (i = 0; i < 6; i++)
         for (j = 0; j < 6; j++) k[K_QC + i * n + j] = c->Q[6 * i + j];
-    if (n > 6) {
+    if (drift) {
         k[K_QC + 6 * n + 6] = c->drift_q;
         k[K_QC + 7 * n + 7] = c->drift_q;
     }
+    if (bias) k[K_QC + (n - 1) * n + (n - 1)] = c->aiding.heading2_rw * c->aiding.heading2_rw;
     memcpy(k + K_R, c->R, 36 * sizeof(double));
     memcpy(k + K_RE, c->Re, 36 * sizeof(double));
     k[K_TS] = c->Ts;
@@ -735,12 +1221,15 @@ static void reset_filter(dual_ekf_filter *f, const dual_ekf_config *c, int64_t h
     for (i = 0; i < 6; i++) f->s[L.x + i] = c->x0[i];
     for (i = 0; i < 6; i++)
         for (j = 0; j < 6; j++) f->s[L.P + i * n + j] = c->P0[6 * i + j];
-    if (n > 6) {
+    if (f->drift) {
         f->s[L.x + 6] = c->drift0[0];
         f->s[L.x + 7] = c->drift0[1];
         f->s[L.P + 6 * n + 6] = c->drift_P0;
         f->s[L.P + 7 * n + 7] = c->drift_P0;
     }
+    if (f->bias)              /* the gyro heading's bias (the last state): prior N(0, sd0^2) */
+        f->s[L.P + (n - 1) * n + (n - 1)] =
+            c->aiding.heading2_bias_sd0 * c->aiding.heading2_bias_sd0;
     memcpy(f->s + L.gamma, c->gamma0, 3 * sizeof(double));
     memcpy(f->s + L.Pg, c->Pw0, 9 * sizeof(double));
     f->change_stat = 0.0;
@@ -752,6 +1241,7 @@ static void reset_filter(dual_ekf_filter *f, const dual_ekf_config *c, int64_t h
         f->detected[i] = 0;
         f->detection_time[i] = -1.0;
     }
+    aiding_initial(&f->aiding, c);                 /* AidingFilter.initial */
 }
 
 /* DualEKF._output_fields of filter f (drift_selected: its value for this filter) */
@@ -770,8 +1260,8 @@ static void publish(dual_ekf_outputs *o, const dual_ekf_filter *f, int drift_sel
         o->fault_detected[i] = f->detected[i];
         o->detection_time[i] = isfinite(f->detection_time[i]) ? f->detection_time[i] : -1.0;
     }
-    o->d_hat[0] = n > 6 ? f->s[L.x + 6] : 0.0;
-    o->d_hat[1] = n > 6 ? f->s[L.x + 7] : 0.0;
+    o->d_hat[0] = f->drift ? f->s[L.x + 6] : 0.0;
+    o->d_hat[1] = f->drift ? f->s[L.x + 7] : 0.0;
     o->adapting = f->adapting;
     o->change_stat = f->change_stat;
     o->drift_selected = drift_selected;
@@ -787,13 +1277,20 @@ static void make_output(dual_ekf_core *core, double innovation_norm, int status,
                         int64_t k)
 {
     dual_ekf_outputs *o = &core->out;
-    if (core->has_alt && !core->drift_selected)
-        publish(o, &core->alt, 0);                 /* its drift_selected is False */
-    else
-        publish(o, &core->main, core->drift_selected);
+    const dual_ekf_filter *src = core->has_alt && !core->drift_selected ? &core->alt
+                                                                         : &core->main;
+    int i;
+    /* the drift-free twin's drift_selected is False */
+    publish(o, src, src == &core->alt ? 0 : core->drift_selected);
     if (core->cfg.sensor_fdi.enabled)              /* SensorFDI.outputs */
         sfdi_outputs(&core->sensor, o->sensor_fault, o->sensor_bias_hat,
                      &o->sensor_detection_time);
+    for (i = 0; i < 2; i++) {                      /* AidingFilter.outputs (of src) */
+        const int on = core->cfg.aiding.enabled;
+        o->aiding_fault[i] = on ? src->aiding.flags[i] : 0;
+        o->aiding_detection_time[i] = on ? src->aiding.flag_time[i] : -1.0;
+    }
+    o->heading2_bias_hat = core->cfg.aiding.enabled ? src->aiding.b_hat : 0.0;
     o->innovation_norm = innovation_norm;
     o->step_time = 0.0;
     o->status = status;
@@ -824,8 +1321,9 @@ int dual_ekf_core_init(dual_ekf_core *core, const dual_ekf_config *cfg,
 {
     dual_ekf_config c = *cfg;
     sfdi_consts sfdi;
+    dual_ekf_aiding_consts aid;
     double veh24[24];
-    int64_t hold, fdi_hold, min_samples;
+    int64_t hold = 0, fdi_hold = 0, min_samples = 0;
     int i;
     if (validate(&c, err)) return -1;
     /* the vehicle as pack_vehicle packs it: m11, m22, m23, M^-1, D_lin, D_quad */
@@ -848,6 +1346,8 @@ int dual_ekf_core_init(dual_ekf_core *core, const dual_ekf_config *cfg,
     if (count_of(c.fdi.hold_time, c.Ts, "fdi.hold_time", &fdi_hold, err)) return -1;
     if (count_of(c.drift_select_min_s, c.Ts, "drift_select_min_s", &min_samples, err))
         return -1;
+    memset(&aid, 0, sizeof(aid));
+    if (c.aiding.enabled && aiding_init(&aid, &c, err)) return -1;
     memset(&sfdi, 0, sizeof(sfdi));
     if (c.sensor_fdi.enabled) {
         /* SensorFDI.__init__: the sample counts and the chi-square thresholds */
@@ -862,13 +1362,14 @@ int dual_ekf_core_init(dual_ekf_core *core, const dual_ekf_config *cfg,
     core->magic = CORE_MAGIC;
     core->cfg = c;
     core->sfdi = sfdi;
+    core->aid = aid;
     core->hold = hold;
     core->fdi_hold = fdi_hold > 1 ? fdi_hold : 1;
     core->drift_min_samples = min_samples > 1 ? min_samples : 1;
     core->has_alt = c.drift_select;
-    pack_filter(&core->main, &c, veh24, c.drift_aware ? 8 : 6, hold);
+    pack_filter(&core->main, &c, veh24, c.drift_aware, c.aiding.enabled, hold);
     /* the drift hypothesis's twin: the same settings with drift_aware = false */
-    pack_filter(&core->alt, &c, veh24, 6, hold);
+    pack_filter(&core->alt, &c, veh24, 0, c.aiding.enabled, hold);
     memset(&core->out, 0, sizeof(core->out));
     dual_ekf_core_reset(core);
     return 0;
@@ -894,14 +1395,66 @@ typedef struct {
     double out[DEKF_STATE_MAX + OUT_EXTRA];
 } sample_values;
 
+/* the aiding fusion's part of one filter's sample (DualEKF._compute_filter with its
+ * `fuse`): the filter's aiding state before the sample, the aiding sample, t_k = k Ts */
+typedef struct {
+    const dual_ekf_core *core;
+    const dual_ekf_aiding_state *a;
+    const dual_ekf_aid *aid;
+    double t;
+    int n;
+} aiding_ctx;
+
+/* the change test's aiding rules, before the measurement updates (change_triggered
+ * only): a gyro heading flagged at the previous sample restarts the window sums (they
+ * hold the innovations of its drift); the compass, in this update (Rs its noise, NULL:
+ * the settings' R), disagreeing with the gyro heading explains the innovations */
+static void aiding_change_rules(const aiding_ctx *ax, const double *y, const double *Rs,
+                                int *explained, int *restart)
+{
+    const dual_ekf_config *c = &ax->core->cfg;
+    if (c->forgetting != DEKF_FORGET_CHANGE) return;
+    if (aiding_newly_flagged(ax->a, ax->t - c->Ts)) *restart = 1;
+    if (!*explained && (Rs == NULL || Rs[2 * 6 + 2] <= c->R[2 * 6 + 2]))
+        *explained = aiding_disagreeing(c, &ax->core->aid, ax->a, ax->aid, y[2]);
+}
+
+/* after the state filter's update (x (n), P (n x n) in place): AidingFilter.fuse, then
+ * advance into nx (a channel out of this update, Rs[i][i] above R's, is out of the
+ * disagreement window (the compass) and of the rate test (the yaw rate)), then
+ * on_new_flags */
+static void aiding_after_update(const aiding_ctx *ax, const double *y, const double *Rs,
+                                double *x, double *P, dual_ekf_aiding_state *nx)
+{
+    const dual_ekf_config *c = &ax->core->cfg;
+    const double d2 = aiding_fuse(c, &ax->core->aid, ax->a, ax->aid, ax->t, ax->n, x, P);
+    const int compass_ok = Rs == NULL || !(Rs[2 * 6 + 2] > c->R[2 * 6 + 2]);
+    const int rate_ok = Rs == NULL || !(Rs[5 * 6 + 5] > c->R[5 * 6 + 5]);
+    aiding_advance(c, &ax->core->aid, ax->a, ax->aid, ax->t, y[2], y[5], compass_ok, rate_ok,
+                   d2, ax->n, x, P, nx);
+    /* AidingFilter.on_new_flags: a gyro heading newly flagged held the estimate to a
+     * drift; the heading variance gets the compass's, from which the filter re-learns */
+    if (nx->flags[1] && !ax->a->flags[1]) P[2 * ax->n + 2] += ax->core->aid.R_psi;
+}
+
+/* the bank filters' post_update (SensorBank.step): the same fusion with the main
+ * filter's aiding state */
+static void aiding_bank_fuse(void *ctx, double *x, double *P)
+{
+    const aiding_ctx *ax = (const aiding_ctx *)ctx;
+    (void)aiding_fuse(&ax->core->cfg, &ax->core->aid, ax->a, ax->aid, ax->t, ax->n, x, P);
+}
+
 /* DualEKF._compute_filter on the compiled sample, for filter f at sample k. forced: the
  * drift hypothesis's forced detection (DualEKF._change_test with forced_change, taken
  * only when k >= f->fast_end): dual_ekf_step takes a detection when k > fast_end and the
  * statistic exceeds the threshold, so it is given the threshold -inf and, for
  * k == fast_end, fast_end = k - 1, which changes neither the forgetting factor nor the
- * suspension of the test (both on k < fast_end). Returns a KS_* code. */
-static int run_filter(const dual_ekf_filter *f, const double *y, const double *u, int64_t k,
-                      int first, int forced, sample_values *v)
+ * suspension of the test (both on k < fast_end). aid: the aiding sample (NULL: none, or
+ * the fusion off), the filter's next aiding state into nx. Returns a KS_* code. */
+static int run_filter(const dual_ekf_core *core, const dual_ekf_filter *f, const double *y,
+                      const double *u, int64_t k, int first, int forced,
+                      const dual_ekf_aid *aid, dual_ekf_aiding_state *nx, sample_values *v)
 {
     const Layout L = layout(f->n);
     double in[DEKF_STATE_MAX + IN_EXTRA];
@@ -919,7 +1472,22 @@ static int run_filter(const dual_ekf_filter *f, const double *y, const double *u
     in[L.size + 9] = (double)k;
     in[L.size + 10] = (double)fast_end;
     in[L.size + 11] = first ? 1.0 : 0.0;
-    return dual_ekf_step(kcfg, f->kicfg, in, v->out);
+    if (aid == NULL) return dual_ekf_step(kcfg, f->kicfg, in, v->out);
+    {
+        /* dual_ekf_step in its two parts, the aiding's change rules between them */
+        double pred[PR_SIZE];
+        const aiding_ctx ax = {core, &f->aiding, aid, (double)k * core->cfg.Ts, f->n};
+        int explained = 0, restart = 0, code;
+        code = dual_ekf_predict(kcfg, f->kicfg, in, pred);
+        if (code != KS_OK) return code;
+        aiding_change_rules(&ax, y, NULL, &explained, &restart);
+        if (forced) explained = 0;      /* a forced detection is taken whatever explains */
+        code = dual_ekf_update(kcfg, f->kicfg, in, pred, kcfg + K_R, kcfg + K_RE, explained,
+                               restart, v->out);
+        if (code != KS_OK) return code;
+        aiding_after_update(&ax, y, NULL, v->out + L.x, v->out + L.P, nx);
+        return KS_OK;
+    }
 }
 
 /* the bank filters' time update (sensor_bank's `predict`): the main filter's phi, Q_d,
@@ -950,9 +1518,12 @@ static void scaled_noise(const double *R, const double *scale, double *Rs)
  * (dual_ekf_predict), the sensor tests and the bank on its prediction
  * (DualEKF._sensor_step: sfdi_step, into core->sensor_next, core->bank_next), then the
  * measurement updates (dual_ekf_update) on the prediction and innovation they leave,
- * with R and Re scaled for the excluded channels. Returns a KS_* code. */
+ * with R and Re scaled for the excluded channels. With the aiding sample aid (NULL: none),
+ * the fusion in every bank filter after its update and in the main filter after its
+ * update, the next aiding state into nx. Returns a KS_* code. */
 static int run_filter_sensor(dual_ekf_core *core, const double *y, const double *u,
-                             int64_t k, int first, sample_values *v)
+                             int64_t k, int first, const dual_ekf_aid *aid,
+                             dual_ekf_aiding_state *nx, sample_values *v)
 {
     const dual_ekf_filter *f = &core->main;
     const dual_ekf_config *c = &core->cfg;
@@ -961,7 +1532,8 @@ static int run_filter_sensor(dual_ekf_core *core, const double *y, const double 
     bank_predict_ctx ctx;
     sfdi_sample smp;
     sfdi_result res;
-    int i, code;
+    const aiding_ctx ax = {core, &f->aiding, aid, (double)k * c->Ts, f->n};
+    int i, code, explained, restart;
     memcpy(in, f->s, (size_t)L.size * sizeof(double));
     for (i = 0; i < 6; i++) in[L.size + i] = y[i];
     for (i = 0; i < 3; i++) in[L.size + 6 + i] = u[i];
@@ -989,12 +1561,19 @@ static int run_filter_sensor(dual_ekf_core *core, const double *y, const double 
     smp.C_dx = pred + PR_DXP;                      /* C dx-/dgamma: the first six rows */
     smp.predict = bank_predict;
     smp.ctx = &ctx;
+    smp.post_update = aid != NULL ? aiding_bank_fuse : NULL;
+    smp.post_ctx = (void *)&ax;
     sfdi_step(&core->sfdi, &core->sensor, &core->bank, &smp, pred + PR_XP, pred + PR_PP,
               pred + PR_EPS, &core->sensor_next, &core->bank_next, &res);
     scaled_noise(c->R, res.R_scale, Rs);
     scaled_noise(c->Re, res.R_scale, Res);
-    return dual_ekf_update(f->kcfg, f->kicfg, in, pred, Rs, Res, res.explained, res.restart,
-                           v->out);
+    explained = res.explained;
+    restart = res.restart;
+    if (aid != NULL) aiding_change_rules(&ax, y, Rs, &explained, &restart);
+    code = dual_ekf_update(f->kcfg, f->kicfg, in, pred, Rs, Res, explained, restart, v->out);
+    if (code == KS_OK && aid != NULL)
+        aiding_after_update(&ax, y, Rs, v->out + L.x, v->out + L.P, nx);
+    return code;
 }
 
 /* the NumericalError text of a return code (auvftc.observers.kernel.STATUS_MESSAGES) */
@@ -1017,10 +1596,12 @@ static const char *status_text(int code)
     }
 }
 
-/* Observer._check_finite on one filter's values, in the order of their keys; the name of
- * the first non-finite one, or NULL */
-static const char *nonfinite_key(const dual_ekf_filter *f, const sample_values *v,
-                                 int change, int logdet)
+/* Observer._check_finite on one filter's values, in the order of their keys (with sensor:
+ * the sensor FDI's next states; nx: its next aiding state); the name of the first
+ * non-finite one, or NULL */
+static const char *nonfinite_key(const dual_ekf_core *core, const dual_ekf_filter *f,
+                                 const sample_values *v, int change, int sensor,
+                                 const dual_ekf_aiding_state *nx, int logdet)
 {
     static const char *const KEYS[] = {"x", "P", "gamma", "P_gamma", "dx_dgamma",
                                        "dP_dgamma", "change_Z", "change_V"};
@@ -1042,6 +1623,12 @@ static const char *nonfinite_key(const dual_ekf_filter *f, const sample_values *
         }
         if (!isfinite(tail[0])) return "change_stat";
     }
+    if (sensor) {                                  /* bank_state, sensor_state */
+        const char *bad = sfdi_nonfinite(&core->sfdi, &core->sensor_next, &core->bank_next,
+                                         f->n);
+        if (bad != NULL) return bad;
+    }
+    if (nx != NULL && !aiding_finite(&core->aid, nx)) return "aiding_state";
     if (logdet && !isfinite(tail[4])) return "innovation_logdet";
     return NULL;
 }
@@ -1087,9 +1674,17 @@ static void commit_filter(dual_ekf_filter *f, const sample_values *v, int change
 int dual_ekf_core_step(dual_ekf_core *core, const double y[6], const double u[3],
                        auvftc_err *err)
 {
+    return dual_ekf_core_step_aided(core, y, u, NULL, err);
+}
+
+int dual_ekf_core_step_aided(dual_ekf_core *core, const double y[6], const double u[3],
+                             const dual_ekf_aid *aid_in, auvftc_err *err)
+{
     /* the values of both filters: static storage would be a global, the stack holds them
      * (about 5 kB) */
     sample_values vm, va;
+    const dual_ekf_aid *aid;
+    dual_ekf_aiding_state *nx_main, *nx_alt;
     int64_t k;
     int first, change, status = 0, i, code, selected = 0;
     char *msg;
@@ -1102,6 +1697,10 @@ int dual_ekf_core_step(dual_ekf_core *core, const double y[6], const double u[3]
     k = core->k;
     first = k == 0;
     change = core->cfg.forgetting == DEKF_FORGET_CHANGE;
+    /* the aiding sample is used only with the fusion on (Observer._aiding_sample) */
+    aid = core->cfg.aiding.enabled ? aid_in : NULL;
+    nx_main = aid != NULL ? &core->aiding_next[0] : NULL;
+    nx_alt = aid != NULL ? &core->aiding_next[1] : NULL;
     msg = core->out.message;
     mlen = sizeof(core->out.message);
 
@@ -1149,8 +1748,9 @@ int dual_ekf_core_step(dual_ekf_core *core, const double y[6], const double u[3]
         num_text((double)k * core->cfg.Ts, num, sizeof(num));
         snprintf(where, sizeof(where), "numerical failure at t = %s s: ", num);
         /* DualEKF._compute: the drift-aware (or only) filter's sample */
-        code = core->cfg.sensor_fdi.enabled ? run_filter_sensor(core, y, u, k, first, &vm)
-                                            : run_filter(&core->main, y, u, k, first, 0, &vm);
+        code = core->cfg.sensor_fdi.enabled
+                   ? run_filter_sensor(core, y, u, k, first, aid, nx_main, &vm)
+                   : run_filter(core, &core->main, y, u, k, first, 0, aid, nx_main, &vm);
         if (code == KS_OK && core->has_alt) {
             /* a detection of the drift-aware filter is one of the drift-free filter's too,
              * unless that one is adapting */
@@ -1159,7 +1759,7 @@ int dual_ekf_core_step(dual_ekf_core *core, const double y[6], const double u[3]
                                                  : core->main.fast_end;
             const int forced = main_fast_end > core->main.fast_end && k >= core->alt.fast_end;
             const double *tm = vm.out + L.size;
-            code = run_filter(&core->alt, y, u, k, first, forced, &va);
+            code = run_filter(core, &core->alt, y, u, k, first, forced, aid, nx_alt, &va);
             if (code == KS_OK) {
                 /* the windowed log-likelihood ratio, held in the drift-aware filter's
                  * fast phases (and at sample 0) */
@@ -1184,13 +1784,11 @@ int dual_ekf_core_step(dual_ekf_core *core, const double y[6], const double u[3]
         } else {
             /* DualEKF._check_finite: the drift-aware filter's values, the ratio, then the
              * drift-free filter's */
-            bad = nonfinite_key(&core->main, &vm, change, core->has_alt);
-            if (bad == NULL && core->cfg.sensor_fdi.enabled)   /* bank_state, sensor_state */
-                bad = sfdi_nonfinite(&core->sfdi, &core->sensor_next, &core->bank_next,
-                                     core->main.n);
+            bad = nonfinite_key(core, &core->main, &vm, change, core->cfg.sensor_fdi.enabled,
+                                nx_main, core->has_alt);
             if (bad == NULL && core->has_alt) {
                 if (!isfinite(llr)) bad = "drift_llr";
-                else bad = nonfinite_key(&core->alt, &va, change, 1);
+                else bad = nonfinite_key(core, &core->alt, &va, change, 0, nx_alt, 1);
             }
             if (bad != NULL) {
                 snprintf(msg, mlen, "%s'%s' became non-finite; estimate held", where, bad);
@@ -1201,12 +1799,14 @@ int dual_ekf_core_step(dual_ekf_core *core, const double y[6], const double u[3]
 
     if (!status) {                                 /* DualEKF._commit */
         commit_filter(&core->main, &vm, change, core, k);
+        if (nx_main != NULL) core->main.aiding = *nx_main;
         if (core->cfg.sensor_fdi.enabled) {
             core->sensor = core->sensor_next;
             if (core->sfdi.bank) core->bank = core->bank_next;
         }
         if (core->has_alt) {
             commit_filter(&core->alt, &va, change, core, k);
+            if (nx_alt != NULL) core->alt.aiding = *nx_alt;
             core->drift_llr = llr;
             core->drift_evidence = evidence;
             core->drift_selected = selected;

@@ -68,6 +68,11 @@ int dekf_lib_step(dual_ekf_core *core, const double *y, const double *u, double 
                   char *msg);
 int dekf_lib_filter(const dual_ekf_core *core, int which, double *s, double *extra);
 void dekf_lib_set_filter(dual_ekf_core *core, int which, const double *s);
+void dekf_lib_outputs_aided(const dual_ekf_core *core, double *o, char *msg);
+int dekf_lib_step_aided(dual_ekf_core *core, const double *y, const double *u,
+                        const double *aid, double *o, char *msg);
+size_t dekf_lib_aiding_size(void);
+int dekf_lib_aiding(const dual_ekf_core *core, int which, double *a);
 
 /* the sizes of the opaque buffers and of the field table (dual_ekf_core.h) */
 size_t dekf_lib_core_size(void) { return sizeof(dual_ekf_core); }
@@ -171,7 +176,8 @@ int dekf_lib_step(dual_ekf_core *core, const double *y, const double *u, double 
 }
 
 /* filter `which` (0 the main one, 1 the drift-free twin): returns its n; its state into s
- * (dual_ekf_step's layout(n), DEKF_STATE_MAX doubles); into extra (14 doubles):
+ * (dual_ekf_step's layout(n): layout(n).size <= DEKF_STATE_MAX doubles); into extra (14
+ * doubles):
  * change_stat, fast_end, adapting, innovation_norm, the core's drift_llr, drift_evidence,
  * drift_selected, k (the next sample's index), then the filter's fault detector:
  * detected (3), detection_time (3) */
@@ -179,7 +185,7 @@ int dekf_lib_filter(const dual_ekf_core *core, int which, double *s, double *ext
 {
     const dual_ekf_filter *f = which ? &core->alt : &core->main;
     int i;
-    memcpy(s, f->s, sizeof(f->s));
+    memcpy(s, f->s, (size_t)layout(f->n).size * sizeof(double));
     extra[0] = f->change_stat;
     extra[1] = (double)f->fast_end;
     extra[2] = f->adapting;
@@ -195,10 +201,83 @@ int dekf_lib_filter(const dual_ekf_core *core, int which, double *s, double *ext
     return f->n;
 }
 
-/* overwrite filter `which`'s state (layout(n) doubles, DEKF_STATE_MAX read): for tests
- * that put the filter where a sample fails, and the Python wrapper's writable state */
+/* overwrite filter `which`'s state (layout(n).size doubles read): for tests that put the
+ * filter where a sample fails, and the Python wrapper's writable state */
 void dekf_lib_set_filter(dual_ekf_core *core, int which, const double *s)
 {
     dual_ekf_filter *f = which ? &core->alt : &core->main;
-    memcpy(f->s, s, sizeof(f->s));
+    memcpy(f->s, s, (size_t)layout(f->n).size * sizeof(double));
+}
+
+/* the latest outputs as dekf_lib_outputs' 47 doubles and the aiding fusion's 5 after
+ * them: aiding_fault (2), aiding_detection_time (2), heading2_bias_hat */
+void dekf_lib_outputs_aided(const dual_ekf_core *core, double *o, char *msg)
+{
+    const dual_ekf_outputs *p = &core->out;
+    dekf_lib_outputs(core, o, msg);
+    o[47] = p->aiding_fault[0];
+    o[48] = p->aiding_fault[1];
+    o[49] = p->aiding_detection_time[0];
+    o[50] = p->aiding_detection_time[1];
+    o[51] = p->heading2_bias_hat;
+}
+
+/* one sample with the aiding sensors' sample aid (dual_ekf_core_step_aided): aid the 5
+ * doubles fix_x, fix_y, fix_t (library axis), fix_valid (nonzero: a new fix), heading2,
+ * or NULL (no aiding data this sample); the outputs as dekf_lib_outputs_aided (52). Nonzero
+ * only for a core that was not initialised (the message into msg). */
+int dekf_lib_step_aided(dual_ekf_core *core, const double *y, const double *u,
+                        const double *aid, double *o, char *msg)
+{
+    auvftc_err err;
+    dual_ekf_aid a;
+    int rc;
+    err.text[0] = '\0';
+    if (aid != NULL) {
+        a.fix_x = aid[0];
+        a.fix_y = aid[1];
+        a.fix_t = aid[2];
+        a.fix_valid = aid[3] != 0.0;       /* bool(fix_valid): NaN counts as true */
+        a.heading2 = aid[4];
+    }
+    rc = dual_ekf_core_step_aided(core, y, u, aid != NULL ? &a : NULL, &err);
+    if (rc) {
+        memcpy(msg, err.text, sizeof(err.text));
+        return rc;
+    }
+    dekf_lib_outputs_aided(core, o, msg);
+    return 0;
+}
+
+/* the doubles dekf_lib_aiding writes at most */
+size_t dekf_lib_aiding_size(void) { return 14 + 3 * DEKF_AID_WINDOW_MAX + 2; }
+
+/* filter `which`'s aiding state (observers.aiding.AidingState): returns its window L (0
+ * when the fusion is off: nothing written); into a: b_hat, P_b, last_fix_t,
+ * outlier_until, pos, seen, rate_alarm_t, d_pos, d_seen, flags (2), fix_rejected,
+ * flag_time (2), then h2_window (L + 1), r_window (L + 1), d_window (L) */
+int dekf_lib_aiding(const dual_ekf_core *core, int which, double *a)
+{
+    const dual_ekf_aiding_state *s = which ? &core->alt.aiding : &core->main.aiding;
+    const int L = core->aid.L;
+    int i, j = 0;
+    if (!core->cfg.aiding.enabled) return 0;
+    a[j++] = s->b_hat;
+    a[j++] = s->P_b;
+    a[j++] = s->last_fix_t;
+    a[j++] = s->outlier_until;
+    a[j++] = (double)s->pos;
+    a[j++] = (double)s->seen;
+    a[j++] = s->rate_alarm_t;
+    a[j++] = (double)s->d_pos;
+    a[j++] = (double)s->d_seen;
+    a[j++] = s->flags[0];
+    a[j++] = s->flags[1];
+    a[j++] = (double)s->fix_rejected;
+    a[j++] = s->flag_time[0];
+    a[j++] = s->flag_time[1];
+    for (i = 0; i <= L; i++) a[j++] = s->h2_window[i];
+    for (i = 0; i <= L; i++) a[j++] = s->r_window[i];
+    for (i = 0; i < L; i++) a[j++] = s->d_window[i];
+    return L;
 }

@@ -155,6 +155,11 @@ double sfdi_chi2_isf(double alpha, int dof)
     return 2.0 * x;
 }
 
+double sfdi_wrap_angle(double a)
+{
+    return wrap_angle(a);
+}
+
 /* ---- small dense linear algebra (row-major; observers/kernel/dual_ekf_step.c's) ------- */
 
 /* sensor_fdi.score_statistic: Z' V^+ Z of Z (3), V (3 x 3) symmetric PSD */
@@ -547,6 +552,9 @@ static void bank_step(const sfdi_consts *c, const sfdi_sample *in, const int *fl
                 b->P[f][i * n + j] += acc;
             }
         sym(b->P[f], n);
+        /* SensorBank.step's post_update (the aiding fusion) on the updated filter; the
+         * window below takes this update's innovation, not the fusion's */
+        if (in->post_update != NULL) in->post_update(in->post_ctx, b->x[f], b->P[f]);
         /* the normalised innovation window and its GLR per channel */
         for (i = 0; i < NCH; i++)
             b->z[f][pos][i] = excl[i] ? 0.0 : e[i] / sqrt(S[i * NCH + i]);

@@ -26,7 +26,8 @@
 
 #define SFDI_NCH 6              /* measured channels y = [x, y, psi, u, v, r] */
 #define SFDI_WINDOW_MAX 256     /* longest window [samples] of the tests and of the bank */
-#define SFDI_NMAX 8             /* the dual EKF's largest state (drift-aware) */
+#define SFDI_NMAX 9             /* the dual EKF's largest state (drift-aware, with the
+                                   aiding fusion's gyro-heading bias) */
 
 /* the settings (SensorFDISettings, validated by dual_ekf_core.c) and the constants
  * SensorFDI.__init__ derives from them */
@@ -76,6 +77,11 @@ typedef struct {
      * `predict`; not called at sample 0): (x, P) -> (x-, P-) */
     void (*predict)(void *ctx, const double *x, const double *P, double *xp, double *Pp);
     void *ctx;
+    /* applied to each bank filter's (x (n), P (n x n)) in place after its update
+     * (SensorBank.step's post_update: the aiding sensors' fusion, observers.aiding, so
+     * that a filter without a position channel still has the fix); NULL: none */
+    void (*post_update)(void *ctx, double *x, double *P);
+    void *post_ctx;
 } sfdi_sample;
 
 /* the sample's outcome for the dual EKF's measurement updates */
@@ -88,6 +94,10 @@ typedef struct {
 /* chi2_dof^-1(1 - alpha) (scipy.stats.chi2.isf(alpha, dof)) for 0 < alpha < 1 and an
  * integer dof >= 1; NaN outside */
 double sfdi_chi2_isf(double alpha, int dof);
+
+/* dynamics.wrap_angle: a wrapped to (-pi, pi] (the kernel's, numpy's floating modulo;
+ * for the dual EKF core's aiding fusion) */
+double sfdi_wrap_angle(double a);
 
 /* SensorFDI.__init__ (and bank_for's window): the constants of the settings with sample
  * time Ts. Nonzero (err names the key) when a window exceeds SFDI_WINDOW_MAX samples. */
