@@ -425,3 +425,44 @@ def test_information_bound_validation_names_the_argument():
     # tau with K+1 rows: the last is unused
     same = information_bound(P, x, np.zeros((K + 1, 3)), TS, sensors=sens)
     np.testing.assert_array_equal(same.sd, information_bound(P, x, tau, TS, sensors=sens).sd)
+
+
+def test_an_offset_of_unknown_size_costs_between_nothing_and_the_channel():
+    """A compass bias of unknown size from k0 (an offset state): the heading's posterior
+    sd lies between the healthy one and the one with the compass off from k0; an
+    offset whose coefficient is 0 everywhere changes nothing."""
+    p = load_vehicle()
+    K, k0 = 300, 100
+    t = np.arange(K + 1) * TS
+    x = np.zeros((K + 1, 6))
+    x[:, 3] = 0.5 + 0.1 * np.sin(0.05 * t)
+    x[:, 5] = 0.02 * np.cos(0.03 * t)
+    x[:, 2] = np.cumsum(x[:, 5]) * TS
+    x[:, 0] = np.cumsum(x[:, 3] * np.cos(x[:, 2])) * TS
+    x[:, 1] = np.cumsum(x[:, 3] * np.sin(x[:, 2])) * TS
+    tau = np.tile([20.0, 0.0, 1.0], (K, 1))
+    std = np.array([0.05, 0.05, 0.05, 0.01, 0.01, 0.01])
+    use = np.ones((K + 1, 6), dtype=bool)
+    ones = np.ones((K + 1, 6))
+    step = (np.arange(K + 1) >= k0).astype(float)
+    healthy = information_bound(p, x, tau, TS, sensors=SensorModel(std, use, ones),
+                                drift_sigma=1.0).sd
+    off_use = use.copy()
+    off_use[k0:, 2] = False
+    off = information_bound(p, x, tau, TS, sensors=SensorModel(std, off_use, ones),
+                            drift_sigma=1.0).sd
+    biased = information_bound(p, x, tau, TS, drift_sigma=1.0,
+                               sensors=SensorModel(std, use, ones, offsets=((2, step),))).sd
+    zero = information_bound(p, x, tau, TS, drift_sigma=1.0,
+                             sensors=SensorModel(std, use, ones,
+                                                 offsets=((2, 0.0 * step),))).sd
+    assert np.allclose(zero, healthy, rtol=1e-9, atol=1e-15)
+    # the track keeps the heading observable at 0.5 m/s (the biased compass still tells
+    # its changes), so the bias costs a few per cent here, and the compass off more
+    late = slice(k0 + 20, None)
+    assert np.all(biased[late, 2] >= healthy[late, 2] * (1 - 1e-9))
+    assert np.all(biased[late, 2] <= off[late, 2] * (1 + 1e-9))
+    assert np.mean(biased[late, 2]) > 1.02 * np.mean(healthy[late, 2])
+    assert np.mean(off[late, 2]) > np.mean(biased[late, 2])
+    with pytest.raises(ConfigError, match="offsets"):
+        SensorModel(std, use, ones, offsets=((9, step),))

@@ -4,8 +4,10 @@
 Beside a sensor-fault case's tracking error the experiments report the posterior
 standard deviation that a Kalman filter would reach on the *true* model, linearised along
 the run's *true* trajectory, with every sensor fault known (a frozen channel, an outlier
-sample, a lost fix are simply not used; an x5 noise is a x5 measurement sd; a known bias
-or drift is subtracted and costs nothing). For a linear-Gaussian model that filter's
+sample, a lost fix are simply not used; an x5 noise is a x5 measurement sd; a bias or a
+drift of known onset but unknown size is an offset state of the filter, ``offsets``,
+which the data estimate along with the state: a bias of known size would cost nothing,
+and no estimator knows it). For a linear-Gaussian model that filter's
 covariance is the posterior covariance of the state given the measurements, the bound no
 estimator beats; along the true trajectory it is the usual linearised (posterior
 Cramér–Rao) approximation of that bound for the nonlinear vehicle. The covariances do not
@@ -129,6 +131,12 @@ class SensorModel:
         heading2_rw: its bias random walk intensity [rad/sqrt(s)] (>= 0).
         heading2_bias_sd0: prior sd of the bias at sample 0 [rad] (>= 0; the plant's
             ``heading2_bias0`` known: 0).
+        offsets: ``(j, coef)`` pairs: an unknown constant theta (a state of its own,
+            prior sd ``offset_sd0``) adds ``coef[k] theta`` to channel j's measurement at
+            sample k (j = 0..5 the six channels, 6 the gyro heading; coef (K+1,)): a bias
+            of unknown size from its onset (coef 1 from there), a drift of unknown rate
+            (coef t_k - onset).
+        offset_sd0: the offsets' prior sd (default 100: no prior information).
 
     Raises ConfigError naming the field for a wrong shape, type or value.
     """
@@ -142,6 +150,8 @@ class SensorModel:
     heading2_std: float = 0.002
     heading2_rw: float = 1e-4
     heading2_bias_sd0: float = 0.0
+    offsets: tuple = ()
+    offset_sd0: float = 100.0
 
     def __post_init__(self) -> None:
         s = object.__setattr__
@@ -167,6 +177,19 @@ class SensorModel:
         s(self, "heading2_rw", as_float(self.heading2_rw, "heading2_rw", lo=0.0))
         s(self, "heading2_bias_sd0", as_float(self.heading2_bias_sd0, "heading2_bias_sd0",
                                               lo=0.0))
+        offsets = []
+        for i, item in enumerate(self.offsets):
+            try:
+                j, coef = item
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"'offsets[{i}]' must be a (channel, coef) pair: {exc}") \
+                    from exc
+            if j not in range(NX + 1) or (j == NX and self.heading2 is None):
+                raise ConfigError(f"'offsets[{i}]' channel must be 0..5 (or 6, the gyro "
+                                  f"heading, when it is in use), got {j!r}")
+            offsets.append((int(j), _float_array(coef, f"offsets[{i}]", (n1,))))
+        s(self, "offsets", tuple(offsets))
+        s(self, "offset_sd0", as_float(self.offset_sd0, "offset_sd0", lo=0.0, lo_open=True))
 
     @staticmethod
     def _check_fixes(fixes, K: int) -> tuple[tuple[int, int], ...]:
@@ -413,13 +436,23 @@ def information_bound(params: VehicleParams, x_true: np.ndarray, tau: np.ndarray
     nb = 1 if sensors.heading2 is not None else 0
     n = NX + nd + nb
     names = STATE_NAMES + (("d_cx", "d_cy") if nd else ()) + (("heading2_bias",) if nb else ())
-    P_start = _prior(P0, sensors, n, nd, nb)
     phis, Qs = discretise(params, x, u, Ts, drift_sigma=drift_sigma, process_std=pstd,
                           bias_state=bool(nb), heading2_rw=sensors.heading2_rw, d_c=d_c)
-    eye = np.eye(n)
-    h2_row = np.zeros((1, n))
+    no = len(sensors.offsets)                       # constants: identity, no noise
+    P_start = _prior(P0, sensors, n, nd, nb)
+    if no:
+        phis = np.concatenate([np.concatenate([phis, np.zeros((K, n, no))], axis=2),
+                               np.concatenate([np.zeros((K, no, n)),
+                                               np.broadcast_to(np.eye(no), (K, no, no))],
+                                              axis=2)], axis=1)
+        Qs = np.pad(Qs, ((0, 0), (0, no), (0, no)))
+        P_start = np.pad(P_start, ((0, no), (0, no)))
+        P_start[n:, n:] = sensors.offset_sd0 ** 2 * np.eye(no)
+        names = names + tuple(f"offset[{i}]" for i in range(no))
+    eye = np.eye(n + no)
+    h2_row = np.zeros((1, n + no))
     if nb:
-        h2_row[0, 2] = h2_row[0, -1] = 1.0          # heading2 = psi + b + n2
+        h2_row[0, 2] = h2_row[0, n - 1] = 1.0       # heading2 = psi + b + n2
     var = sensors.meas_std ** 2 * sensors.scale ** 2
     immediate = []
     for k in range(K + 1):
@@ -428,6 +461,11 @@ def information_bound(params: VehicleParams, x_true: np.ndarray, tau: np.ndarray
         if nb and sensors.heading2[k]:
             H = np.vstack([H, h2_row])
             r = np.append(r, sensors.heading2_std ** 2)
+            idx = np.append(idx, NX)
+        if no:
+            H = H.copy()
+            for o, (j, coef) in enumerate(sensors.offsets):
+                H[idx == j, n + o] = coef[k]        # + coef_k theta_o on channel j
         immediate.append((H, r))
     H_fix, r_fix = eye[:2], np.full(2, sensors.fix_std ** 2)
     delayed = [(m, d, H_fix, r_fix) for m, d in sensors.fixes]
