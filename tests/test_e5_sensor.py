@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from auvftc.errors import ConfigError
-from auvftc.experiments.experiment import (fmu_names, run_one, run_specs,
-                                           sensor_fdi_enabled)
+from auvftc.experiments.experiment import (fmu_names, observer_fuses_aiding, run_one,
+                                           run_specs, sensor_fdi_enabled)
 from auvftc.experiments.metrics import run_metrics
 from auvftc.experiments.scenario import load_scenario, scenario_from_dict
 from auvftc.paths import SCENARIOS_DIR
 
 FTC = "AFT MPC-RNN + sensor FTC"
+AIDED = "AFT MPC-RNN + sensor FTC + aiding"
 NO_FTC = "MPC-RNN + EKF (no sensor FTC)"
 
 
@@ -34,9 +35,13 @@ def spec_of(scn, case, variant, seed=1, drift=0.0):
 
 def test_the_scenario(scn):
     assert scn.has_sensors and scn.T == 200.0 and scn.runs == 20 and scn.drift == (0.0, 1.0)
-    assert [v.name for v in scn.variants] == [NO_FTC, FTC]
+    assert [v.name for v in scn.variants] == [NO_FTC, FTC, AIDED]
     assert set(scn.sensor_cases) == {"heading_bias", "x_freeze", "surge_drift",
-                                     "yaw_rate_noise", "position_outliers"}
+                                     "yaw_rate_noise", "position_outliers", "fix_outliers",
+                                     "fix_dropout", "gyro_drift"}
+    assert scn.plant["aiding"] is True
+    assert observer_fuses_aiding(scn, spec_of(scn, "healthy", AIDED))
+    assert not observer_fuses_aiding(scn, spec_of(scn, "healthy", FTC))
     assert {"healthy", "actuator_G5"} < set(scn.cases)
     assert scn.sensor_cases["heading_bias"][2].magnitude == 0.1
     assert "SensorFaults" in fmu_names(scn)
@@ -47,6 +52,9 @@ def test_the_scenario(scn):
 @pytest.mark.parametrize("case, needle", [
     ({"sensors": {"heading": {"type": "bias"}}},
      "faults.cases.bad.sensors: unknown key 'heading'; allowed keys: psi, r, u, v, x, y"),
+    ({"sensors": {"psi": {"type": "dropout"}}},
+     "'faults.cases.bad.sensors.psi.type' must be one of none, bias, drift, freeze, noise, "
+     "outlier; got 'dropout'"),
     ({"sensors": {"psi": {"type": "stuck"}}},
      "'faults.cases.bad.sensors.psi.type' must be one of none, bias, drift, freeze, noise, "
      "outlier; got 'stuck'"),
@@ -109,3 +117,26 @@ def test_fmu_loop_equals_the_in_process_loop(scn, fmu_path):
             assert np.array_equal(np.asarray(a[c], float), np.asarray(b[c], float)), c
     assert np.allclose(a["sensors.fault_signal.psi"][125:], 0.25)
     assert a["observer.sensor_fault[3]"][-1] > 0.5
+
+
+def test_the_suite_flows_through_the_fmus_as_in_process(fmu_path):
+    """The aiding variant through the five FMUs (plant.fix -> sensors.fix_true ->
+    sensors.fix -> observer.fix, heading2 likewise) gives the library loop's columns
+    exactly: 35 s with fix outliers on half of the fixes from 25 s, so that some are
+    rejected and the fix is flagged."""
+    data = tomllib.loads((SCENARIOS_DIR / "e5_sensor.toml").read_text())
+    for c in ("fix_x", "fix_y"):
+        data["faults"]["cases"]["fix_outliers"]["sensors"][c].update(onset=25.0, rate=0.5)
+    s = short(scenario_from_dict(data, SCENARIOS_DIR / "e5_sensor.toml"), 35.0)
+    fmus = {n: fmu_path(n) for n in fmu_names(s)}
+    spec = spec_of(s, "fix_outliers", AIDED)
+    a, _ = run_one(s, spec, fmus, "fmu")
+    b, _ = run_one(s, spec, None, "in-process")
+    assert {"plant.fix.valid", "sensors.fix.x", "observer.aiding_fault[1]"} <= set(b)
+    for c in b:
+        if not c.endswith(("step_time", "solve_time")):
+            assert np.array_equal(np.asarray(a[c], float), np.asarray(b[c], float)), c
+    assert np.sum(a["plant.fix.valid"]) == 35          # one fix a second, 0.6 s late
+    assert np.any(a["sensors.fault_signal.fix_x"][125:] != 0.0)
+    assert a["observer.aiding_fault[1]"].max() > 0.5   # a rejected fix flags the fix
+    assert abs(a["observer.x_hat.x"][-1] - a["plant.eta.x"][-1]) < 0.05   # not pulled off

@@ -72,6 +72,9 @@ def execute(scn, spec, mode: str, fmus: Mapping[str, Path] | None) -> dict:
                           observer_settings=observer_settings(scn, spec.variant) if dual
                           else None,
                           sensor_fdi=sensor_fdi_enabled(scn, spec))
+    if scn.has_sensors:                  # the information bound (docs/sensor_faults.md §4)
+        from .experiment import sensor_bound
+        metrics.update(sensor_bound(scn, spec, cols, metrics["sse_final10"]))
     return {"columns": cols, "metrics": metrics, "wall": wall,
             "cpu": time.process_time() - cpu0, "pid": os.getpid()}
 

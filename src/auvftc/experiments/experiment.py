@@ -22,11 +22,14 @@ from ..model.dynamics import INPUT_NAMES, STATE_NAMES
 from ..model.faults import apply_faults, effectiveness, loe_faults
 from ..observers import make_observer
 from ..model.plant import Plant, PlantConfig
-from ..model.sensor_faults import SensorFault, apply_sensor_faults, initial_state
+from ..model.sensor_faults import (AIDING_CHANNELS, ALL_SENSOR_CHANNELS, SensorFault,
+                                   apply_aiding_faults, apply_sensor_faults,
+                                   initial_aiding_state, initial_state)
 from ..errors import ConfigError, NumericalError
-from .scenario import (CONTROLLER_FMUS, DEFAULT_CONNECTIONS, EXCITATION_CONNECTIONS,
-                       FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU, SENSOR_CONNECTIONS, SENSORS_FMU,
-                       Scenario, Variant)
+from .scenario import (AIDING_CONNECTIONS, CONTROLLER_FMUS, DEFAULT_CONNECTIONS,
+                       EXCITATION_CONNECTIONS, FAULTS_FMU, OBSERVER_FMUS, PLANT_FMU,
+                       SENSOR_AIDING_CONNECTIONS, SENSOR_CONNECTIONS, SENSORS_FMU, Scenario,
+                       Variant)
 from ..model.vehicle import VehicleParams, load_vehicle
 
 MODES = ("fmu", "in-process")
@@ -67,10 +70,22 @@ def run_specs(scn: Scenario) -> list[RunSpec]:
             for variant in scn.variants for i in range(scn.runs)]
 
 
+#: the aiding-sensor settings an observer that fuses the suite takes from the scenario's
+#: plant unless its variant sets them: the suite's specification (observer key: plant key)
+AIDING_SPEC = {"fix_std": "fix_std", "heading2_std": "heading2_std",
+               "heading2_rw": "heading2_rw"}
+
+
 def observer_settings(scn: Scenario, variant: Variant) -> dict:
-    """The observer's settings table: scenario Ts and x0 unless the variant sets them."""
+    """The observer's settings table: scenario Ts and x0 unless the variant sets them;
+    an observer that fuses the aiding sensors (``aiding.enabled``) is told the plant's
+    suite (:data:`AIDING_SPEC`, from the scenario's [plant]) unless the variant says."""
     table = {"Ts": scn.Ts, "x0": list(scn.x0)}
     table.update(variant.observer_settings)
+    aiding = table.get("aiding")
+    if isinstance(aiding, dict) and aiding.get("enabled", False):
+        spec = {k: scn.plant[v] for k, v in AIDING_SPEC.items() if v in scn.plant}
+        table["aiding"] = {**spec, **aiding}
     return table
 
 
@@ -109,8 +124,22 @@ def _plant_parameters(scn: Scenario, spec: RunSpec) -> dict:
 
 
 def sensor_faults_of(scn: Scenario, spec: RunSpec) -> tuple:
-    """The six SensorFaults of a run's case (healthy where the case has none)."""
-    return scn.sensor_cases.get(spec.case, (SensorFault(),) * len(STATE_NAMES))
+    """The nine SensorFaults of a run's case (the six state channels, then the aiding
+    channels fix_x, fix_y, heading2; healthy where the case has none)."""
+    return scn.sensor_cases.get(spec.case, (SensorFault(),) * len(ALL_SENSOR_CHANNELS))
+
+
+def has_aiding(scn: Scenario) -> bool:
+    """The scenario's plant has its aiding sensors on ([plant] aiding = true)."""
+    return bool(scn.plant.get("aiding", False))
+
+
+def aiding_noise_of(scn: Scenario) -> tuple[float, float]:
+    """(fix_std [m], heading2_std [rad]) of the plant with the scenario's [plant]
+    overrides: the healthy noise the SensorFaults block scales for a "noise" fault."""
+    cfg = PlantConfig()
+    return (float(scn.plant.get("fix_std", cfg.fix_std)),
+            float(scn.plant.get("heading2_std", cfg.heading2_std)))
 
 
 def meas_std_of(scn: Scenario) -> np.ndarray:
@@ -122,7 +151,9 @@ def meas_std_of(scn: Scenario) -> np.ndarray:
 def _sensor_parameters(scn: Scenario, spec: RunSpec) -> dict:
     params = {"seed": seed_to_fmi(spec.seed)}
     params.update({f"meas_std.{n}": float(v) for n, v in zip(STATE_NAMES, meas_std_of(scn))})
-    for n, flt in zip(STATE_NAMES, sensor_faults_of(scn, spec)):
+    if has_aiding(scn):
+        params["fix_std"], params["heading2_std"] = aiding_noise_of(scn)
+    for n, flt in zip(ALL_SENSOR_CHANNELS, sensor_faults_of(scn, spec)):
         if flt.type != "none":
             params.update({f"fault.{n}.type": flt.type, f"fault.{n}.onset": flt.onset,
                            f"fault.{n}.magnitude": flt.magnitude,
@@ -180,6 +211,10 @@ def loop_connections(scn: Scenario, spec: RunSpec, master_io: tuple[dict, dict])
                 conns += expand_connection(s_src, s_dst, outs, ins, s_delayed)
             continue
         conns += expand_connection(src, dst, outs, ins, delayed)
+    if scn.connections == DEFAULT_CONNECTIONS and has_aiding(scn):
+        for src, dst, delayed in (SENSOR_AIDING_CONNECTIONS if scn.has_sensors
+                                  else AIDING_CONNECTIONS):
+            conns += expand_connection(src, dst, outs, ins, delayed)
     if scn.connections == DEFAULT_CONNECTIONS and uses_excitation(scn, spec):
         for src, dst, delayed in EXCITATION_CONNECTIONS:
             if _has(outs["observer"], src) and _has(ins["controller"], dst):
@@ -272,9 +307,15 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
     sensors = sensor_faults_of(scn, spec) if scn.has_sensors else None
     if sensors is not None:                 # the SensorFaults FMU's map (SPEC §12)
         sensor_state, meas_std = initial_state(spec.seed), meas_std_of(scn)
+        aiding_state, aiding_std = initial_aiding_state(spec.seed), aiding_noise_of(scn)
+    aiding = has_aiding(scn)
 
     def put(name, value):
         rows.setdefault(name, []).append(float(value))
+
+    def put_aid(unit, aid):                 # the AUVPlant / SensorFaults aiding outputs
+        for name, val in zip(("fix.x", "fix.y", "fix.t", "fix.valid", "heading2"), aid):
+            put(f"{unit}.{name}", val)
 
     for k in range(scn.steps):
         t = k * scn.Ts
@@ -283,15 +324,32 @@ def run_in_process(scn: Scenario, spec: RunSpec) -> dict[str, np.ndarray]:
             put(f"plant.{n}", val)
         for n, val in zip(STATE_NAMES, plant.y):
             put(f"plant.y.{n}", val)
-        y = plant.y
+        put("plant.d_c.x", plant.d_c[0])     # the information bound linearises with it
+        put("plant.d_c.y", plant.d_c[1])
+        y, aid = plant.y, plant.aid
+        if aiding:
+            put_aid("plant", aid)
+            put("plant.heading2_bias", plant.aid_bias)
         if sensors is not None:
-            y, f, active, sensor_state = apply_sensor_faults(y, t, sensors, meas_std,
+            y, f, active, sensor_state = apply_sensor_faults(y, t, sensors[:6], meas_std,
                                                              sensor_state)
             for n, yv, fv, av in zip(STATE_NAMES, y, f, active):
                 put(f"sensors.y.{n}", yv)
                 put(f"sensors.fault_signal.{n}", fv)
                 put(f"sensors.active.{n}", av)
-        est = obs.step(y, u)
+            if aiding:
+                aid, f, active, aiding_state = apply_aiding_faults(
+                    aid, t, sensors[6:], *aiding_std, aiding_state)
+                put_aid("sensors", aid)
+                for n, fv, av in zip(AIDING_CHANNELS, f, active):
+                    put(f"sensors.fault_signal.{n}", fv)
+                    put(f"sensors.active.{n}", av)
+        est = obs.step(y, u, aid)
+        if aiding:
+            for i in range(2):
+                put(f"observer.aiding_fault[{i + 1}]", est.aiding_fault[i])
+                put(f"observer.aiding_detection_time[{i + 1}]", est.aiding_detection_time[i])
+            put("observer.heading2_bias_hat", est.heading2_bias_hat)
         if sensors is not None:
             for i in range(6):
                 put(f"observer.sensor_fault[{i + 1}]", est.sensor_fault[i])
@@ -374,6 +432,29 @@ def sensor_fdi_enabled(scn: Scenario, spec: RunSpec) -> bool:
     settings = settings_for(OBSERVER_FMUS[spec.variant.observer],
                             observer_settings(scn, spec.variant))
     return bool(getattr(getattr(settings, "sensor_fdi", None), "enabled", False))
+
+
+def observer_fuses_aiding(scn: Scenario, spec: RunSpec) -> bool:
+    """The run's observer fuses the aiding sensors (its settings' aiding.enabled)."""
+    from ..observers import settings_for
+    settings = settings_for(OBSERVER_FMUS[spec.variant.observer],
+                            observer_settings(scn, spec.variant))
+    return bool(getattr(getattr(settings, "aiding", None), "enabled", False))
+
+
+def sensor_bound(scn: Scenario, spec: RunSpec, cols: Mapping[str, np.ndarray],
+                 sse_final10: Mapping[str, float]) -> dict:
+    """The information bound's metrics of a sensor-fault run (experiments.bound): the
+    sensors the run's observer uses, every fault known."""
+    from .bound import bound_metrics, sensor_model_of
+    if spec.point:                       # a [sweep] point: its own scenario
+        from .sweep import scenario_for
+        scn = scenario_for(scn, spec)
+    plant = PlantConfig.from_dict(plant_config_extra(scn.plant))
+    sensors = sensor_model_of(cols, sensor_faults_of(scn, spec), scn.Ts, meas_std_of(scn),
+                              plant, observer_fuses_aiding(scn, spec))
+    return bound_metrics(cols, sensors, scn.Ts, plant_model(scn, spec), spec.drift, plant,
+                         sse_final10)
 
 
 def initial_input(scn: Scenario, spec: RunSpec) -> np.ndarray:

@@ -48,7 +48,10 @@ Definitions (per state s in x, y, psi; heading errors wrapped to (-pi, pi]):
   faulty ones; ``sensor_isolation`` 1.0 when the first flag at or after the onset names
   a faulty channel (and none other at that sample), else 0.0 (None without a fault; its
   mean over runs is the isolation rate); ``sensor_bias_error`` |b_hat_i(T) - f_i(T)| per
-  faulty channel flagged at the end (None elsewhere).
+  faulty channel flagged at the end (None elsewhere). The aiding channels (fix_x, fix_y,
+  heading2; AIDING_FLAGS) count where the run has them and the observer their flags;
+- the information bound of a sensor-fault run (``sensor_bound_sd``, ``sensor_bound_abs``,
+  ``sensor_tracking_ratio_bound``) is added by the executor: :mod:`auvftc.experiments.bound`.
 """
 
 from __future__ import annotations
@@ -71,6 +74,13 @@ GAMMA_WINDOW_S = 40.0
 #: ``sensor_detection_delay_5sigma_s`` counts (the issue's ">= 5 sigma" faults)
 SIGMA_LEVEL = 5.0
 SENSOR_CHANNELS = ("x", "y", "psi", "u", "v", "r")
+#: the aiding channels (docs/spec.md §1 "Aiding sensors") and the observer flag of each:
+#: one flag for the fix (both coordinates come in one acoustic fix), one for the gyro
+AIDING_CHANNELS = ("fix_x", "fix_y", "heading2")
+AIDING_FLAGS = {"fix_x": "observer.aiding_fault[1]", "fix_y": "observer.aiding_fault[1]",
+                "heading2": "observer.aiding_fault[2]"}
+#: their healthy noise std (the plant's defaults: fix_std, fix_std, heading2_std)
+AIDING_STD = (0.3, 0.3, 0.002)
 _SENSOR_KEYS = ("sensor_detection_delay_s", "sensor_detection_delay_5sigma_s",
                 "sensor_false_alarms", "sensor_isolation", "sensor_bias_error")
 
@@ -186,34 +196,48 @@ def _rising(flags: np.ndarray) -> np.ndarray:
     return np.nonzero(f & ~np.concatenate([[False], f[:-1]]))[0]
 
 
-def sensor_metrics(run: Mapping[str, np.ndarray], meas_std: Sequence[float] | None = None
-                   ) -> dict:
+def sensor_metrics(run: Mapping[str, np.ndarray], meas_std: Sequence[float] | None = None,
+                   aiding_std: Sequence[float] = AIDING_STD) -> dict:
     """The sensor-fault metrics of one run (module docstring; SPEC §12). ``meas_std``
-    (6,) the measurement noise std of the channels (default: SPEC §1's)."""
+    (6,) the measurement noise std of the channels (default: SPEC §1's); the aiding
+    channels count where the run has their faults and the observer's flags (an observer
+    that fuses the aiding sensors), with their noise std ``aiding_std`` (3,)."""
     out: dict = {k: None for k in _SENSOR_KEYS}
     if not all(f"sensors.active.{c}" in run for c in SENSOR_CHANNELS) or \
             not all(f"observer.sensor_fault[{i}]" in run for i in range(1, 7)):
         return out
     if meas_std is None:
         from ..model.disturbances import MEAS_STD_THESIS as meas_std
+    channels = list(SENSOR_CHANNELS)
+    flag_cols = [f"observer.sensor_fault[{i}]" for i in range(1, 7)]
+    std = list(meas_std)
+    for c, s in zip(AIDING_CHANNELS, aiding_std):
+        if f"sensors.active.{c}" in run and AIDING_FLAGS[c] in run:
+            channels.append(c)
+            flag_cols.append(AIDING_FLAGS[c])
+            std.append(s)
     t = np.asarray(run["t"], dtype=float)
     active = np.column_stack([np.asarray(run[f"sensors.active.{c}"]) > 0.5
-                              for c in SENSOR_CHANNELS])
-    flags = np.column_stack([np.asarray(run[f"observer.sensor_fault[{i}]"]) > 0.5
-                             for i in range(1, 7)])
+                              for c in channels])
+    flags = np.column_stack([np.asarray(run[col]) > 0.5 for col in flag_cols])
     fsig = np.column_stack([np.asarray(run[f"sensors.fault_signal.{c}"], dtype=float)
-                            for c in SENSOR_CHANNELS])
+                            for c in channels])
     faulty = active.any(axis=0)
     onset_k = np.where(faulty, np.argmax(active, axis=0), len(t))
     false = 0
-    for i in range(6):
+    # one flag serves both fix coordinates: count its false edges once
+    for i in [j for j, col in enumerate(flag_cols) if col not in flag_cols[:j]]:
         edges = _rising(flags[:, i])
-        false += int(edges.size if not faulty[i] else np.sum(edges < onset_k[i]))
+        same = [j for j, col in enumerate(flag_cols) if col == flag_cols[i]]
+        if not faulty[same].any():
+            false += int(edges.size)
+        else:
+            false += int(np.sum(edges < onset_k[same][faulty[same]].min()))
     out["sensor_false_alarms"] = false
     if not faulty.any():
         return out
     k0 = int(onset_k[faulty].min())
-    big = np.abs(fsig) >= SIGMA_LEVEL * np.asarray(meas_std, dtype=float)
+    big = np.abs(fsig) >= SIGMA_LEVEL * np.asarray(std, dtype=float)
     manifest_k = np.where(faulty & big.any(axis=0), np.argmax(big, axis=0), onset_k)
     k5 = int(manifest_k[faulty].min())
     correct = flags & faulty & (np.arange(len(t))[:, None] >= onset_k)
@@ -224,7 +248,10 @@ def sensor_metrics(run: Mapping[str, np.ndarray], meas_std: Sequence[float] | No
     any_after = np.nonzero(flags[k0:].any(axis=1))[0]
     if any_after.size:
         first = flags[k0 + any_after[0]]
-        out["sensor_isolation"] = float(bool(first[faulty].any() and not first[~faulty].any()))
+        # a flag shared with a faulty channel (the fix's) names that channel
+        named = np.array([faulty[[j for j, c in enumerate(flag_cols) if c == col]].any()
+                          for col in flag_cols])
+        out["sensor_isolation"] = float(bool(first[faulty].any() and not first[~named].any()))
     else:
         out["sensor_isolation"] = 0.0
     if all(f"observer.sensor_bias_hat[{i}]" in run for i in range(1, 7)):

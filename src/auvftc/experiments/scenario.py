@@ -80,6 +80,16 @@ EXCITATION_CONNECTIONS = (
 UNITS = ("plant", "faults", "observer", "controller", "sensors")
 #: the default loop with a sensor-fault block: plant.y -> sensors -> observer.y
 SENSOR_CONNECTIONS = (("plant.y", "sensors.y_true", False), ("sensors.y", "observer.y", False))
+#: made in the default loop in addition when the plant's aiding sensors are on ([plant]
+#: aiding = true; docs/spec.md §1 "Aiding sensors"): plant -> observer, or through the
+#: SensorFaults block when the scenario has one (an observer fuses them only with its
+#: settings' aiding.enabled)
+AIDING_CONNECTIONS = (("plant.fix", "observer.fix", False),
+                      ("plant.heading2", "observer.heading2", False))
+SENSOR_AIDING_CONNECTIONS = (("plant.fix", "sensors.fix_true", False),
+                             ("sensors.fix", "observer.fix", False),
+                             ("plant.heading2", "sensors.heading2_true", False),
+                             ("sensors.heading2", "observer.heading2", False))
 #: work bounds: Monte Carlo runs per table entry, steps of one run (T / Ts), runs of one
 #: scenario after the [sweep] (auvftc.experiments.sweep.MAX_RUNS_TOTAL)
 MAX_RUNS = 10_000
