@@ -206,7 +206,9 @@ def test_master_reads_and_sets_each_type_once_per_unit_and_step(fmu_path):
 def test_master_batches_integer_and_boolean_reads(fmu_path):
     # one getReal, one getInteger, one getBoolean per unit and step (those with such
     # outputs): 4 x (doStep + getReal) + 4 setReal + observer and controller each
-    # getInteger + getBoolean = 16 calls per step (28 when read one variable at a time)
+    # getInteger + getBoolean + the plant's getBoolean (fix.valid of its aiding sensors,
+    # an output even when they are off) = 17 calls per step (29 when read one variable at
+    # a time)
     outs, ins = io_tables(fmu_path)
     steps = 10
     with Master(loop_units(fmu_path), connections(outs, ins), 0.2) as master:
@@ -215,7 +217,8 @@ def test_master_batches_integer_and_boolean_reads(fmu_path):
             master.step()
     for name in ("observer", "controller"):
         assert counts[name]["fmi2GetInteger"] == counts[name]["fmi2GetBoolean"] == steps
-    for name in ("plant", "faults"):
-        assert counts[name]["fmi2GetInteger"] == counts[name]["fmi2GetBoolean"] == 0
+    assert counts["plant"]["fmi2GetInteger"] == 0
+    assert counts["plant"]["fmi2GetBoolean"] == steps
+    assert counts["faults"]["fmi2GetInteger"] == counts["faults"]["fmi2GetBoolean"] == 0
     assert all(counts[n]["fmi2GetReal"] == steps for n in counts)
-    assert sum(sum(c.values()) for c in counts.values()) == 16 * steps
+    assert sum(sum(c.values()) for c in counts.values()) == 17 * steps
