@@ -426,20 +426,22 @@ def run_one(scn: Scenario, spec: RunSpec, fmus: Mapping[str, Path] | None, mode:
     return cols, wall
 
 
-def sensor_fdi_enabled(scn: Scenario, spec: RunSpec) -> bool:
-    """The run's observer runs the sensor FDI (SPEC §12: its settings' sensor_fdi)."""
+def _observer_enables(scn: Scenario, spec: RunSpec, table: str) -> bool:
+    """The run's observer's settings table ``table`` (a nested one) is enabled."""
     from ..observers import settings_for
     settings = settings_for(OBSERVER_FMUS[spec.variant.observer],
                             observer_settings(scn, spec.variant))
-    return bool(getattr(getattr(settings, "sensor_fdi", None), "enabled", False))
+    return bool(getattr(getattr(settings, table, None), "enabled", False))
+
+
+def sensor_fdi_enabled(scn: Scenario, spec: RunSpec) -> bool:
+    """The run's observer runs the sensor FDI (SPEC §12: its settings' sensor_fdi)."""
+    return _observer_enables(scn, spec, "sensor_fdi")
 
 
 def observer_fuses_aiding(scn: Scenario, spec: RunSpec) -> bool:
     """The run's observer fuses the aiding sensors (its settings' aiding.enabled)."""
-    from ..observers import settings_for
-    settings = settings_for(OBSERVER_FMUS[spec.variant.observer],
-                            observer_settings(scn, spec.variant))
-    return bool(getattr(getattr(settings, "aiding", None), "enabled", False))
+    return _observer_enables(scn, spec, "aiding")
 
 
 def sensor_bound(scn: Scenario, spec: RunSpec, cols: Mapping[str, np.ndarray],

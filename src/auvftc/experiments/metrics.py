@@ -61,7 +61,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..model.aiding import AidingConfig
 from ..model.dynamics import wrap_angle
+from ..model.sensor_faults import AIDING_CHANNELS
+
+_AIDING = AidingConfig()
 
 AXES = ("x", "y", "psi")
 INPUTS = ("X", "Y", "N")
@@ -74,13 +78,12 @@ GAMMA_WINDOW_S = 40.0
 #: ``sensor_detection_delay_5sigma_s`` counts (the issue's ">= 5 sigma" faults)
 SIGMA_LEVEL = 5.0
 SENSOR_CHANNELS = ("x", "y", "psi", "u", "v", "r")
-#: the aiding channels (docs/spec.md §1 "Aiding sensors") and the observer flag of each:
-#: one flag for the fix (both coordinates come in one acoustic fix), one for the gyro
-AIDING_CHANNELS = ("fix_x", "fix_y", "heading2")
+#: the observer flag of each aiding channel (docs/spec.md §1 "Aiding sensors"): one flag
+#: for the fix (both coordinates come in one acoustic fix), one for the gyro heading
 AIDING_FLAGS = {"fix_x": "observer.aiding_fault[1]", "fix_y": "observer.aiding_fault[1]",
                 "heading2": "observer.aiding_fault[2]"}
-#: their healthy noise std (the plant's defaults: fix_std, fix_std, heading2_std)
-AIDING_STD = (0.3, 0.3, 0.002)
+#: their healthy noise std: the plant's defaults fix_std, fix_std, heading2_std
+AIDING_STD = (_AIDING.fix_std, _AIDING.fix_std, _AIDING.heading2_std)
 _SENSOR_KEYS = ("sensor_detection_delay_s", "sensor_detection_delay_5sigma_s",
                 "sensor_false_alarms", "sensor_isolation", "sensor_bias_error")
 
@@ -219,20 +222,19 @@ def sensor_metrics(run: Mapping[str, np.ndarray], meas_std: Sequence[float] | No
     t = np.asarray(run["t"], dtype=float)
     active = np.column_stack([np.asarray(run[f"sensors.active.{c}"]) > 0.5
                               for c in channels])
-    flags = np.column_stack([np.asarray(run[col]) > 0.5 for col in flag_cols])
+    # the distinct flags (one serves both fix coordinates) and each channel's flag
+    distinct = list(dict.fromkeys(flag_cols))
+    group = np.array([distinct.index(col) for col in flag_cols])
+    flagged = np.column_stack([np.asarray(run[col]) > 0.5 for col in distinct])
+    flags = flagged[:, group]
     fsig = np.column_stack([np.asarray(run[f"sensors.fault_signal.{c}"], dtype=float)
                             for c in channels])
     faulty = active.any(axis=0)
     onset_k = np.where(faulty, np.argmax(active, axis=0), len(t))
-    false = 0
-    # one flag serves both fix coordinates: count its false edges once
-    for i in [j for j, col in enumerate(flag_cols) if col not in flag_cols[:j]]:
-        edges = _rising(flags[:, i])
-        same = [j for j, col in enumerate(flag_cols) if col == flag_cols[i]]
-        if not faulty[same].any():
-            false += int(edges.size)
-        else:
-            false += int(np.sum(edges < onset_k[same][faulty[same]].min()))
+    # a flag is faulty from the earliest onset of the channels it serves
+    flag_onset = np.array([onset_k[group == g].min() for g in range(len(distinct))])
+    false = sum(int(np.sum(_rising(flagged[:, g]) < flag_onset[g]))
+                for g in range(len(distinct)))
     out["sensor_false_alarms"] = false
     if not faulty.any():
         return out
@@ -248,9 +250,7 @@ def sensor_metrics(run: Mapping[str, np.ndarray], meas_std: Sequence[float] | No
     any_after = np.nonzero(flags[k0:].any(axis=1))[0]
     if any_after.size:
         first = flags[k0 + any_after[0]]
-        # a flag shared with a faulty channel (the fix's) names that channel
-        named = np.array([faulty[[j for j, c in enumerate(flag_cols) if c == col]].any()
-                          for col in flag_cols])
+        named = flag_onset[group] < len(t)       # a flag shared with a faulty channel
         out["sensor_isolation"] = float(bool(first[faulty].any() and not first[~named].any()))
     else:
         out["sensor_isolation"] = 0.0

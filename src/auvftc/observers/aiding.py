@@ -28,7 +28,7 @@ from ..errors import ConfigError
 from ..model.aiding import AidingSample
 from ..model.dynamics import wrap_angle
 from ..settings import SettingsMixin
-from .base import joseph_update, symmetrize
+from .base import gain, joseph_update, symmetrize
 
 __all__ = ["AidingSettings", "AidingState", "AidingFilter", "fix_model", "augment",
            "AIDING_FLAGS"]
@@ -154,16 +154,6 @@ def augment(x: np.ndarray, P: np.ndarray, Qc: np.ndarray, settings: AidingSettin
     return xa, Pa, Qa
 
 
-def _update(x: np.ndarray, P: np.ndarray, eps: np.ndarray, H: np.ndarray, R: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray, float]:
-    """The Kalman update of (x (n,), P (n, n)) with innovation eps (m,), Jacobian H
-    (m, n), noise R (m, m): (x+, P+ (Joseph form), eps' S^-1 eps)."""
-    S = H @ P @ H.T + R
-    S_inv = np.linalg.inv(S)
-    K = P @ H.T @ S_inv
-    return x + K @ eps, joseph_update(P, K, H, R), float(eps @ S_inv @ eps)
-
-
 class AidingFilter:
     """The aiding fusion of one observer (module docstring): ``initial()``, then per
     sample ``fuse`` (pure: the fix and the gyro heading into an estimate, applied to the
@@ -219,7 +209,9 @@ class AidingFilter:
                 eps = wrap_angle(eps)
             H = np.zeros((1, x.shape[0]))
             H[0, 2] = H[0, self.b] = 1.0
-            x, P, _ = _update(x, P, np.array([eps]), H, np.array([[st.heading2_std ** 2]]))
+            R = np.array([[st.heading2_std ** 2]])
+            K = gain(P, H, R)[0]
+            x, P = x + K @ np.array([eps]), joseph_update(P, K, H, R)
         d2 = math.nan
         age = t - aid.fix_t
         if (aid.fix_valid and math.isfinite(aid.fix_x) and math.isfinite(aid.fix_y)
@@ -227,10 +219,10 @@ class AidingFilter:
             h, H = fix_model(x, max(age, 0.0))
             eps = np.array([aid.fix_x, aid.fix_y]) - h
             R = self._fix_noise(x, max(age, 0.0))
-            S = H @ P @ H.T + R
-            d2 = float(eps @ np.linalg.solve(S, eps))
+            K, _S, S_inv = gain(P, H, R)
+            d2 = float(eps @ S_inv @ eps)
             if d2 <= self.gate:               # beyond it: an outlier, not fused
-                x, P, _ = _update(x, P, eps, H, R)
+                x, P = x + K @ eps, joseph_update(P, K, H, R)
         return x, symmetrize(P), d2
 
     def _disagreement(self, aid: AidingSample, y_psi: float, b_hat: float) -> float:

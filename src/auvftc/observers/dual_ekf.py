@@ -731,13 +731,14 @@ class DualEKF(Observer):
             x_pred, P_pred, eps, R, Re, sensor, explained, restart = self._sensor_step(
                 y, u, gamma_pred, None if first else phi, x_pred, P_pred, eps,
                 self.C @ dx_pred_dgamma, fuse)
+        # a channel out of this update (flagged, gated or excluded by the sensor FDI) is
+        # out of the compass-gyro disagreement (the compass) and of the gyro's rate test
+        # (the yaw rate)
+        out_of_update = (np.zeros(6, dtype=bool) if R is None
+                         else np.diag(R) > np.diag(self.R))
         x_new, P_new, Kx, Sx, Sx_inv = self._update_state(x_pred, P_pred, eps, R)
         if fuse is not None:
             x_new, P_new, d2 = self.aiding.fuse(x_new, P_new, aid, t, self.aiding_state)
-            # a channel out of this update (flagged, gated or excluded) is out of the
-            # bias filter (the compass) and of the gyro's rate test (the yaw rate)
-            out_of_update = (np.zeros(6, dtype=bool) if R is None
-                             else np.diag(R) > np.diag(self.R))
             sensor["aiding_state"] = self.aiding.advance(
                 self.aiding_state, aid, t, float(y[2]), float(y[5]), not out_of_update[2],
                 not out_of_update[5], d2, x_new, P_new)
@@ -751,7 +752,7 @@ class DualEKF(Observer):
         if self.change:
             if fuse is not None and self.aiding.newly_flagged(self.aiding_state, t - self.Ts):
                 restart = True        # the windows hold the innovations of the gyro's drift
-            if fuse is not None and not explained and (R is None or R[2, 2] <= self.R[2, 2]):
+            if fuse is not None and not explained and not out_of_update[2]:
                 # the compass, in this update, disagrees with the gyro heading: a heading
                 # sensor explains the innovations (observers.aiding.AidingFilter.disagreeing)
                 explained = self.aiding.disagreeing(self.aiding_state, aid, float(y[2]))
